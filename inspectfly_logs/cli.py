@@ -1,0 +1,203 @@
+"""The `inspectfly` command line. Known errors become one line and the contract's
+exit code here, in one place; heavy packages are imported only inside commands."""
+
+from __future__ import annotations
+
+import json
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+app = typer.Typer(
+    name="inspectfly",
+    help="Analyse flight logs of aerial manipulators that touch surfaces.",
+    add_completion=False,
+    no_args_is_help=True,
+    rich_markup_mode=None,
+    pretty_exceptions_enable=False,
+)
+
+_DEBUG = {"on": False}
+
+
+class TextOrJson(StrEnum):
+    text = "text"
+    json = "json"
+
+
+class Mode(StrEnum):
+    exploratory = "exploratory"
+    contact = "contact"
+
+
+def _echo_err(message: str) -> None:
+    typer.echo(f"inspectfly: {message}", err=True)
+
+
+@app.callback()
+def _root(debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks of failures.")] = False) -> None:
+    _DEBUG["on"] = debug
+
+
+# -- shared options -------------------------------------------------------------
+ForceOpt = Annotated[str | None, typer.Option("--force", help="Force signal (message path or column; '-' negates).")]
+VelocityOpt = Annotated[str | None, typer.Option("--velocity", help="Normal velocity signal.")]
+PositionOpt = Annotated[str | None, typer.Option("--position", help="Normal position signal.")]
+StateOpt = Annotated[str | None, typer.Option("--state", help="Controller state signal.")]
+CommandOpt = Annotated[str | None, typer.Option("--command", help="Controller force command signal.")]
+VehicleOpt = Annotated[Path | None, typer.Option("--vehicle", help="Vehicle file (TOML).")]
+MassOpt = Annotated[float | None, typer.Option("--mass", help="Vehicle mass, kg (wins over the file).")]
+ToolOpt = Annotated[float | None, typer.Option("--tool-stiffness", help="Tool spring K_u, N/m.")]
+
+
+def _selectors(**given: str | None) -> dict[str, str | None]:
+    return dict(given)
+
+
+# -- sim ------------------------------------------------------------------------
+@app.command()
+def sim(
+    out: Annotated[Path, typer.Option("--out", help="Output log: FILE.csv.")],
+    scenario: Annotated[Path | None, typer.Option(
+        "--scenario", help="Scenario TOML: the vehicle file's sections, [surface], [sensors], [disturbance], [flight].",
+    )] = None,
+    material: Annotated[str | None, typer.Option(help="Surface material from the library, or 'custom'.")] = None,
+    surface_stiffness: Annotated[float | None, typer.Option(help="Surface stiffness K_e, N/m.")] = None,
+    surface_cor: Annotated[float | None, typer.Option(help="Surface CoR e_s.")] = None,
+    random_surface: Annotated[bool, typer.Option(
+        "--random-surface", help="Draw K_e and e_s inside the material's ranges (seeded).")] = False,
+    mode: Annotated[Mode | None, typer.Option(help="Controller mode.")] = None,
+    approaches: Annotated[int | None, typer.Option(help="Approaches in the flight.")] = None,
+    hits_per_approach: Annotated[int | None, typer.Option(help="Hits per approach.")] = None,
+    mass: MassOpt = None,
+    tool_stiffness: ToolOpt = None,
+    actuator_lag: Annotated[float | None, typer.Option(help="Actuator lag, s.")] = None,
+    approach_speed: Annotated[float | None, typer.Option(help="Approach velocity v_ref, m/s.")] = None,
+    force_rate: Annotated[float | None, typer.Option(help="Force sensor rate, Hz.")] = None,
+    force_noise: Annotated[float | None, typer.Option(help="Force noise sigma, N.")] = None,
+    force_bias: Annotated[float | None, typer.Option(help="Force bias, N.")] = None,
+    force_drift: Annotated[float | None, typer.Option(help="Force bias drift, N/s.")] = None,
+    force_lowpass: Annotated[float | None, typer.Option(help="Force sensor low-pass cut-off, Hz (0: none).")] = None,
+    reversed_force: Annotated[bool, typer.Option(
+        "--reversed-force", help="Log the force with the opposite sign.")] = False,
+    velocity_rate: Annotated[float | None, typer.Option(help="Velocity estimator rate, Hz.")] = None,
+    velocity_noise: Annotated[float | None, typer.Option(help="Velocity noise sigma, m/s.")] = None,
+    velocity_lag: Annotated[float | None, typer.Option(help="Velocity estimator lag, s.")] = None,
+    position_rate: Annotated[float | None, typer.Option(help="Position rate, Hz.")] = None,
+    position_noise: Annotated[float | None, typer.Option(help="Position noise sigma, m.")] = None,
+    disturbance: Annotated[float | None, typer.Option(help="Disturbance force sigma, N.")] = None,
+    seed: Annotated[int | None, typer.Option(help="Random seed (same seed, same flight).")] = None,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="Override any key: section.key=value (repeatable).")] = None,
+) -> None:
+    """Simulate a flight exactly and write the log, its truth and its vehicle file."""
+    from .sim import scenario_from_dict, simulate
+    from .sim.output import write_simulation
+    from .sim.scenario import load_scenario_file, merge, parse_assignment
+
+    data: dict[str, dict[str, Any]] = load_scenario_file(scenario) if scenario else {}
+    flags = {
+        "surface": {"material": material, "surface_stiffness_n_per_m": surface_stiffness,
+                    "cor_surface": surface_cor, "draw": "random" if random_surface else None},
+        "flight": {"mode": mode.value if mode else None, "seed": seed},
+        "controller": {"approaches": approaches, "hits_per_approach": hits_per_approach,
+                       "approach_velocity_mps": approach_speed},
+        "vehicle": {"mass_kg": mass, "tool_stiffness_n_per_m": tool_stiffness,
+                    "actuator_lag_s": actuator_lag},
+        "sensors": {"force_rate_hz": force_rate, "force_noise_n": force_noise,
+                    "force_bias_n": force_bias, "force_drift_n_per_s": force_drift,
+                    "force_lowpass_hz": force_lowpass, "force_sign": -1.0 if reversed_force else None,
+                    "velocity_rate_hz": velocity_rate, "velocity_noise_mps": velocity_noise,
+                    "velocity_lag_s": velocity_lag, "position_rate_hz": position_rate,
+                    "position_noise_m": position_noise},
+        "disturbance": {"sigma_n": disturbance},
+    }
+    if surface_stiffness is not None and surface_cor is not None and material is None:
+        flags["surface"]["material"] = "custom"
+    data = merge(data, {s: {k: v for k, v in kv.items() if v is not None} for s, kv in flags.items()})
+    for assignment in set_ or []:
+        data = merge(data, parse_assignment(assignment))
+    result = simulate(scenario_from_dict(data))
+    written = write_simulation(result, out)
+    truth = result.truth
+    typer.echo(f"simulated {truth['duration_s']:.2f} s on {result.surface.material} "
+               f"(K_e {result.surface.stiffness_n_per_m:.3g} N/m, e_s {result.surface.cor_surface:.3f}): "
+               f"{len(truth['impacts'])} impacts, {len(truth['pulses'])} pulses, "
+               f"{len(truth['contacts'])} contacts")
+    for path in written:
+        typer.echo(f"wrote {path}")
+
+
+# -- info -----------------------------------------------------------------------
+@app.command()
+def info(
+    log: Annotated[Path, typer.Argument(help="The log: .csv (more formats to come).")],
+    format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
+    force: ForceOpt = None,
+    velocity: VelocityOpt = None,
+    position: PositionOpt = None,
+    state: StateOpt = None,
+    command: CommandOpt = None,
+    vehicle: VehicleOpt = None,
+) -> None:
+    """Format, duration, signals with counts and rates, and which would be used."""
+    from .info import describe, render_text
+
+    selectors = _selectors(force=force, velocity=velocity, position=position, state=state, command=command)
+    summary = describe(log, selectors, vehicle)
+    if format is TextOrJson.json:
+        typer.echo(json.dumps(summary, indent=2))
+    else:
+        typer.echo(render_text(summary))
+
+
+def _is_cli_error(exc: BaseException) -> bool:
+    """Typer's (and click's) own usage errors; typer vendors click in newer releases."""
+    return hasattr(exc, "format_message") and isinstance(getattr(exc, "exit_code", None), int)
+
+
+def main() -> None:
+    """Entry point: run the app and turn every failure into one line and an exit code."""
+    from .errors import InspectflyError
+
+    debug = "--debug" in sys.argv[1:]
+    command = typer.main.get_command(app)
+    try:
+        code = command.main(args=sys.argv[1:], prog_name="inspectfly", standalone_mode=False)
+    except typer.Exit as exc:
+        code = exc.exit_code
+    except typer.Abort:
+        _echo_err("aborted")
+        code = 130
+    except InspectflyError as exc:
+        if debug:
+            raise
+        _echo_err(str(exc).replace("\n", " "))
+        code = exc.exit_code
+    except KeyboardInterrupt:
+        _echo_err("interrupted")
+        code = 130
+    except BrokenPipeError:
+        code = 0
+    except Exception as exc:  # noqa: BLE001 - the last line of defence against tracebacks
+        ctx = getattr(exc, "ctx", None)
+        if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:
+            typer.echo(ctx.get_help())
+            code = 0
+        elif _is_cli_error(exc):
+            hint = f" (see 'inspectfly {ctx.info_name} --help')" if ctx is not None and ctx.parent else ""
+            _echo_err(exc.format_message().replace("\n", " ") + hint)
+            code = exc.exit_code
+        elif debug:
+            raise
+        else:
+            _echo_err(f"internal error: {type(exc).__name__}: {exc} (rerun with --debug for details)")
+            code = 1
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+if __name__ == "__main__":
+    main()

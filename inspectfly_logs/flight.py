@@ -1,0 +1,91 @@
+"""The in-memory flight every reader produces and everything downstream takes.
+
+Each signal keeps its own timestamps (int64 ns from the log's origin) and values in
+SI units; nothing here knows which file format a flight came from.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+#: Controller state codes (physics.md §4); a state signal holds these codes.
+STATE_NAMES: tuple[str, ...] = ("hover", "approach", "impact", "contact", "retreat")
+STATE_CODES: dict[str, int] = {name: code for code, name in enumerate(STATE_NAMES)}
+
+#: The roles a signal can play in the analysis.
+ROLES: tuple[str, ...] = ("force", "velocity", "position", "x", "z", "state", "command")
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One signal: sample times (ns from the origin) and values (SI, or state codes)."""
+
+    t_ns: np.ndarray
+    values: np.ndarray
+    unit: str
+    selector: str
+
+    def __post_init__(self) -> None:
+        if self.t_ns.shape != self.values.shape[:1]:
+            raise ValueError("a signal needs one timestamp per value")
+
+    def __len__(self) -> int:
+        return int(self.t_ns.shape[0])
+
+    @property
+    def t(self) -> np.ndarray:
+        """Sample times in seconds from the origin."""
+        return self.t_ns.astype(np.float64) * 1e-9
+
+    @property
+    def rate_hz(self) -> float | None:
+        """Median sample rate; None with fewer than two samples."""
+        return median_rate_hz(self.t_ns)
+
+
+def median_rate_hz(t_ns: np.ndarray) -> float | None:
+    if t_ns.shape[0] < 2:
+        return None
+    dt = np.diff(t_ns)
+    dt = dt[dt > 0]
+    if dt.size == 0:
+        return None
+    return float(1e9 / np.median(dt))
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """What a log holds under one name (a topic, or a CSV column)."""
+
+    name: str
+    type: str
+    count: int
+    first_ns: int | None
+    last_ns: int | None
+    rate_hz: float | None
+
+
+@dataclass
+class SourceInfo:
+    """Where a flight came from: format, origin and what was recovered."""
+
+    path: str
+    format: str
+    start_time_ns: int | None  # the origin in ns since the epoch; None for CSV
+    duration_s: float
+    topics: list[TopicInfo] = field(default_factory=list)
+    recovered: dict | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Flight:
+    """Named signals on their own clocks, plus where they came from."""
+
+    source: SourceInfo
+    signals: dict[str, Signal] = field(default_factory=dict)
+
+    def get(self, role: str) -> Signal | None:
+        return self.signals.get(role)

@@ -1,0 +1,55 @@
+"""The one reader interface every log format implements."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+from ..flight import Flight, TopicInfo
+
+
+@dataclass(frozen=True)
+class Selector:
+    """A message path (Foxglove's grammar; a CSV column name for CSV), maybe negated."""
+
+    path: str
+    negate: bool = False
+
+    @classmethod
+    def parse(cls, text: str) -> Selector:
+        text = text.strip()
+        if text.startswith("-"):
+            return cls(text[1:].strip(), True)
+        return cls(text)
+
+    def __str__(self) -> str:
+        return ("-" if self.negate else "") + self.path
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The signal chosen for a role, and why."""
+
+    role: str
+    selector: Selector
+    reason: str
+
+
+class LogReader(Protocol):
+    """Reads one log: what it holds, and the chosen signals as a Flight."""
+
+    path: Path
+    format: str
+
+    def topics(self) -> list[TopicInfo]:
+        """Every topic (or column), with type, count, first and last time and rate."""
+        ...
+
+    def candidates(self, role: str) -> list[Choice]:
+        """Signals that could play a role, found without a selector, best first."""
+        ...
+
+    def read(self, choices: dict[str, Choice]) -> Flight:
+        """The chosen signals (ns from the origin, SI units)."""
+        ...

@@ -1,0 +1,212 @@
+"""Exact motion of one axis between events: no physics engine, no integrator.
+
+Between events (controller ticks, touch, separation) the motion along an axis is a
+linear ODE with constant coefficients, so the state after any time `τ` is
+`expm(M·τ)·z`. The state vector carries its own inputs and integrals so that one
+matrix exponential gives everything:
+
+    z = [y, v, a, s, u, d, J_F, J_O, 1]
+
+`y` the tool position along the axis (toward the surface positive), `v` its
+velocity, `a` the applied thrust (first-order lag toward the command `u`), `s` the
+surface's own deformation (relaxing on its own while free, equal to the penetration
+`y − y_w` in contact), `d` the disturbance (held per tick), `J_F = ∫F dt` and
+`J_O = ∫(a + d − b·v) dt` the impulses of the contact force and of the other forces.
+
+Events are roots of closed-form expressions, bracketed on a grid of exact
+evaluations within the step and refined with Brent's method:
+touch where the gap `y − y_w − s` reaches zero from below (the force then rises:
+`F = c_t·ġ > 0`), separation where `K_t·(y − y_w) + c_t·v` reaches zero from above.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.optimize import brentq
+
+Y, V, A, S, U, D, JF, JO, ONE = range(9)
+N_STATE = 9
+FREE, CONTACT = 0, 1
+
+
+@dataclass(frozen=True)
+class AxisModel:
+    """One axis: effective mass, drag, actuator lag, and the surface (if any)."""
+
+    mass: float
+    drag: float
+    lag: float
+    k_contact: float = 0.0
+    c_contact: float = 0.0
+    wall: float | None = None
+
+
+def mode_matrix(axis: AxisModel, mode: int) -> np.ndarray:
+    m = np.zeros((N_STATE, N_STATE))
+    m[Y, V] = 1.0
+    m[V, A] = m[V, D] = 1.0 / axis.mass
+    m[V, V] = -axis.drag / axis.mass
+    if axis.lag > 0:
+        m[A, U] = 1.0 / axis.lag
+        m[A, A] = -1.0 / axis.lag
+    m[JO, A] = m[JO, D] = 1.0
+    m[JO, V] = -axis.drag
+    if mode == FREE:
+        if axis.c_contact > 0:
+            m[S, S] = -axis.k_contact / axis.c_contact
+    else:
+        k, c, w = axis.k_contact, axis.c_contact, axis.wall
+        m[V, Y] -= k / axis.mass
+        m[V, V] -= c / axis.mass
+        m[V, ONE] += k * w / axis.mass
+        m[S, V] = 1.0
+        m[JF, Y], m[JF, V], m[JF, ONE] = k, c, -k * w
+    return m
+
+
+def contact_force(axis: AxisModel, z: np.ndarray) -> np.ndarray:
+    """Contact force for states in contact (no tension)."""
+    return np.maximum(0.0, axis.k_contact * (z[..., Y] - axis.wall) + axis.c_contact * z[..., V])
+
+
+@dataclass
+class Event:
+    t: float
+    kind: str  # "touch" | "separation"
+    z: np.ndarray
+
+
+class Trajectory:
+    """The piecewise closed-form motion: evaluate the exact state at any time."""
+
+    def __init__(self, axis: AxisModel, matrices: tuple[np.ndarray, ...]) -> None:
+        self.axis = axis
+        self.matrices = matrices
+        self._t0 = np.empty(1024)
+        self._modes = np.empty(1024, dtype=np.int8)
+        self._z0 = np.empty((1024, N_STATE))
+        self._n = 0
+        self._phi_cache: dict[tuple[int, int], np.ndarray] = {}
+
+    def _phi(self, mode: int, tau: np.ndarray) -> np.ndarray:
+        """Transition matrices; offsets (rounded to 1 ps) recur, so small batches are cached."""
+        if tau.size > 8:
+            return expm(self.matrices[mode][None] * tau[:, None, None])
+        out = np.empty((tau.size, N_STATE, N_STATE))
+        for i, ps in enumerate(np.rint(tau * 1e12).astype(np.int64)):
+            key = (mode, int(ps))
+            phi = self._phi_cache.get(key)
+            if phi is None:
+                if len(self._phi_cache) > 65536:
+                    self._phi_cache.clear()
+                phi = self._phi_cache[key] = expm(self.matrices[mode] * (ps * 1e-12))
+            out[i] = phi
+        return out
+
+    def append(self, t: float, mode: int, z: np.ndarray) -> None:
+        n = self._n
+        if n and t <= self._t0[n - 1]:
+            n -= 1  # an event at the very end of the previous step
+        elif n == self._t0.shape[0]:
+            self._t0 = np.concatenate([self._t0, np.empty(n)])
+            self._modes = np.concatenate([self._modes, np.empty(n, dtype=np.int8)])
+            self._z0 = np.concatenate([self._z0, np.empty((n, N_STATE))])
+        self._t0[n], self._modes[n], self._z0[n] = t, mode, z
+        self._n = n + 1
+
+    def state_at(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Exact states (n, 9) and modes (n,) at times `t` (within the simulated span)."""
+        times = np.atleast_1d(np.asarray(t, dtype=float))
+        t0 = self._t0[: self._n]
+        idx = np.clip(np.searchsorted(t0, times, side="right") - 1, 0, self._n - 1)
+        modes = self._modes[idx]
+        tau = times - t0[idx]
+        z0 = self._z0[idx]
+        out = np.empty((times.size, N_STATE))
+        for mode in range(len(self.matrices)):
+            sel = modes == mode
+            if sel.any():
+                out[sel] = np.einsum("nij,nj->ni", self._phi(mode, tau[sel]), z0[sel])
+        return out, modes
+
+    def force_at(self, t: np.ndarray | float) -> np.ndarray:
+        z, modes = self.state_at(t)
+        if self.axis.wall is None:
+            return np.zeros(len(modes))
+        return np.where(modes == CONTACT, contact_force(self.axis, z), 0.0)
+
+
+class ExactAxis:
+    """Advances one axis tick by tick, finding touch and separation exactly."""
+
+    def __init__(self, axis: AxisModel, dt: float, substeps: int = 8) -> None:
+        self.axis = axis
+        self.dt = dt
+        self.substeps = substeps
+        modes = (FREE, CONTACT) if axis.wall is not None else (FREE,)
+        self.matrices = tuple(mode_matrix(axis, m) for m in modes)
+        grid = np.linspace(0.0, dt, substeps + 1)[1:]
+        self._grid = grid
+        self._phi_grid = tuple(expm(mat[None] * grid[:, None, None]) for mat in self.matrices)
+        self._rows = self._event_rows()
+        self.mode = FREE
+        self.trajectory = Trajectory(axis, self.matrices)
+
+    def _event_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        gap = np.zeros(N_STATE)
+        sep = np.zeros(N_STATE)
+        if self.axis.wall is not None:
+            gap[Y], gap[S], gap[ONE] = 1.0, -1.0, -self.axis.wall
+            sep[Y], sep[V], sep[ONE] = self.axis.k_contact, self.axis.c_contact, -self.axis.k_contact * self.axis.wall
+        return gap, sep
+
+    def advance(self, t: float, z: np.ndarray) -> tuple[np.ndarray, list[Event]]:
+        """Exact state one tick later, with the events inside the tick."""
+        events: list[Event] = []
+        remaining = self.dt
+        self.trajectory.append(t, self.mode, z)
+        first = True
+        while True:
+            if first:
+                phis = self._phi_grid[self.mode]
+                taus = self._grid
+            else:
+                taus = np.linspace(0.0, remaining, self.substeps + 1)[1:]
+                phis = expm(self.matrices[self.mode][None] * taus[:, None, None])
+            first = False
+            states = phis @ z
+            if self.axis.wall is None:
+                return states[-1], events
+            root = self._first_root(z, states, taus)
+            if root is None:
+                return states[-1], events
+            z = expm(self.matrices[self.mode] * root) @ z
+            t += root
+            remaining -= root
+            if self.mode == FREE:
+                z[S] = z[Y] - self.axis.wall
+                self.mode, kind = CONTACT, "touch"
+            else:
+                self.mode, kind = FREE, "separation"
+            events.append(Event(t, kind, z.copy()))
+            self.trajectory.append(t, self.mode, z)
+            if remaining <= 1e-15:
+                return z, events
+
+    def _first_root(self, z: np.ndarray, states: np.ndarray, taus: np.ndarray) -> float | None:
+        row = self._rows[0] if self.mode == FREE else self._rows[1]
+        values = np.concatenate(([row @ z], states @ row))
+        if self.mode == FREE:
+            hits = np.nonzero((values[:-1] < 0.0) & (values[1:] >= 0.0))[0]
+        else:
+            hits = np.nonzero((values[:-1] > 0.0) & (values[1:] <= 0.0))[0]
+        if hits.size == 0:
+            return None
+        j = int(hits[0])
+        lo = 0.0 if j == 0 else float(taus[j - 1])
+        hi = float(taus[j])
+        mat = self.matrices[self.mode]
+        return float(brentq(lambda tau: row @ (expm(mat * tau) @ z), lo, hi, xtol=1e-13, rtol=1e-14))

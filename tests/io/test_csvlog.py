@@ -1,0 +1,71 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inspectfly_logs.errors import MissingSignal, UnreadableLog, UsageError
+from inspectfly_logs.io import choose_signals, open_log, read_flight, write_flight
+from inspectfly_logs.sim import scenario_from_dict, simulate
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    spec = {"surface": {"material": "drywall"}, "sensors": {"force_rate_hz": 733}, "flight": {"seed": 5}}
+    return simulate(scenario_from_dict(spec))
+
+
+def test_csv_round_trip_is_exact(simulated, tmp_path):
+    path = tmp_path / "flight.csv"
+    write_flight(simulated.flight, path)
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    assert flight.source.format == "csv (inspectfly sim)"
+    assert set(flight.signals) == set(simulated.flight.signals)
+    for role, original in simulated.flight.signals.items():
+        back = flight.signals[role]
+        np.testing.assert_array_equal(back.t_ns, original.t_ns, err_msg=role)
+        np.testing.assert_array_equal(back.values, original.values, err_msg=role)
+
+
+def test_generic_csv_needs_selectors_and_negation_works(tmp_path):
+    path = tmp_path / "other.csv"
+    path.write_text("time,fz,speed\n0.0,-1.0,0.1\n0.001,-2.0,\n0.002,-3.0,0.3\n")
+    reader = open_log(path)
+    with pytest.raises(MissingSignal, match="no force signal"):
+        read_flight(reader, choose_signals(reader, {}))
+    flight = read_flight(reader, choose_signals(reader, {"force": "-fz", "velocity": "speed"}))
+    np.testing.assert_array_equal(flight.signals["force"].values, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(flight.signals["velocity"].t_ns, [0, 2_000_000])
+    with pytest.raises(MissingSignal, match="no column 'nope'"):
+        read_flight(reader, choose_signals(reader, {"force": "nope"}))
+
+
+def test_backwards_time_nan_and_duplicates_are_handled_with_warnings(tmp_path):
+    path = tmp_path / "messy.csv"
+    path.write_text("t,force_n,velocity_mps\n0.002,3.0,\n0.001,nan,0.1\n0.001,2.0,\n0.003,inf,0.2\n")
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    force = flight.signals["force"]
+    assert np.all(np.diff(force.t_ns) > 0)
+    assert np.all(np.isfinite(force.values))
+    text = " ".join(flight.source.warnings)
+    assert "sorted" in text and "non-finite" in text
+
+
+@pytest.mark.parametrize("content", [b"", b"\x00\x01\x02garbage" * 50, b"hello world, this is prose\nnot a log\n"])
+def test_not_a_log(tmp_path, content):
+    path = tmp_path / "bad.csv"
+    path.write_bytes(content)
+    with pytest.raises(UnreadableLog):
+        reader = open_log(path)
+        read_flight(reader, choose_signals(reader, {"force": "x"}))
+
+
+def test_missing_path_is_a_usage_error(tmp_path):
+    with pytest.raises(UsageError):
+        open_log(tmp_path / "nope.csv")
+
+
+def test_unknown_output_format(simulated, tmp_path):
+    with pytest.raises(UsageError):
+        write_flight(simulated.flight, tmp_path / "f.xyz")

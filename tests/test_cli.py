@@ -1,0 +1,106 @@
+"""The CLI through its real entry point: sim, info, and each error exit code."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+from conftest import FIXTURES
+
+
+@pytest.fixture(scope="module")
+def simulated(tmp_path_factory):
+    from conftest import run_cli
+
+    out = tmp_path_factory.mktemp("sim") / "flight.csv"
+    result = run_cli("sim", "--out", str(out), "--material", "cardboard", "--seed", "4",
+                     "--force-rate", "500", "--set", "disturbance.sigma_n=0.0")
+    assert result.returncode == 0, result.stderr
+    return out, result
+
+
+def test_sim_writes_log_truth_and_vehicle(simulated):
+    out, result = simulated
+    assert "wrote" in result.stdout
+    truth = json.loads(out.with_name("flight.truth.json").read_text())
+    assert truth["surface"]["material"] == "cardboard"
+    assert truth["scenario"]["sensors"]["force_rate_hz"] == 500
+    assert truth["scenario"]["disturbance"]["sigma_n"] == 0.0
+    assert "mass_kg = 2.5" in out.with_name("flight.vehicle.toml").read_text()
+    assert out.read_text().startswith("t,force_n,velocity_mps,position_m,x_m,z_m,state,force_cmd_n\n")
+
+
+def test_info_reports_signals_and_vehicle(cli, simulated):
+    out, _ = simulated
+    result = cli("info", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "csv (inspectfly sim)" in result.stdout
+    assert "force_n" in result.stdout and "500.0 Hz" in result.stdout
+    assert "found beside the log" in result.stdout
+    data = json.loads(cli("info", str(out), "--format", "json").stdout)
+    assert data["signals"]["force"]["selector"] == "force_n"
+    assert data["signals"]["velocity"]["selector"] == "velocity_mps"
+
+
+def test_info_on_fixture(cli):
+    result = cli("info", str(FIXTURES / "wood_bounce.csv"))
+    assert result.returncode == 0, result.stderr
+
+
+def test_info_without_force_signal_exits_0_and_says_so(cli, tmp_path):
+    path = tmp_path / "other.csv"
+    path.write_text("time,a,b\n0,1,2\n0.1,1,2\n")
+    result = cli("info", str(path))
+    assert result.returncode == 0
+    assert "no force signal" in result.stdout
+
+
+@pytest.mark.parametrize("content", [b"", b"\x93\x00\xffrandom" * 40, b"just some text\n"])
+def test_not_a_log_exits_3_with_one_line(cli, tmp_path, content):
+    path = tmp_path / "broken.csv"
+    path.write_bytes(content)
+    result = cli("info", str(path))
+    assert result.returncode == 3
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in result.stderr
+
+
+def test_missing_path_exits_2(cli, tmp_path):
+    result = cli("info", str(tmp_path / "nope.mcap"))
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [f"inspectfly: no such file or directory: {tmp_path / 'nope.mcap'}"]
+
+
+def test_bad_vehicle_file_exits_2(cli, simulated, tmp_path):
+    out, _ = simulated
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[vehicle]\nmass_kg = 2.5\nwingspan = 3\n")
+    result = cli("info", str(out), "--vehicle", str(bad))
+    assert result.returncode == 2
+    assert "vehicle.wingspan" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args", [
+    ["sim", "--out", "x.csv", "--set", "surface.colour=red"],
+    ["sim", "--out", "x.csv", "--mode", "sideways"],
+    ["sim", "--out", "x.csv", "--material", "granite"],
+    ["sim", "--out", "x.mcap"],
+    ["info"],
+])
+def test_usage_errors_exit_2(cli, tmp_path, args):
+    result = cli(*args, cwd=tmp_path)
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir()), "nothing half-written"
+
+
+def test_help_is_light():
+    code = ("import sys; sys.argv=['inspectfly','--help']\n"
+            "from inspectfly_logs import cli\n"
+            "try:\n    cli.main()\nexcept SystemExit:\n    pass\n"
+            "heavy = {'pandas','scipy','mcap','rosbags','rerun'} & {m.split('.')[0] for m in sys.modules}\n"
+            "print('HEAVY', sorted(heavy))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert "HEAVY []" in result.stdout, result.stdout + result.stderr

@@ -1,0 +1,37 @@
+import math
+
+import pytest
+
+from inspectfly_logs.contact import (
+    cor_from_zeta,
+    free_collision,
+    series_stiffness,
+    surface_stiffness,
+    zeta_from_cor,
+)
+
+
+def test_series_and_inverse():
+    k_t = series_stiffness(5e4, 2e5)
+    assert k_t == pytest.approx(4e4)
+    assert surface_stiffness(5e4, k_t) == pytest.approx(2e5)
+    assert math.isinf(surface_stiffness(5e4, 5e4))
+
+
+def test_cor_map_matches_physics_reference_and_is_monotone():
+    # physics.md: the correct map gives zeta 0.52 at e = 0.29.
+    assert zeta_from_cor(0.29) == pytest.approx(0.515, abs=0.005)
+    zetas = [0.01 * 1.2**i for i in range(40)]
+    cors = [cor_from_zeta(z) for z in zetas]
+    assert all(a > b for a, b in zip(cors, cors[1:]))
+    # Continuous across zeta = 1 (underdamped and hyperbolic branches).
+    assert cor_from_zeta(1 - 1e-7) == pytest.approx(cor_from_zeta(1 + 1e-7), rel=1e-5)
+    for e in (0.95, 0.7, 0.3, 0.12, 0.05):
+        assert cor_from_zeta(zeta_from_cor(e)) == pytest.approx(e, rel=1e-10)
+
+
+def test_free_collision_closed_form_cor_agrees_with_map():
+    for zeta in (0.05, 0.3, 0.8, 1.5):
+        fc = free_collision(4e4, zeta, 2.5, 0.2)
+        assert fc.cor == pytest.approx(cor_from_zeta(zeta), rel=1e-9)
+        assert fc.duration_s > 0 and fc.peak_force_n > 0
