@@ -28,6 +28,12 @@ class TextOrJson(StrEnum):
     json = "json"
 
 
+class ReportFormat(StrEnum):
+    text = "text"
+    json = "json"
+    markdown = "markdown"
+
+
 class Mode(StrEnum):
     exploratory = "exploratory"
     contact = "contact"
@@ -152,6 +158,69 @@ def info(
         typer.echo(json.dumps(summary, indent=2))
     else:
         typer.echo(render_text(summary))
+
+
+# -- analyze ----------------------------------------------------------------------
+@app.command()
+def analyze(
+    log: Annotated[Path, typer.Argument(help="The log: .csv (more formats to come).")],
+    format: Annotated[ReportFormat, typer.Option("--format", help="text, json or markdown.")] = ReportFormat.text,
+    out: Annotated[Path | None, typer.Option("--out", help="Write report.json, report.md, impacts.csv here.")] = None,
+    force: ForceOpt = None,
+    velocity: VelocityOpt = None,
+    position: PositionOpt = None,
+    state: StateOpt = None,
+    command: CommandOpt = None,
+    vehicle: VehicleOpt = None,
+    mass: MassOpt = None,
+    tool_stiffness: ToolOpt = None,
+    materials: Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")] = None,
+    bounce_gap: Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
+    = 0.05,
+    time: Annotated[str, typer.Option("--time", help="log (receive) or header stamps.")] = "log",
+) -> None:
+    """Segment a flight, estimate CoR and stiffness per impact, classify the surface."""
+    from .pipeline import AnalyzeOptions, analyze_log
+    from .report import build_report, render_markdown, render_text, to_json, write_report_dir
+
+    opts = AnalyzeOptions(
+        _selectors(force=force, velocity=velocity, position=position, state=state, command=command),
+        vehicle, mass, tool_stiffness, materials, bounce_gap, time)
+    analysis, signals, vehicle_from = analyze_log(log, opts)
+    report = build_report(analysis, signals, vehicle_from)
+    if out is not None:
+        write_report_dir(report, out)
+    if format is ReportFormat.json:
+        typer.echo(to_json(report), nl=False)
+    elif format is ReportFormat.markdown:
+        typer.echo(render_markdown(report), nl=False)
+    else:
+        typer.echo(render_text(report))
+        if out is not None:
+            typer.echo(f"\nwrote {out / 'report.json'}, {out / 'report.md'}, {out / 'impacts.csv'}")
+
+
+@app.command("materials")
+def materials_cmd(
+    materials: Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")] = None,
+    format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
+) -> None:
+    """List the material library (the default one, or yours)."""
+    from .materials import load_library
+
+    library = load_library(materials)
+    if format is TextOrJson.json:
+        typer.echo(json.dumps({n: {"surface_stiffness_n_per_m": list(m.stiffness_range),
+                                   "cor_surface": list(m.cor_range), "source": m.source}
+                               for n, m in library.items()}, indent=2))
+        return
+    typer.echo(f"{'material':<12} {'K_e N/m':<20} {'e_s':<12} source")
+    for name, m in library.items():
+        k = f"{m.stiffness_range[0]:.3g} – {m.stiffness_range[1]:.3g}"
+        e = f"{m.cor_range[0]:.2f} – {m.cor_range[1]:.2f}"
+        typer.echo(f"{name:<12} {k:<20} {e:<12} {m.source}")
+    typer.echo("\n(e_s: the CoR of a free collision of a vehicle like the reference one, 2.5 kg with a 5e4 N/m "
+               "tool spring; calibrate your own with --materials)")
 
 
 def _is_cli_error(exc: BaseException) -> bool:

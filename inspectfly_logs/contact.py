@@ -45,8 +45,11 @@ def cor_from_zeta(zeta: float) -> float:
     if zeta < 1.0:
         s = math.sqrt(1.0 - zeta * zeta)
         return math.exp(-zeta / s * (math.pi - math.atan2(2.0 * zeta * s, 1.0 - 2.0 * zeta * zeta)))
+    if zeta > 1e6:
+        return 0.25 / (zeta * zeta)  # the large-ζ limit of the form below
     b = math.sqrt(zeta * zeta - 1.0)
-    return math.exp(-zeta / b * math.log((zeta + b) / (zeta - b)))
+    # (ζ + b)(ζ − b) = 1, so the ratio's log is 2·ln(ζ + b): stable for large ζ.
+    return math.exp(-zeta / b * 2.0 * math.log(zeta + b))
 
 
 def zeta_from_cor(cor: float) -> float:

@@ -76,7 +76,8 @@ class CsvLog:
             order = np.argsort(t_ns, kind="stable")
             t_ns, frame = t_ns[order], frame.iloc[order]
             self.warnings.append("times went backwards; rows were sorted by time")
-        self._t_ns = t_ns
+        # Times from the origin: the smallest time in the log (contract.md).
+        self._t_ns = t_ns - t_ns[0]
         self._frame = frame
         self._columns = [c for c in columns if c != self.time_column]
 

@@ -4,7 +4,7 @@ The normal axis (toward the surface) has the operational-space inertia `Λ` and 
 surface; the off-axis directions (x, altitude) are position-held with the vehicle's
 mass. Each tick the controller reads the newest sample of each sensor whose log
 time is not after the tick, the command and the disturbance are held over the tick,
-and the motion is advanced exactly (engine.py). Sensor samples are exact evaluations
+and the motion is advanced exactly (dynamics.py). Sensor samples are exact evaluations
 of the motion at their measurement time (log time minus the sensor's lag), plus
 bias, drift, noise and an optional first-order low-pass (the sensor's own digital
 filter, run at its output rate).
@@ -18,8 +18,8 @@ import numpy as np
 
 from ..contact import damping, series_stiffness, zeta_from_cor
 from ..control import HOVER, HybridController, operational_inertia, position_hold
+from ..dynamics import JF, JO, N_STATE, ONE, A, AxisModel, D, Event, ExactAxis, Trajectory, U, V, Y
 from ..flight import STATE_NAMES, Flight, Signal, SourceInfo
-from .engine import JF, JO, N_STATE, ONE, A, AxisModel, D, Event, ExactAxis, Trajectory, U, V, Y
 from .scenario import ResolvedSurface, Scenario, resolve_surface
 from .truth import ground_truth
 
@@ -159,11 +159,12 @@ def simulate(scenario: Scenario) -> SimResult:
                 filt_state = value if filt_state is None else filt_state + lowpass * (value - filt_state)
                 raw[i] = filt_state
             tf = ft / NS
-            raw = (sen.force_sign * raw + sen.force_bias_n + sen.force_drift_n_per_s * tf
+            raw = (raw + sen.force_bias_n + sen.force_drift_n_per_s * tf
                    + sen.force_noise_n * r_force.standard_normal(ft.size))
             for ti, fi in zip(tf, raw):
                 controller.add_force_sample(float(ti), float(fi))
-            rec["force"].add(ft, raw)
+            # A reversed sign is the log's convention: the controller reads compression positive.
+            rec["force"].add(ft, sen.force_sign * raw)
             held["force"] = float(raw[-1])
         # State estimator: velocities (normal logged; off-axis used by the hold).
         vt = clocks["velocity"].until(t_end)

@@ -17,8 +17,8 @@ import math
 import numpy as np
 
 from ..contact import free_collision
+from ..dynamics import JF, JO, A, Event, Trajectory, V
 from ..flight import STATE_NAMES
-from .engine import JF, JO, A, Event, Trajectory, V
 
 BOUNCE_GAP_S = 0.05
 CONTACT_MIN_S = 0.5

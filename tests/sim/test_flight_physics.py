@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from inspectfly_logs.contact import damping, zeta_from_cor
+from inspectfly_logs.dynamics import N_STATE, ONE, A, AxisModel, D, ExactAxis, V, Y
 from inspectfly_logs.sim import scenario_from_dict, simulate
-from inspectfly_logs.sim.engine import N_STATE, ONE, A, AxisModel, D, ExactAxis, V, Y
 
 M = 2.5
 
@@ -134,5 +134,6 @@ def test_sensor_model_bias_rate_and_reversed_sign():
     force = res.flight.signals["force"]
     assert force.rate_hz == pytest.approx(250, rel=1e-3)
     free = force.t < 1.0
-    np.testing.assert_allclose(force.values[free], 0.4, atol=1e-9)
+    np.testing.assert_allclose(force.values[free], -0.4, atol=1e-9)
     assert force.values.min() < -10  # compression logged negative by a reversed sensor
+    assert len(res.truth["pulses"]) == 1  # the controller itself read the force the right way

@@ -142,8 +142,9 @@ class Trajectory:
 class ExactAxis:
     """Advances one axis tick by tick, finding touch and separation exactly."""
 
-    def __init__(self, axis: AxisModel, dt: float, substeps: int = 8) -> None:
+    def __init__(self, axis: AxisModel, dt: float, substeps: int = 8, root_tol: float = 1e-13) -> None:
         self.axis = axis
+        self.root_tol = root_tol
         self.dt = dt
         self.substeps = substeps
         modes = (FREE, CONTACT) if axis.wall is not None else (FREE,)
@@ -163,12 +164,12 @@ class ExactAxis:
             sep[Y], sep[V], sep[ONE] = self.axis.k_contact, self.axis.c_contact, -self.axis.k_contact * self.axis.wall
         return gap, sep
 
-    def advance(self, t: float, z: np.ndarray) -> tuple[np.ndarray, list[Event]]:
-        """Exact state one tick later, with the events inside the tick."""
+    def advance(self, t: float, z: np.ndarray, step: float | None = None) -> tuple[np.ndarray, list[Event]]:
+        """Exact state one tick (or `step`) later, with the events inside it."""
         events: list[Event] = []
-        remaining = self.dt
+        remaining = self.dt if step is None else step
         self.trajectory.append(t, self.mode, z)
-        first = True
+        first = step is None or abs(step - self.dt) < 1e-12
         while True:
             if first:
                 phis = self._phi_grid[self.mode]
@@ -209,4 +210,4 @@ class ExactAxis:
         lo = 0.0 if j == 0 else float(taus[j - 1])
         hi = float(taus[j])
         mat = self.matrices[self.mode]
-        return float(brentq(lambda tau: row @ (expm(mat * tau) @ z), lo, hi, xtol=1e-13, rtol=1e-14))
+        return float(brentq(lambda tau: row @ (expm(mat * tau) @ z), lo, hi, xtol=self.root_tol, rtol=1e-14))

@@ -1,0 +1,251 @@
+"""Accuracy of inspectfly's estimates against the simulator's ground truth.
+
+Sweeps the simulator over every library material (K_e log-uniform and e_s uniform
+inside each range), both controller modes, and the vehicle and sensor ranges of
+physics.md §5, analyses each flight, and prints, against truth: impact recall and
+precision; apparent CoR, surface CoR, K_t and K_e errors; how often the truth lies
+inside the reported 95% interval; material accuracy with the confusion matrix. The
+same figures are printed for the paper's own method implemented literally
+(velocity-ratio CoR from the velocity samples at force onset and separation,
+`K_t = ½·m·v_f²`, material by the nearest CoR range) as the baseline to beat.
+
+    python benchmarks/accuracy.py --flights 300 --jobs 2 [--json out.json]
+
+Targets (issue 3) apply to pulses with at least 8 force samples.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # one thread a worker: the workers are the parallelism
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+import time
+from collections import Counter
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from inspectfly_logs.analysis import analyze_flight  # noqa: E402
+from inspectfly_logs.materials import load_library  # noqa: E402
+from inspectfly_logs.sim import scenario_from_dict, simulate  # noqa: E402
+
+MATCH_S = 0.005
+
+
+def draw_scenario(i: int, seed: int) -> dict:
+    rng = np.random.default_rng([seed, i])
+    library = load_library()
+    names = list(library)
+    material = names[i % len(names)]
+    mode = ("exploratory", "contact")[(i // len(names)) % 2]
+    mat = library[material]
+    k_e = float(np.exp(rng.uniform(*np.log(mat.stiffness_range))))
+    e_s = float(rng.uniform(*mat.cor_range))
+    f_on = float(rng.uniform(0.6, 1.2))
+    return {
+        "surface": {"material": material, "surface_stiffness_n_per_m": k_e, "cor_surface": e_s},
+        "flight": {"mode": mode, "seed": int(rng.integers(1 << 31))},
+        "vehicle": {"mass_kg": float(rng.uniform(1.8, 3.5)),
+                    "tool_stiffness_n_per_m": float(np.exp(rng.uniform(np.log(2e4), np.log(2e5)))),
+                    "actuator_lag_s": float(rng.uniform(0.005, 0.020))},
+        "controller": {"approach_velocity_mps": float(rng.uniform(0.1, 0.4)),
+                       "force_on_n": f_on, "force_off_n": float(rng.uniform(0.3, min(0.6, 0.8 * f_on))),
+                       "desired_force_n": float(rng.uniform(1.0, 4.0)),
+                       "hover_time_s": float(rng.uniform(0.5, 2.0)), "hover_between_s": float(rng.uniform(0.5, 2.0)),
+                       "approaches": int(rng.integers(1, 3)), "contact_time_s": 1.5 if mode == "contact" else 0.0},
+        "sensors": {"force_rate_hz": float(np.exp(rng.uniform(np.log(250), np.log(2000)))),
+                    "force_noise_n": float(rng.uniform(0.01, 0.1)), "force_bias_n": float(rng.uniform(-0.5, 0.5)),
+                    "force_drift_n_per_s": float(rng.uniform(-0.02, 0.02)),
+                    "force_lowpass_hz": float(rng.uniform(100, 500)) if rng.random() < 0.3 else 0.0,
+                    "velocity_rate_hz": float(rng.uniform(50, 200)), "velocity_noise_mps": float(rng.uniform(0.002, 0.01)),
+                    "velocity_lag_s": float(rng.uniform(0.0, 0.02)), "position_rate_hz": float(rng.uniform(50, 100)),
+                    "position_noise_m": float(rng.uniform(0.001, 0.003))},
+    }
+
+
+def paper_baseline(flight, t_onset: float, t_sep: float | None, mass: float) -> tuple[float | None, float | None]:
+    """The paper literally: CoR = −v_f/v_i from the velocity signal alone (v_i the mean
+    over the 50 ms before the force onset, v_f the strongest rebound within 100 ms of
+    the separation; no lag or thrust correction), and `K_t = ½·m·v_f²`."""
+    vel = flight.get("velocity")
+    if vel is None or t_sep is None:
+        return None, None
+    t, v = vel.t, vel.values
+    before = v[(t >= t_onset - 0.05) & (t < t_onset)]
+    after = v[(t >= t_sep) & (t < t_sep + 0.1)]
+    if before.size == 0 or after.size == 0 or before.mean() <= 0:
+        return None, None
+    v_i, v_f = float(before.mean()), float(after.min())
+    return -v_f / v_i, 0.5 * mass * v_f**2
+
+
+def nearest_material(cor: float | None, library) -> str | None:
+    if cor is None:
+        return None
+    def gap(m):
+        lo, hi = m.cor_range
+        return 0.0 if lo <= cor <= hi else min(abs(cor - lo), abs(cor - hi))
+    return min(library.values(), key=gap).name
+
+
+def run_one(args: tuple[int, int]) -> dict:
+    try:
+        return _run_one(args)
+    except Exception as exc:  # a crash is a finding: count it, keep the sweep going
+        import traceback
+
+        return {"flight": args[0], "error": f"{type(exc).__name__}: {exc}", "trace": traceback.format_exc()}
+
+
+def _run_one(args: tuple[int, int]) -> dict:
+    i, seed = args
+    spec = draw_scenario(i, seed)
+    t0 = time.perf_counter()
+    res = simulate(scenario_from_dict(spec))
+    t_sim = time.perf_counter() - t0
+    library = load_library()
+    truth = res.truth
+    t0 = time.perf_counter()
+    an = analyze_flight(res.flight, res.scenario.vehicle, library)
+    t_an = time.perf_counter() - t0
+    rate = spec["sensors"]["force_rate_hz"]
+    k_u = truth["surface"]["tool_stiffness_n_per_m"]
+    rows = []
+    detected = list(an.pulses)
+    used = set()
+    for tp in truth["pulses"]:
+        best = None
+        for j, p in enumerate(detected):
+            if j not in used and abs(p.t_onset - tp["t_onset"]) <= MATCH_S:
+                best = j
+                break
+        dur = tp["duration_s"] or 0.0
+        row = {"flight": i, "material": truth["surface"]["material"], "mode": spec["flight"]["mode"],
+               "samples": dur * rate, "held": tp["held"], "matched": best is not None,
+               "cor_true": tp["cor"], "es_true": truth["surface"]["cor_surface"],
+               "kt_true": truth["surface"]["contact_stiffness_n_per_m"],
+               "ke_true": truth["surface"]["surface_stiffness_n_per_m"], "kt_ku": truth["surface"]["contact_stiffness_n_per_m"] / k_u,
+               "lowpass": spec["sensors"]["force_lowpass_hz"] > 0}
+        if best is not None:
+            used.add(best)
+            p = detected[best]
+            cor_b, kt_b = paper_baseline(res.flight, p.pulse.t_onset, None if p.pulse.held else p.pulse.t_separation,
+                                         an.model.mass)
+            row.update(cor=p.cor.value, cor_ci=p.cor.ci, es=p.cor_surface.value, es_ci=p.cor_surface.ci,
+                       kt=p.k_contact.value, kt_ci=p.k_contact.ci, ke=p.k_surface.value, ke_ci=p.k_surface.ci,
+                       ke_lower=p.k_surface_lower, cor_paper=cor_b, kt_paper=kt_b)
+        rows.append(row)
+    # Impacts (the contract's grouping) for recall and precision.
+    t_imp = [imp["t_onset"] for imp in truth["impacts"]]
+    d_imp = [imp[0].t_onset for imp in an.impacts]
+    matched_t = sum(any(abs(a - b) <= MATCH_S for b in d_imp) for a in t_imp)
+    matched_d = sum(any(abs(a - b) <= MATCH_S for b in t_imp) for a in d_imp)
+    cor_paper_flight = [r.get("cor_paper") for r in rows if r.get("cor_paper") is not None and not r["held"]]
+    return {"flight": i, "spec": spec, "rows": rows, "truth_impacts": len(t_imp), "detected_impacts": len(d_imp),
+            "matched_truth": matched_t, "matched_detected": matched_d,
+            "truth_pulses": len(truth["pulses"]), "detected_pulses": len(detected),
+            "material_true": truth["surface"]["material"], "material": an.classification.material,
+            "material_paper": nearest_material(float(np.median(cor_paper_flight)) if cor_paper_flight else None,
+                                               library),
+            "t_sim": t_sim, "t_analysis": t_an}
+
+
+def _stats(errors: list[float]) -> str:
+    if not errors:
+        return "n/a"
+    a = np.abs(np.asarray(errors))
+    return f"{np.median(a):.4f} / {np.percentile(a, 95):.4f}"
+
+
+def _coverage(rows: list[dict], est: str, ci: str, true: str) -> str:
+    inside = [r[ci][0] <= r[true] <= r[ci][1] for r in rows if r.get(ci) is not None and r.get(true) is not None]
+    return f"{np.mean(inside):.3f} (n={len(inside)})" if inside else "n/a"
+
+
+def summarise(results: list[dict]) -> str:
+    errors = [r for r in results if "error" in r]
+    results = [r for r in results if "error" not in r]
+    rows = [r for res in results for r in res["rows"]]
+    out = [f"flights that raised: {len(errors)}" + "".join(f"\n- flight {e['flight']}: {e['error']}" for e in errors), ""]
+    for label, sel in (("≥ 8 force samples a pulse", lambda r: r["samples"] >= 8),
+                       ("< 8 force samples a pulse", lambda r: r["samples"] < 8)):
+        sub = [r for r in rows if sel(r)]
+        m = [r for r in sub if r["matched"]]
+        rec = len(m) / len(sub) if sub else float("nan")
+        cor = [r["cor"] - r["cor_true"] for r in m if r.get("cor") is not None and r["cor_true"] is not None]
+        cor_p = [r["cor_paper"] - r["cor_true"] for r in m if r.get("cor_paper") is not None and r["cor_true"] is not None]
+        es = [r["es"] - r["es_true"] for r in m if r.get("es") is not None]
+        es_p = [r["cor_paper"] - r["es_true"] for r in m if r.get("cor_paper") is not None]
+        kt = [r["kt"] / r["kt_true"] - 1 for r in m if r.get("kt") is not None]
+        kt_p = [r["kt_paper"] / r["kt_true"] - 1 for r in m if r.get("kt_paper") is not None]
+        ke_rows = [r for r in m if r["kt_ku"] < 0.7 and r.get("ke") is not None]
+        ke = [r["ke"] / r["ke_true"] - 1 for r in ke_rows]
+        ke_missing = sum(1 for r in m if r["kt_ku"] < 0.7 and r.get("ke") is None)
+        out += [f"### Pulses with {label}: {len(sub)} true pulses", "",
+                "| figure | inspectfly | paper's method |", "| --- | --- | --- |",
+                f"| pulse recall | {rec:.4f} | (same detector) |",
+                f"| apparent CoR abs. error, median / p95 | {_stats(cor)} (n={len(cor)}) | {_stats(cor_p)} (n={len(cor_p)}) |",
+                f"| apparent CoR: truth inside 95% interval | {_coverage(m, 'cor', 'cor_ci', 'cor_true')} | no interval |",
+                f"| surface CoR e_s abs. error, median / p95 | {_stats(es)} (n={len(es)}) | {_stats(es_p)} (its CoR taken as e_s) |",
+                f"| e_s: truth inside 95% interval | {_coverage(m, 'es', 'es_ci', 'es_true')} | no interval |",
+                f"| K_t rel. error, median / p95 | {_stats(kt)} (n={len(kt)}) | {_stats(kt_p)} (½·m·v_f², J) |",
+                f"| K_t: truth inside 95% interval | {_coverage(m, 'kt', 'kt_ci', 'kt_true')} | no interval |",
+                f"| K_e rel. error where K_t/K_u < 0.7, median / p95 | {_stats(ke)} (n={len(ke)}, {ke_missing} as bound only) | none |",
+                f"| K_e: truth inside 95% interval | {_coverage(ke_rows, 'ke', 'ke_ci', 'ke_true')} | no interval |", ""]
+    ti = sum(r["truth_impacts"] for r in results)
+    di = sum(r["detected_impacts"] for r in results)
+    mt = sum(r["matched_truth"] for r in results)
+    md = sum(r["matched_detected"] for r in results)
+    labels = list(load_library()) + ["unknown", None]
+    conf = Counter((r["material_true"], r["material"]) for r in results)
+    conf_p = Counter((r["material_true"], r["material_paper"]) for r in results)
+    acc = np.mean([r["material"] == r["material_true"] for r in results])
+    acc_p = np.mean([r["material_paper"] == r["material_true"] for r in results])
+    out += ["### Flights", "",
+            f"- flights: {len(results)}; impacts: {ti} true, {di} found; impact recall {mt / max(ti, 1):.4f}, "
+            f"precision {md / max(di, 1):.4f}",
+            f"- material accuracy: inspectfly {acc:.4f}; paper's method (nearest CoR range) {acc_p:.4f}", "",
+            "Confusion matrix, inspectfly (rows: true, columns: reported)", "",
+            "| true \\ reported | " + " | ".join(str(x) for x in labels) + " |",
+            "|" + " --- |" * (len(labels) + 1)]
+    for t in labels[:-2]:
+        out.append(f"| {t} | " + " | ".join(str(conf.get((t, x), 0)) for x in labels) + " |")
+    out += ["", "Confusion matrix, paper's method", "",
+            "| true \\ reported | " + " | ".join(str(x) for x in labels) + " |",
+            "|" + " --- |" * (len(labels) + 1)]
+    for t in labels[:-2]:
+        out.append(f"| {t} | " + " | ".join(str(conf_p.get((t, x), 0)) for x in labels) + " |")
+    ts = sum(r["t_sim"] for r in results)
+    ta = sum(r["t_analysis"] for r in results)
+    out += ["", f"time: simulation {ts:.0f} s, analysis {ta:.0f} s (CPU, summed over flights)"]
+    return "\n".join(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--flights", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=None, help="write every pulse's figures here")
+    args = ap.parse_args()
+    work = [(i, args.seed) for i in range(args.flights)]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.jobs) as pool:
+        results = list(pool.map(run_one, work, chunksize=1))
+    print(f"## Accuracy over {args.flights} simulated flights (seed {args.seed}, {time.perf_counter() - t0:.0f} s)\n")
+    print(summarise(results))
+    if args.json:
+        args.json.write_text(json.dumps(results, default=lambda o: None if isinstance(o, float) and math.isnan(o) else str(o)))
+
+
+if __name__ == "__main__":
+    main()

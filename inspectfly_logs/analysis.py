@@ -1,0 +1,82 @@
+"""One flight, analysed: segmentation, estimates per pulse, surface, contacts.
+
+The plain values the reports are made from; no I/O here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .classify import Classification, classify
+from .control import operational_inertia
+from .estimate import (
+    MIN_SAMPLES,
+    ContactMetrics,
+    PulseEstimate,
+    SurfaceEstimate,
+    VehicleModel,
+    combine_surface,
+    contact_metrics,
+    estimate_pulse,
+)
+from .flight import Flight
+from .materials import Material
+from .segment import Segmentation, SegmentParams, segment
+from .vehicle import Vehicle
+
+
+@dataclass
+class Analysis:
+    flight: Flight
+    vehicle: Vehicle
+    model: VehicleModel
+    segmentation: Segmentation
+    pulses: list[PulseEstimate]
+    impacts: list[list[PulseEstimate]]  # each impact: its first pulse, then its bounces
+    surface: SurfaceEstimate
+    classification: Classification
+    contacts: list[ContactMetrics]
+    warnings: list[str] = field(default_factory=list)
+
+
+def vehicle_model(vehicle: Vehicle) -> VehicleModel:
+    v = vehicle.vehicle
+    lam = operational_inertia(float(v.mass_kg), v.inertia_kg_m2, v.arm_offset_m)
+    return VehicleModel(lam, v.tool_stiffness_n_per_m, v.drag_n_s_per_m, v.actuator_lag_s,
+                        vehicle.controller.max_force_n)
+
+
+def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material],
+                   bounce_gap_s: float = 0.05, force_sign: float | None = None,
+                   vehicle_from_file: bool = True) -> Analysis:
+    c = vehicle.controller
+    params = SegmentParams(bounce_gap_s=bounce_gap_s, force_off_n=c.force_off_n, loss_time_s=c.loss_time_s,
+                           impact_window_s=c.impact_window_s)
+    seg = segment(flight, params, sign=force_sign)
+    warnings = list(flight.source.warnings) + list(seg.warnings)
+    model = vehicle_model(vehicle)
+    pulses = [estimate_pulse(flight, seg, i, model) for i in range(len(seg.pulses))]
+    for p in pulses:
+        warnings += p.notes
+    by_pulse = {id(p.pulse): p for p in pulses}
+    impacts = [[by_pulse[id(q)] for q in imp.pulses] for imp in seg.impacts]
+    if not impacts:
+        warnings.append("no impact was found in the log")
+    if flight.get("velocity") is None:
+        warnings.append("no velocity signal: no CoR, approach or rebound velocity")
+    if flight.get("command") is None and pulses:
+        warnings.append("no controller command logged: the thrust during each impact was fitted as a lagged "
+                        "step at the touch, and the velocity's level taken from the approach alone")
+    few = [p for p in pulses if p.pulse.samples < MIN_SAMPLES]
+    if few and len(few) == len(pulses):
+        warnings.append(f"every pulse has fewer than {MIN_SAMPLES} force samples: the surface estimate "
+                        "rests on them all the same")
+    surface = combine_surface(pulses, model.tool_stiffness)
+    classification = classify(surface, library)
+    desired = c.desired_force_n if vehicle_from_file else None
+    contacts = [contact_metrics(seg, span, desired) for span in seg.contacts]
+    for cm in contacts:
+        if cm.force_error_rms_n < 2 * cm.noise_floor_n:
+            warnings.append(f"contact at {cm.span.t_start:.2f} s: the force error ({cm.force_error_rms_n:.3f} N RMS) "
+                            f"is within twice the sensor's noise floor ({cm.noise_floor_n:.3f} N)")
+    return Analysis(flight, vehicle, model, seg, pulses, impacts, surface, classification, contacts, warnings)

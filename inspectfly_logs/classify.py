@@ -1,0 +1,75 @@
+"""Which material a surface is, and how sure: the estimates against the library.
+
+Each material is a box in (`e_s`, log `K_e`). For each, the likelihood is the
+probability that the true surface lies in its box given the estimate and its
+uncertainty (`K_e` as a one-sided constraint when only a lower bound is known);
+with a uniform prior these give a probability per material. A surface further
+than `UNKNOWN_SIGMAS` from every box is `unknown`, rather than forced into a label.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from scipy.stats import norm
+
+from .estimate import SurfaceEstimate
+from .materials import Material
+
+UNKNOWN_SIGMAS = 4.0
+COR_SIGMA_FLOOR = 0.01  # the model's own error on e_s, beyond the fit's
+LOG_K_SIGMA_FLOOR = 0.10
+
+
+@dataclass
+class Classification:
+    material: str | None  # a library name, "unknown", or None without an estimate
+    confidence: float | None
+    probabilities: dict[str, float]
+    distance_sigmas: dict[str, float]
+    basis: str
+
+
+def _box(value: float, sigma: float, lo: float, hi: float) -> tuple[float, float]:
+    """(probability the truth lies in [lo, hi], distance from the box in sigmas)."""
+    p = float(norm.cdf((hi - value) / sigma) - norm.cdf((lo - value) / sigma))
+    d = 0.0 if lo <= value <= hi else min(abs(value - lo), abs(value - hi)) / sigma
+    return max(p, 1e-300), d
+
+
+def classify(surface: SurfaceEstimate, library: dict[str, Material]) -> Classification:
+    es = surface.cor_surface
+    if es.value is None:
+        return Classification(None, None, {}, {}, "no surface CoR estimate")
+    s_e = math.hypot(es.sigma or 0.0, COR_SIGMA_FLOOR)
+    k = surface.k_surface
+    basis = ["e_s"]
+    if k.value is not None and k.ci is not None:
+        lk = math.log(k.value)
+        s_k = math.hypot((math.log(k.ci[1]) - math.log(k.ci[0])) / (2 * 1.96), LOG_K_SIGMA_FLOOR)
+        basis.append("K_e")
+    else:
+        lk = s_k = None
+        if surface.k_surface_lower is not None:
+            basis.append("K_e ≥ lower bound")
+    like, dist = {}, {}
+    for name, mat in library.items():
+        p_e, d_e = _box(es.value, s_e, *mat.cor_range)
+        if lk is not None:
+            p_k, d_k = _box(lk, s_k, math.log(mat.stiffness_range[0]), math.log(mat.stiffness_range[1]))
+        elif surface.k_surface_lower is not None:
+            gap = (math.log(surface.k_surface_lower) - math.log(mat.stiffness_range[1])) / LOG_K_SIGMA_FLOOR
+            p_k, d_k = (1.0, 0.0) if gap <= 0 else (max(float(norm.sf(gap)), 1e-300), gap)
+        else:
+            p_k, d_k = 1.0, 0.0
+        like[name] = p_e * p_k
+        dist[name] = math.hypot(d_e, d_k)
+    total = sum(like.values())
+    probs = {n: v / total for n, v in like.items()}
+    best = max(probs, key=probs.get)
+    if min(dist.values()) > UNKNOWN_SIGMAS:
+        nearest = min(dist, key=dist.get)
+        return Classification("unknown", None, probs, dist,
+                              f"{' and '.join(basis)}; {dist[nearest]:.1f} σ from the nearest ({nearest})")
+    return Classification(best, probs[best], probs, dist, " and ".join(basis))

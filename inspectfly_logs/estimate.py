@@ -1,0 +1,631 @@
+"""Estimates per impact and per flight (physics.md §3): each with an interval and a method.
+
+Pure numerics on a Flight and its Segmentation. Per pulse:
+
+- **whole-pulse fit**: the no-tension Kelvin–Voigt model (contact.py) flown exactly
+  (dynamics.py) from the touch, with the applied thrust reconstructed from the
+  logged command through the actuator lag (a constant fitted preload when no
+  command is logged), fitted to the bias-corrected force samples by non-linear
+  least squares: `K_t`, `ζ`, `v⁻` and the onset time free. It gives `K_t`, the
+  surface CoR `e_s = e(ζ)`, the separation and the impulse, with their covariance.
+- **apparent CoR** `−v⁺/v⁻`: the vehicle's momentum equation `m·v̇ = a + d − b·v − F`
+  with the fitted force and the reconstructed thrust, fitted to the velocity
+  samples for the velocity's level, a constant disturbance `d` and the estimator's
+  lag; `v⁻`, `v⁺` are its values at the fitted onset and separation. The velocity
+  signal alone leaves about ±0.05 at 100 Hz and 5 mm/s; the force impulse carries
+  the change of velocity far more precisely.
+- cross-checks: the velocity-only ratio (lag-corrected), impulse–momentum
+  `(J − A)/(m·v⁻) − 1`, the fit's own CoR, `K_t` from duration and from peak force.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .contact import cor_from_zeta, damping, free_collision, surface_stiffness
+from .dynamics import CONTACT, JF, N_STATE, ONE, A, AxisModel, D, ExactAxis, Trajectory, U, V
+from .flight import Flight, Signal
+from .segment import ContactSpan, Pulse, Segmentation
+
+Z95 = 1.959963984540054
+MIN_SAMPLES = 8  # fewer force samples a pulse and the estimates degrade (see README)
+HELD_FIT_WINDOW_S = 0.15
+
+
+@dataclass
+class Estimate:
+    """A number with its 95% interval and method, or absent with a reason."""
+
+    value: float | None
+    ci: tuple[float, float] | None = None
+    method: str = ""
+    reason: str | None = None
+
+    @classmethod
+    def absent(cls, reason: str) -> Estimate:
+        return cls(None, None, "", reason)
+
+    @classmethod
+    def normal(cls, value: float, sigma: float, method: str) -> Estimate:
+        if not (math.isfinite(value) and math.isfinite(sigma)):
+            return cls.absent(f"{method}: not finite")
+        return cls(float(value), (float(value - Z95 * sigma), float(value + Z95 * sigma)), method)
+
+    @property
+    def sigma(self) -> float | None:
+        if self.value is None or self.ci is None:
+            return None
+        return (self.ci[1] - self.ci[0]) / (2 * Z95)
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    mass: float  # the operational-space inertia Λ along the normal
+    tool_stiffness: float
+    drag: float
+    actuator_lag: float
+    max_force: float = 15.0  # the controller's u_max: bounds a fitted thrust
+
+
+class Thrust:
+    """The applied thrust `a(t)`: the logged command (held) through the actuator lag."""
+
+    def __init__(self, command: Signal, lag: float, t_lo: float, t_hi: float) -> None:
+        t, u = command.t, command.values.astype(np.float64)
+        lo = max(int(np.searchsorted(t, t_lo - 10 * lag - 0.05)) - 1, 0)
+        hi = min(int(np.searchsorted(t, t_hi)) + 1, t.size)
+        self.tk, self.uk = t[lo:hi], u[lo:hi]
+        self.lag = lag
+        ak = np.empty_like(self.uk)
+        if self.uk.size:
+            ak[0] = self.uk[0]
+            if lag > 0:
+                rho = np.exp(-np.diff(self.tk) / lag)
+                for k in range(1, ak.size):
+                    ak[k] = self.uk[k - 1] + (ak[k - 1] - self.uk[k - 1]) * rho[k - 1]
+            else:
+                ak[1:] = self.uk[:-1]
+        self.ak = ak
+        self.period = float(np.median(np.diff(self.tk))) if self.tk.size > 1 else 2e-3
+
+    def _index(self, t: np.ndarray) -> np.ndarray:
+        return np.clip(np.searchsorted(self.tk, t, side="right") - 1, 0, max(self.tk.size - 1, 0))
+
+    def command(self, t: np.ndarray | float) -> np.ndarray:
+        return self.uk[self._index(np.atleast_1d(t))]
+
+    def at(self, t: np.ndarray | float) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        k = self._index(t)
+        if self.lag <= 0:
+            return self.uk[k]
+        return self.uk[k] + (self.ak[k] - self.uk[k]) * np.exp(-(t - self.tk[k]) / self.lag)
+
+    def breaks(self, t0: float, t1: float) -> np.ndarray:
+        return self.tk[(self.tk > t0) & (self.tk < t1)]
+
+
+@dataclass
+class PulseFit:
+    k_contact: float
+    zeta: float
+    v_in: float
+    t0: float
+    lowpass_beta: float  # the sensor's low-pass, fitted (1: none)
+    preload: tuple[float, float] | None  # no command logged: the thrust's step (a₀, a₁)
+    cov: np.ndarray  # of (ln K, ln ζ, v_in, t0, β[, preload or disturbance])
+    t_separation: float | None
+    v_out: float | None
+    impulse: float
+    impulse_sigma: float
+    dv_cov: np.ndarray  # covariance of (v_in, Δv = v_in − v_out) from the fit
+    rms_n: float
+    n: int
+    trajectory: Trajectory
+
+    @property
+    def separated(self) -> bool:
+        return self.t_separation is not None
+
+
+def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: float,
+         fixed_t0: float | None = None) -> tuple[ExactAxis, float | None, float | None]:
+    """The contact model flown from the touch; returns the axis and (t_sep, v_sep)."""
+    k, zeta, v_in, t0 = math.exp(theta[0]), math.exp(theta[1]), theta[2], theta[3]
+    c = damping(zeta, k, vm.mass)
+    lag = vm.actuator_lag
+    step = thrust.period if thrust is not None else 1e-3
+    axis = ExactAxis(AxisModel(vm.mass, vm.drag, lag, k, c, wall=0.0), dt=step, substeps=4, root_tol=1e-10)
+    axis.mode = CONTACT
+    z = np.zeros(N_STATE)
+    z[ONE], z[V] = 1.0, v_in
+    if thrust is not None:
+        z[A], z[U] = float(thrust.at(t0)[0]), float(thrust.command(t0)[0])
+        breaks = thrust.breaks(t0, t_end)
+    else:
+        # No command logged: the thrust steps at the touch from the steady approach's
+        # (drag·v⁻) toward a₁ through the actuator lag (the controller switching to its
+        # impact feed-forward).
+        z[A], z[U] = vm.drag * v_in, theta[5]
+        breaks = np.arange(t0 + step, t_end, step)
+    if thrust is not None and len(theta) > 5:
+        z[D] = theta[5]  # a constant disturbance (held pulses)
+    points = np.concatenate([[t0], breaks, [t_end]])
+    steps = np.diff(points).tolist()
+    commands = thrust.command(points).tolist() if thrust is not None else [z[U]] * points.size
+    starts = points.tolist()
+    sep_t = sep_v = None
+    for i, step in enumerate(steps):
+        z[U] = commands[i]
+        z, events = axis.advance(starts[i], z, step=step)
+        for ev in events:
+            if ev.kind == "separation" and sep_t is None:
+                sep_t, sep_v = ev.t, float(ev.z[V])
+    axis.trajectory.append(t_end, axis.mode, z)
+    return axis, sep_t, sep_v
+
+
+def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int,
+              vm: VehicleModel, thrust: Thrust | None) -> PulseFit | None:
+    """Whole-pulse least-squares fit of the contact model (module doc)."""
+    i0 = pulse.i0
+    if i0 < 2:
+        return None
+    j1 = pulse.i1 + 3 if not pulse.held else int(np.searchsorted(t, pulse.t_onset + HELD_FIT_WINDOW_S))
+    sel = slice(max(lo, i0 - 3), min(hi, j1, f.size - 1) + 1)
+    tt, ff = t[sel], f[sel]
+    if tt.size < 4:
+        return None
+    before = float(f[sel.start - 1]) if sel.start > 0 else 0.0
+    s = max(sigma, 1e-3)
+    t_end = float(tt[-1]) + 1e-6
+    # Initial guesses from the pulse's duration and peak.
+    peak_i = int(np.argmax(ff))
+    if pulse.held:
+        period = 2.0 * max(float(tt[peak_i]) - pulse.t_onset, 2e-3)
+    else:
+        period = max(pulse.duration_s, 2e-3)
+    k0 = vm.mass * (math.pi / period) ** 2
+    v0 = max(float(ff[peak_i]) / math.sqrt(k0 * vm.mass), 0.02)
+    # The touch lies in one of the sample intervals before the first sample clearly
+    # above the noise (the baseline-crossing boundary may hold noise samples).
+    clear = np.nonzero(f[i0 : pulse.i1 + 1] > max(4.0 * sigma, 0.1))[0]
+    j = i0 + (int(clear[0]) if clear.size else 0)
+    best: tuple[float, np.ndarray, object] | None = None
+    starts = [(k_back, zeta0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
+    for k_back, zeta0 in starts:
+        if j - k_back < 0:
+            continue
+        t_lo, t_hi = float(t[j - k_back]), float(t[j - k_back + 1])
+        # x = (ln K, ln ζ, v⁻, t0, β of the sensor's low-pass [, preload])
+        x0 = [math.log(k0), math.log(zeta0), v0, 0.5 * (t_lo + t_hi), 0.999]
+        lb = [math.log(1.0), math.log(1e-3), 1e-3, t_lo, 0.01]
+        ub = [math.log(1e9), math.log(8.0), 10.0, t_hi, 1.0]
+        if thrust is None:  # the thrust the step tends to, without a command
+            x0.append(0.0)
+            lb.append(-vm.max_force)
+            ub.append(vm.max_force)
+        elif pulse.held:  # a constant disturbance shifts a held contact's force
+            x0.append(0.0)
+            lb.append(-5.0)
+            ub.append(5.0)
+
+        def resid(x: np.ndarray) -> np.ndarray:
+            axis, _, _ = _fly(x, vm, thrust, t_end)
+            return (_sensed(axis.trajectory, tt, x[3], x[4], before) - ff) / s
+
+
+        try:
+            res = least_squares(resid, x0, bounds=(lb, ub), x_scale="jac", max_nfev=150, xtol=1e-10)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        if best is None or res.cost < best[0]:
+            best = (res.cost, res.x, res)
+        if 2 * best[0] / max(tt.size - len(x0), 1) < 2.0:
+            break  # a fit at the noise: no need for the other starting points
+    if best is None:
+        return None
+    cost, x, res = best
+    n, p = tt.size, x.size
+    jac = res.jac
+    try:
+        scale = max(2 * cost / max(n - p, 1), 1.0)
+        cov = np.linalg.pinv(jac.T @ jac) * scale
+    except np.linalg.LinAlgError:
+        return None
+    axis, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])))
+    traj = axis.trajectory
+    impulse = _impulse(traj, x[3], t_sep if t_sep is not None else t_end)
+    # Uncertainties of the impulse and of (v_in, Δv) through the fit's covariance.
+    grads = np.zeros((3, p))  # rows: J, v_in, Δv
+    grads[1, 2] = 1.0
+    for i in range(p):
+        step = 1e-6 * max(abs(x[i]), 1e-3) if i != 3 else 1e-7
+        xp = x.copy()
+        xp[i] += step
+        axp, tsp, vsp = _fly(xp, vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3))
+        grads[0, i] = (_impulse(axp.trajectory, xp[3], tsp if tsp is not None else t_end) - impulse) / step
+        if v_sep is not None and vsp is not None:
+            grads[2, i] = ((xp[2] - vsp) - (x[2] - v_sep)) / step
+    full = grads @ cov @ grads.T
+    return PulseFit(math.exp(x[0]), math.exp(x[1]), float(x[2]), float(x[3]), float(x[4]),
+                    (vm.drag * float(x[2]), float(x[5])) if thrust is None else None, cov, t_sep, v_sep, impulse,
+                    float(math.sqrt(max(full[0, 0], 0.0))), full[1:, 1:],
+                    float(s * math.sqrt(2 * cost / n)), n, traj)
+
+
+def _sensed(traj: Trajectory, times: np.ndarray, t0: float, beta: float, before: float) -> np.ndarray:
+    """The model force as the sensor reports it: zero before the touch, then through
+    the sensor's first-order low-pass (`y ← y + β·(x − y)` per sample; β = 1: none),
+    which starts from the measured force just before the window (a previous pulse's
+    filtered tail may still be decaying there)."""
+    force = np.where(times >= t0, traj.force_at(np.maximum(times, t0)), 0.0)
+    if beta >= 1.0:
+        return force
+    from scipy.signal import lfilter
+
+    out, _ = lfilter([beta], [1.0, beta - 1.0], force, zi=[(1.0 - beta) * before])
+    return out
+
+
+def _impulse(traj: Trajectory, t0: float, t1: float) -> float:
+    z, _ = traj.state_at(np.array([t0, t1]))
+    return float(z[1, JF] - z[0, JF])
+
+
+@dataclass
+class VelocityFit:
+    v_in: float
+    v_out: float | None
+    cov: np.ndarray  # of (v_in, v_out)
+    lag: float
+    disturbance: float
+    rms: float
+    n: int
+
+
+def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | None,
+                 t_lo: float, t_hi: float, lags: np.ndarray) -> VelocityFit | None:
+    """The momentum equation fitted to the velocity samples (module doc)."""
+    t0 = fit.t0
+    if thrust is None:
+        # Without a command the thrust after the touch is unknown: the level comes from
+        # the approach alone (its steady thrust absorbed by the constant disturbance).
+        t_hi = t0
+    t1 = fit.t_separation if fit.separated and thrust is not None else t0
+    h = 2e-4
+    n_back = int(math.ceil((t0 - t_lo) / h))
+    n_fwd = int(math.ceil((t_hi - t0) / h))
+    grid = t0 + h * np.arange(-n_back, n_fwd + 1)
+    mid = grid[:-1] + 0.5 * h
+    force = np.zeros(mid.size)
+    inside = (mid >= t0) & (mid <= t1)
+    if inside.any():
+        force[inside] = fit.trajectory.force_at(mid[inside])
+    applied = thrust.at(mid) if thrust is not None else np.zeros(mid.size)
+    known = applied - force
+    b, m = vm.drag, vm.mass
+    rho = math.exp(-b * h / m)
+    gain = (1 - rho) / b if b > 0 else h / m
+    from scipy.signal import lfilter
+
+    phi = rho ** np.arange(grid.size)
+    # Responses of v, from rest at the grid start, to a constant disturbance and to the
+    # known input (thrust minus the fitted contact force).
+    psi = np.concatenate([[0.0], lfilter([gain], [1.0, -rho], np.ones(mid.size))])
+    w = np.concatenate([[0.0], lfilter([gain], [1.0, -rho], known)])
+    basis = np.column_stack([phi, psi])
+    tv, vv = vel.t, vel.values
+    sel = (tv - lags.max() >= grid[0]) & (tv - lags.min() <= grid[-1])
+    tv, vv = tv[sel], vv[sel]
+    if tv.size < 8:
+        return None
+
+    def design(lag: float) -> tuple[np.ndarray, np.ndarray]:
+        tq = tv - lag
+        X = np.column_stack([np.interp(tq, grid, basis[:, j]) for j in range(basis.shape[1])])
+        return X, vv - np.interp(tq, grid, w)
+
+    rss = np.full(lags.size, np.inf)
+    for i, lag in enumerate(lags):
+        X, y = design(float(lag))
+        coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+        rss[i] = float(np.sum((y - X @ coef) ** 2))
+    i = int(np.argmin(rss))
+    lag = float(lags[i])
+    if 0 < i < lags.size - 1:
+        a, bb, c = rss[i - 1], rss[i], rss[i + 1]
+        denom = a - 2 * bb + c
+        if denom > 0:
+            lag += 0.5 * (a - c) / denom * (lags[1] - lags[0])
+    X, y = design(lag)
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    resid = y - X @ coef
+    dof = max(tv.size - X.shape[1] - 1, 1)
+    s2 = float(resid @ resid / dof)
+    cov_p = np.linalg.pinv(X.T @ X) * s2
+    k0 = n_back
+    g_in = basis[k0]
+    v_in = float(g_in @ coef + w[k0])
+    if fit.separated and thrust is not None:
+        g_out = np.array([np.interp(t1, grid, basis[:, j]) for j in range(basis.shape[1])])
+        v_out = float(g_out @ coef + np.interp(t1, grid, w))
+        G = np.vstack([g_in, g_out])
+    else:
+        v_out = None
+        G = g_in[None, :]
+    cov = G @ cov_p @ G.T
+    return VelocityFit(v_in, v_out, cov, lag, float(coef[1]), math.sqrt(s2), int(tv.size))
+
+
+def _line_at(t: np.ndarray, v: np.ndarray, at: float) -> tuple[float, float] | None:
+    if t.size < 2:
+        return None
+    A_ = np.column_stack([np.ones_like(t), t - at])
+    coef, *_ = np.linalg.lstsq(A_, v, rcond=None)
+    resid = v - A_ @ coef
+    s2 = float(resid @ resid / max(t.size - 2, 1))
+    var = float(np.linalg.pinv(A_.T @ A_)[0, 0] * s2)
+    return float(coef[0]), math.sqrt(max(var, 0.0))
+
+
+@dataclass
+class PulseEstimate:
+    pulse: Pulse
+    t_onset: float
+    t_separation: float | None
+    peak_force_n: float
+    approach_velocity: Estimate
+    rebound_velocity: Estimate
+    cor: Estimate
+    cor_surface: Estimate
+    k_contact: Estimate
+    k_surface: Estimate
+    k_surface_lower: float | None
+    paper_energy_index_j: float | None
+    checks: dict[str, float | None] = field(default_factory=dict)
+    fit: PulseFit | None = None
+    velocity_fit: VelocityFit | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def duration_s(self) -> float | None:
+        return None if self.t_separation is None else self.t_separation - self.t_onset
+
+
+def _surface_stiffness(k: Estimate, k_tool: float) -> tuple[Estimate, float | None]:
+    """`K_e` from `K_t` by the series formula, with the interval it really allows."""
+    if k.value is None or k.ci is None:
+        return Estimate.absent("no contact stiffness"), None
+    lo, hi = k.ci
+    lower = surface_stiffness(k_tool, max(lo, 1e-9)) if lo < k_tool else None
+    ratio = k.value / k_tool
+    if ratio > 0.7 or hi >= k_tool:
+        why = (f"K_t is {ratio:.2f} of the tool spring K_u: the series formula gives only a lower bound"
+               if lower is not None else "K_t is at the tool spring K_u: the surface is stiffer than the tool can tell")
+        return Estimate(None, None, "series formula K_e = K_u·K_t/(K_u − K_t)", why), lower
+    value = surface_stiffness(k_tool, k.value)
+    return Estimate(value, (surface_stiffness(k_tool, lo), surface_stiffness(k_tool, hi)),
+                    "series formula K_e = K_u·K_t/(K_u − K_t) on the K_t interval"), lower
+
+
+def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleModel,
+                   paper_velocity: bool = True) -> PulseEstimate:
+    """Every estimate of one pulse (module doc)."""
+    pulse = seg.pulses[index]
+    t, f = seg.t, seg.force - pulse.baseline_n
+    lo = seg.pulses[index - 1].i1 + 1 if index > 0 else 0
+    hi = seg.pulses[index + 1].i0 - 1 if index + 1 < len(seg.pulses) else f.size - 1
+    command = flight.get("command")
+    thrust = None
+    t_win_lo = seg.t[lo] if index > 0 else max(pulse.t_onset - 0.3, 0.0)
+    t_win_hi = seg.t[hi] if index + 1 < len(seg.pulses) else pulse.t_separation + 0.3
+    t_win_lo = max(t_win_lo, pulse.t_onset - 0.3)
+    t_win_hi = min(t_win_hi, pulse.t_separation + 0.3)
+    if command is not None and len(command) > 2:
+        thrust = Thrust(command, vm.actuator_lag, t_win_lo - 0.5, t_win_hi + 0.5)
+    notes: list[str] = []
+    if pulse.samples < MIN_SAMPLES:
+        notes.append(f"pulse at {pulse.t_onset:.3f} s has {pulse.samples} force samples "
+                     f"(< {MIN_SAMPLES}): its estimates are less accurate")
+    fit = fit_pulse(t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
+    if fit is not None and fit.rms_n > 2.0 * max(seg.noise_n, 1e-3):
+        notes.append(f"pulse at {pulse.t_onset:.3f} s: the contact model fits poorly (residual {fit.rms_n:.3f} N RMS "
+                     f"against a noise floor of {seg.noise_n:.3f} N); its estimates are doubtful"
+                     + ("" if thrust is not None else " (no command logged: the thrust is a guess)"))
+    checks: dict[str, float | None] = {}
+    vel = flight.get("velocity")
+    if fit is None:
+        k_est = Estimate.absent("the contact model could not be fitted to this pulse")
+        es_est = Estimate.absent("the contact model could not be fitted to this pulse")
+        t_onset, t_sep = pulse.t_onset, (None if pulse.held else pulse.t_separation)
+    else:
+        t_onset = fit.t0
+        t_sep = None if pulse.held else (fit.t_separation if fit.separated else pulse.t_separation)
+        sd = np.sqrt(np.clip(np.diag(fit.cov), 0, None))
+        k = fit.k_contact
+        spread = math.exp(min(Z95 * sd[0], 50.0))
+        k_est = Estimate(k, (k / spread, k * spread),
+                         "whole-pulse least-squares fit of the no-tension Kelvin–Voigt model"
+                         + (" (thrust from the logged command)" if thrust is not None
+                            else " (no command logged: thrust fitted as a lagged step at the touch)"))
+        zspread = math.exp(min(Z95 * sd[1], 50.0))
+        zl, zh = fit.zeta / zspread, fit.zeta * zspread
+        es_est = Estimate(cor_from_zeta(fit.zeta), (cor_from_zeta(zh), cor_from_zeta(zl)),
+                          "e(ζ) of the fitted model: a free collision without preload")
+        # Cross-checks: duration and peak force, damping-corrected with the fitted ζ
+        # (a unit-stiffness, unit-speed free collision scales as T ∝ K^-½, F_pk ∝ v·K^½).
+        unit = free_collision(1.0, fit.zeta, vm.mass, 1.0)
+        if not pulse.held and pulse.duration_s > 0:
+            checks["k_from_duration_n_per_m"] = (unit.duration_s / pulse.duration_s) ** 2
+        if fit.v_in > 0:
+            checks["k_from_peak_n_per_m"] = (pulse.peak_force_n / (fit.v_in * unit.peak_force_n)) ** 2
+        if fit.separated and fit.v_out is not None and fit.v_in > 0:
+            checks["cor_model"] = -fit.v_out / fit.v_in
+    k_surf, k_lower = _surface_stiffness(k_est, vm.tool_stiffness)
+    # Apparent CoR.
+    v_in_est = v_out_est = cor_est = None
+    vfit = None
+    if pulse.held:
+        reason = f"the vehicle stayed in contact ({pulse.duration_s:.2f} s): no rebound, so no CoR"
+        cor_est = Estimate.absent(reason)
+        v_out_est = Estimate.absent(reason)
+    if vel is None or len(vel) < 4:
+        cor_est = cor_est or Estimate.absent("no velocity signal")
+        v_in_est = Estimate.absent("no velocity signal")
+        v_out_est = v_out_est or Estimate.absent("no velocity signal")
+    elif fit is not None:
+        lags = np.arange(0.0, 0.0405, 0.0005)
+        vfit = fit_velocity(vel, fit, vm, thrust, t_win_lo, t_win_hi, lags)
+    if fit is not None and vfit is not None:
+        # Two independent measures of v⁻: the velocity signal's level and the force
+        # fit's amplitude; Δv from the fitted impulse and thrust.
+        v_fit, var_fit = fit.v_in, float(fit.dv_cov[0, 0])
+        v_vel, var_vel = vfit.v_in, float(vfit.cov[0, 0])
+        w_fit, w_vel = 1.0 / max(var_fit, 1e-12), 1.0 / max(var_vel, 1e-12)
+        v_in = (w_fit * v_fit + w_vel * v_vel) / (w_fit + w_vel)
+        var_in = 1.0 / (w_fit + w_vel)
+        birge = (v_fit - v_vel) ** 2 / (var_fit + var_vel)
+        var_in *= max(birge, 1.0)
+        checks["approach_velocity_from_velocity_mps"] = v_vel
+        checks["approach_velocity_from_force_fit_mps"] = v_fit
+        method = "velocity signal (lag-corrected) and force fit combined"
+        v_in_est = Estimate.normal(v_in, math.sqrt(var_in), method)
+        if fit.separated and fit.v_out is not None and not pulse.held:
+            dv, var_dv = fit.v_in - fit.v_out, float(fit.dv_cov[1, 1])
+            v_out = v_in - dv
+            v_out_est = Estimate.normal(v_out, math.sqrt(var_in + var_dv),
+                                        "v⁻ less the fitted change of velocity (force impulse and thrust)")
+            e = dv / v_in - 1.0
+            var_e = var_dv / v_in**2 + (dv / v_in**2) ** 2 * var_in
+            cor_est = Estimate.normal(e, math.sqrt(max(var_e, 0.0)),
+                                      "−v⁺/v⁻ at the fitted onset and separation: v⁻ from the velocity "
+                                      "signal and the force fit, Δv from the force impulse and the thrust")
+        checks["velocity_lag_s"] = vfit.lag
+        if vfit.v_out is not None:
+            checks["cor_velocity_level"] = -vfit.v_out / vfit.v_in
+    if vel is not None and len(vel) >= 4:
+        lag = vfit.lag if vfit is not None else 0.0
+        before = _line_at(vel.t[(vel.t - lag > t_onset - 0.1) & (vel.t - lag <= t_onset)] - lag,
+                          vel.values[(vel.t - lag > t_onset - 0.1) & (vel.t - lag <= t_onset)], t_onset)
+        if before is not None and before[0] > 0:
+            if t_sep is not None:
+                after_sel = (vel.t - lag >= t_sep) & (vel.t - lag < t_sep + 0.05)
+                after = _line_at(vel.t[after_sel] - lag, vel.values[after_sel], t_sep)
+                if after is not None:
+                    checks["cor_velocity"] = -after[0] / before[0]
+            if fit is not None and fit.separated and thrust is not None:
+                other = float(np.trapezoid(thrust.at(np.linspace(fit.t0, fit.t_separation, 200)),
+                                           np.linspace(fit.t0, fit.t_separation, 200)))
+                checks["cor_impulse"] = (fit.impulse - other) / (vm.mass * before[0]) - 1.0
+            if v_in_est is None:
+                v_in_est = Estimate.normal(before[0], before[1], "line fit to the velocity before the onset")
+    if v_in_est is None:
+        v_in_est = Estimate.absent("the velocity before the onset could not be estimated")
+    if v_out_est is None:
+        v_out_est = Estimate.absent("the velocity after the separation could not be estimated")
+    if cor_est is None:
+        if "cor_velocity" in checks and checks["cor_velocity"] is not None:
+            cor_est = Estimate(checks["cor_velocity"], None, "velocity ratio (the contact model did not fit)",
+                               None)
+        else:
+            cor_est = Estimate.absent("no rebound velocity could be estimated")
+    energy = (0.5 * vm.mass * v_out_est.value**2) if v_out_est.value is not None else None
+    return PulseEstimate(pulse, t_onset, t_sep, pulse.peak_force_n, v_in_est, v_out_est, cor_est, es_est,
+                         k_est, k_surf, k_lower, energy, checks, fit, vfit, notes)
+
+
+@dataclass
+class SurfaceEstimate:
+    cor: Estimate  # apparent, over the flight
+    cor_surface: Estimate
+    k_contact: Estimate
+    k_surface: Estimate
+    k_surface_lower: float | None
+    n_pulses: int
+
+
+def _combine(estimates: list[Estimate], log: bool, method: str) -> Estimate:
+    """Inverse-variance mean; the interval widened when the estimates disagree."""
+    vals, sig = [], []
+    for e in estimates:
+        s = e.sigma
+        if e.value is None or s is None or s <= 0 or (log and e.value <= 0):
+            continue
+        if log:
+            lo, hi = e.ci
+            vals.append(math.log(e.value))
+            sig.append(max((math.log(hi) - math.log(max(lo, 1e-300))) / (2 * Z95), 1e-6))
+        else:
+            vals.append(e.value)
+            sig.append(s)
+    if not vals:
+        return Estimate.absent("no impact gave this estimate")
+    v, s = np.array(vals), np.array(sig)
+    w = 1 / s**2
+    mean = float(np.sum(w * v) / np.sum(w))
+    se = float(math.sqrt(1 / np.sum(w)))
+    if v.size > 1:
+        chi2 = float(np.sum(w * (v - mean) ** 2) / (v.size - 1))
+        se *= math.sqrt(max(chi2, 1.0))
+    if log:
+        return Estimate(math.exp(mean), (math.exp(mean - Z95 * se), math.exp(mean + Z95 * se)), method)
+    return Estimate.normal(mean, se, method)
+
+
+def combine_surface(pulses: list[PulseEstimate], k_tool: float) -> SurfaceEstimate:
+    used = [p for p in pulses if p.fit is not None]
+    first = [p for p in used if p.pulse.samples >= MIN_SAMPLES] or used
+    how = f"inverse-variance mean over {len(first)} pulse(s)"
+    cor = _combine([p.cor for p in first], False, how)
+    es = _combine([p.cor_surface for p in first], False, how)
+    k = _combine([p.k_contact for p in first], True, how + " (in log K)")
+    k_surf, lower = _surface_stiffness(k, k_tool)
+    return SurfaceEstimate(cor, es, k, k_surf, lower, len(first))
+
+
+@dataclass
+class ContactMetrics:
+    span: ContactSpan
+    mean_force_n: float
+    force_error_rms_n: float
+    noise_floor_n: float
+    time_to_steady_s: float | None
+    desired_force_n: float
+    desired_from: str
+
+
+def contact_metrics(seg: Segmentation, span: ContactSpan, desired: float | None) -> ContactMetrics:
+    """The paper's contact figures on the measured (bias-corrected) force."""
+    t, f = seg.t, seg.corrected
+    sel = (t >= span.t_start) & (t <= span.t_end)
+    fs, ts = f[sel], t[sel]
+    if desired is None:
+        half = fs[fs.size // 2:]
+        desired, how = float(np.median(half)), "median force of the contact's second half"
+    else:
+        how = "the vehicle file's desired_force_n"
+    onset = (seg.impacts[span.impact_index].pulses[0].t_onset if span.impact_index is not None
+             else span.t_start)
+    tol = max(0.05 * desired, 3 * seg.noise_n)
+    steady = None
+    # The rule is tested on a 10 ms moving mean: on raw samples a 3σ band is left by
+    # noise alone somewhere in most 0.2 s windows.
+    n_avg = max(1, int(round(0.01 / max(float(np.median(np.diff(ts))) if ts.size > 1 else 0.01, 1e-6))))
+    smooth = np.convolve(fs, np.ones(n_avg) / n_avg, mode="same") if fs.size >= n_avg else fs
+    ok = np.abs(smooth - desired) <= tol
+    run_start = None
+    for ti, flag in zip(ts, ok):
+        if flag:
+            run_start = ti if run_start is None else run_start
+            if ti - run_start >= 0.2:
+                steady = float(run_start - onset)
+                break
+        else:
+            run_start = None
+    return ContactMetrics(span, float(np.mean(fs)), float(np.sqrt(np.mean((fs - desired) ** 2))),
+                          seg.noise_n, steady, desired, how)

@@ -1,0 +1,68 @@
+"""From a log path to a report: read, choose signals, resolve the vehicle, analyse.
+
+Checks happen in the contract's order: the arguments, then reading the log (exit 3),
+then finding the signals (exit 4), then the vehicle (exit 2).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .analysis import Analysis, analyze_flight
+from .errors import UsageError
+from .io import RoleReport, choose_signals, open_log, read_flight
+from .materials import load_library
+from .vehicle import find_vehicle_file, resolve_vehicle
+
+
+@dataclass
+class AnalyzeOptions:
+    selectors: dict[str, str | None]
+    vehicle_file: Path | None = None
+    mass_kg: float | None = None
+    tool_stiffness: float | None = None
+    materials: Path | None = None
+    bounce_gap_s: float = 0.05
+    time: str = "log"
+
+
+def signals_section(reports: dict[str, RoleReport], flight) -> dict[str, dict[str, Any]]:
+    out = {}
+    for role, rep in reports.items():
+        if rep.choice is None or role not in flight.signals:
+            continue
+        sig = flight.signals[role]
+        out[role] = {"selector": str(rep.choice.selector), "rate_hz": sig.rate_hz, "reason": rep.choice.reason,
+                     "samples": len(sig)}
+    return out
+
+
+def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, dict[str, Any]], str]:
+    """The analysis, the report's `signals` section and where the vehicle came from."""
+    if opts.bounce_gap_s <= 0:
+        raise UsageError("--bounce-gap must be positive")
+    if opts.time not in ("log", "header"):
+        raise UsageError("--time takes 'log' or 'header'")
+    for name, value in (("--mass", opts.mass_kg), ("--tool-stiffness", opts.tool_stiffness)):
+        if value is not None and not value > 0:
+            raise UsageError(f"{name} must be positive")
+    library = load_library(opts.materials)
+    reader = open_log(log)
+    reports = choose_signals(reader, opts.selectors)
+    flight = read_flight(reader, reports)
+    if opts.time == "header" and flight.source.format.startswith("csv"):
+        flight.source.warnings.append("a CSV has one clock: --time header makes no difference")
+    found = None if opts.vehicle_file else find_vehicle_file(log)
+    vehicle = resolve_vehicle(log, opts.vehicle_file, opts.mass_kg, opts.tool_stiffness)
+    if vehicle.mass_kg is None:
+        raise UsageError("no vehicle mass: give --mass KG or --vehicle FILE.toml "
+                         "(no NAME.vehicle.toml or vehicle.toml was found beside the log)")
+    if found is not None:
+        flight.source.warnings.append(f"vehicle file found beside the log: {found}")
+    force_sign = -1.0 if reports["force"].choice.selector.negate else (
+        1.0 if reports["force"].choice.reason.startswith("given") else None)
+    analysis = analyze_flight(flight, vehicle, library, opts.bounce_gap_s, force_sign=force_sign,
+                              vehicle_from_file=vehicle.source not in ("defaults", "flags"))
+    return analysis, signals_section(reports, flight), vehicle.source

@@ -1,0 +1,362 @@
+"""Cutting a flight into pulses, impacts, contacts and phases (physics.md §3).
+
+Pure numerics on a Flight's signals. A *pulse* is one physical contact (force onset
+to its return to the baseline); pulses no more than `bounce_gap_s` apart form an
+*impact* (its first pulse and its bounces); a *contact* is force above `force_off_n`
+sustained for `contact_min_s` or longer (far longer than any impact lasts), with
+drops shorter than `loss_time_s` counted as losses of contact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .flight import STATE_NAMES, Flight, Signal
+
+CONTACT_MIN_S = 0.5
+PHASE_NAMES = ("free", "approach", "impact", "contact", "retreat")
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    bounce_gap_s: float = 0.05
+    force_off_n: float = 0.4  # the controller's F_off: ends a contact
+    loss_time_s: float = 0.05
+    contact_min_s: float = CONTACT_MIN_S
+    on_sigmas: float = 6.0  # onset: above max(on_sigmas·σ, min_on_n) ...
+    min_on_n: float = 0.25
+    off_fraction: float = 0.5  # ... off below off_fraction of that (hysteresis)
+    impact_window_s: float = 0.03
+
+
+@dataclass
+class Pulse:
+    i0: int  # first force sample in contact
+    i1: int  # last force sample in contact
+    t_onset: float  # baseline crossings, interpolated (s from the origin)
+    t_separation: float
+    baseline_n: float  # the bias, re-zeroed from the free flight just before
+    peak_force_n: float
+    held: bool  # force sustained for contact_min_s or longer: no rebound
+
+    @property
+    def duration_s(self) -> float:
+        return self.t_separation - self.t_onset
+
+    @property
+    def samples(self) -> int:
+        return self.i1 - self.i0 + 1
+
+
+@dataclass
+class Impact:
+    pulses: list[Pulse]
+
+
+@dataclass
+class ContactSpan:
+    t_start: float
+    t_end: float
+    losses: int
+    impact_index: int | None  # the impact that began it
+
+
+@dataclass
+class Phase:
+    phase: str
+    t_start: float
+    t_end: float
+
+
+@dataclass
+class Segmentation:
+    force: np.ndarray  # oriented (compression positive), raw bias included
+    t: np.ndarray  # force sample times, s
+    sign: float
+    noise_n: float  # RMS noise floor of the force in free flight
+    baseline: np.ndarray  # the bias at each force sample
+    pulses: list[Pulse]
+    impacts: list[Impact]
+    contacts: list[ContactSpan]
+    phases: list[Phase]
+    phase_source: str
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def corrected(self) -> np.ndarray:
+        return self.force - self.baseline
+
+
+def noise_sigma(values: np.ndarray) -> float:
+    """Robust noise: the MAD of first differences (insensitive to slow drift and pulses)."""
+    if values.size < 3:
+        return 0.0
+    d = np.diff(values)
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+
+
+def orient(values: np.ndarray) -> float:
+    """+1 or −1, so that compression is positive: the largest excursion from the median."""
+    med = np.median(values)
+    return 1.0 if (values.max() - med) >= (med - values.min()) else -1.0
+
+
+def _baseline(t: np.ndarray, f: np.ndarray, active: np.ndarray, bin_s: float = 0.5) -> np.ndarray:
+    """The slowly drifting bias: medians of quiet samples in bins, interpolated."""
+    quiet = ~active
+    if not quiet.any():
+        return np.full_like(f, np.median(f))
+    edges = np.arange(t[0], t[-1] + bin_s, bin_s)
+    idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, len(edges) - 1)
+    centres, levels = [], []
+    for b in np.unique(idx[quiet]):
+        sel = quiet & (idx == b)
+        if sel.sum() >= 5:
+            centres.append(float(np.median(t[sel])))
+            levels.append(float(np.median(f[sel])))
+    if not centres:
+        return np.full_like(f, np.median(f[quiet]))
+    return np.interp(t, centres, levels)
+
+
+def sustained_runs(t: np.ndarray, f: np.ndarray, level: float, merge_gap: float,
+                   min_duration: float) -> list[tuple[int, int, int]]:
+    """Runs of `f > level` merged across drops up to `merge_gap` long, kept when they
+    last `min_duration` or more: (first index, last index, merged drops)."""
+    above = f > level
+    edges = np.diff(np.concatenate([[0], above.astype(np.int8), [0]]))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1
+    runs: list[list[int]] = []
+    for s, e in zip(starts, ends):
+        if runs and t[s] - t[runs[-1][1]] <= merge_gap:
+            runs[-1][1] = e
+            runs[-1][2] += 1
+        else:
+            runs.append([s, e, 0])
+    return [(s, e, n) for s, e, n in runs if t[e] - t[s] >= min_duration]
+
+
+def _crossing(t: np.ndarray, f: np.ndarray, inside: int, outside: int) -> float:
+    """Where the corrected force crosses zero between an inside and an outside sample."""
+    fi, fo = f[inside], f[outside]
+    if fi <= 0 or fo >= 0 or fi == fo:
+        return float(t[outside] if fo >= 0 else 0.5 * (t[inside] + t[outside]))
+    return float(t[outside] + (t[inside] - t[outside]) * (0 - fo) / (fi - fo))
+
+
+def find_pulses(t: np.ndarray, f: np.ndarray, p: SegmentParams) -> tuple[list[Pulse], np.ndarray, float]:
+    """Pulses by hysteresis on the bias-corrected force; returns (pulses, baseline, σ)."""
+    sigma = noise_sigma(f)
+    on = max(p.on_sigmas * sigma, p.min_on_n)
+    base = np.full_like(f, np.median(f))
+    active = np.zeros(f.size, dtype=bool)
+    for _ in range(2):
+        active = (f - base) > p.off_fraction * on
+        # Widen the active mask so the quiet samples are really quiet.
+        grow = np.convolve(active.astype(np.int8), np.ones(11, dtype=np.int8), mode="same") > 0
+        base = _baseline(t, f, grow)
+    quiet_noise = float(np.std((f - base)[~grow])) if (~grow).sum() > 10 else sigma
+    pulses: list[Pulse] = []
+    g = f - base
+    above_off = g > p.off_fraction * on
+    edges = np.diff(np.concatenate([[0], above_off.astype(np.int8), [0]]))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1
+    for s, e in zip(starts, ends):
+        seg = g[s : e + 1]
+        if not ((seg > on).sum() >= 2 or seg.max() > 3 * on):
+            continue
+        # Extend out to the baseline crossings (to the noise floor: a tail below it
+        # carries no impulse worth the noise samples it would take in).
+        floor = max(2.0 * quiet_noise, 1e-9)
+        while s > 0 and g[s - 1] > floor and (not pulses or s - 1 > pulses[-1].i1):
+            s -= 1
+        while e + 1 < g.size and g[e + 1] > floor:
+            e += 1
+        # Re-zero from the free flight just before the pulse.
+        t_on = t[s]
+        pre = (t >= t_on - 0.3) & (t < t_on - 0.01) & ~grow
+        level = float(np.median(f[pre])) if pre.sum() >= 5 else float(base[s])
+        gz = f - level
+        t0 = _crossing(t, gz, s, s - 1) if s > 0 else float(t[s])
+        t1 = _crossing(t, gz, e, e + 1) if e + 1 < g.size else float(t[e])
+        pulses.append(Pulse(int(s), int(e), t0, t1, level, float(seg.max()),
+                            held=(t1 - t0) >= p.contact_min_s))
+    return pulses, base, float(quiet_noise)
+
+
+def group_impacts(pulses: list[Pulse], gap: float) -> list[Impact]:
+    impacts: list[Impact] = []
+    for pulse in pulses:
+        if impacts and pulse.t_onset - impacts[-1].pulses[-1].t_separation <= gap:
+            impacts[-1].pulses.append(pulse)
+        else:
+            impacts.append(Impact([pulse]))
+    return impacts
+
+
+def find_contacts(t: np.ndarray, corrected: np.ndarray, impacts: list[Impact],
+                  p: SegmentParams) -> list[ContactSpan]:
+    spans = []
+    onsets = np.array([imp.pulses[0].t_onset for imp in impacts])
+    for s, e, losses in sustained_runs(t, corrected, p.force_off_n, p.loss_time_s, p.contact_min_s):
+        before = np.nonzero(onsets <= t[s] + 1e-9)[0]
+        spans.append(ContactSpan(float(t[s]), float(t[e]), losses, int(before[-1]) if before.size else None))
+    return spans
+
+
+def _phases_from_state(state: Signal, t_end: float) -> list[Phase]:
+    names = {"hover": "free", "approach": "approach", "impact": "impact", "contact": "contact",
+             "retreat": "retreat"}
+    phases: list[Phase] = []
+    times = state.t
+    for t, code in zip(times, state.values):
+        name = names[STATE_NAMES[int(code)]]
+        if phases and phases[-1].phase == name:
+            continue
+        if phases:
+            phases[-1].t_end = float(t)
+        phases.append(Phase(name, float(t), t_end))
+    return phases
+
+
+def _phases_from_signals(flight: Flight, impacts: list[Impact], contacts: list[ContactSpan],
+                         t_start: float, t_end: float, window: float) -> list[Phase]:
+    """approach / impact / contact / retreat around each impact, from force and velocity.
+
+    Between two impacts (or an impact and the log's end) the retreat runs from the
+    end of the impact (or contact) until the receding speed falls below 20% of its
+    peak; the next approach starts where the speed toward the surface last rose above
+    20% of the speed at its onset. Where the two overlap they split at the velocity's
+    zero crossing. Without a velocity signal only impacts and contacts are marked.
+    """
+    vel = flight.get("velocity")
+    t_v = vel.t if vel is not None else np.empty(0)
+    v = vel.values if vel is not None else np.empty(0)
+    events: list[tuple[float, float, bool]] = []  # (start, end, held) of each impact
+    for k, imp in enumerate(impacts):
+        first, last = imp.pulses[0], imp.pulses[-1]
+        held = [c for c in contacts if c.impact_index == k]
+        if held:
+            events.append((first.t_onset, held[-1].t_end, True))
+        else:
+            events.append((first.t_onset, last.t_separation, False))
+    marks: list[Phase] = []
+    for k, (start, end, held) in enumerate(events):
+        if held:
+            split = min(max(start + window, contacts[[c.impact_index for c in contacts].index(k)].t_start + window),
+                        end)
+            marks += [Phase("impact", start, split), Phase("contact", split, end)]
+        else:
+            marks.append(Phase("impact", start, end))
+    if t_v.size < 4:
+        return _fill_free(marks, t_start, t_end)
+    bounds = [t_start] + [e for _, e, _ in events]
+    for k, (start, end, _) in enumerate(events):
+        # The approach into impact k.
+        lo = bounds[k]
+        sel = (t_v > lo) & (t_v < start)
+        if sel.sum() >= 2:
+            tv, vv = t_v[sel], v[sel]
+            v_in = float(np.median(vv[-3:]))
+            if v_in > 0:
+                slow = np.nonzero(vv < 0.2 * v_in)[0]
+                a_start = float(tv[slow[-1]]) if slow.size else lo
+                marks.append(Phase("approach", a_start, start))
+        # The retreat after impact k.
+        hi = events[k + 1][0] if k + 1 < len(events) else t_end
+        sel = (t_v > end) & (t_v < hi)
+        if sel.sum() >= 2:
+            tv, vv = t_v[sel], v[sel]
+            i_min = int(np.argmin(vv))
+            if vv[i_min] < 0:
+                settled = np.nonzero(vv[i_min:] > 0.2 * vv[i_min])[0]
+                r_end = float(tv[i_min + settled[0]]) if settled.size else hi
+                marks.append(Phase("retreat", end, r_end))
+    # Where a retreat runs into the next approach, split at the velocity's zero crossing.
+    marks.sort(key=lambda m: m.t_start)
+    for a, b in zip(marks, marks[1:]):
+        if a.phase == "retreat" and b.phase == "approach" and b.t_start < a.t_end:
+            sel = (t_v >= a.t_start) & (t_v <= b.t_end)
+            up = np.nonzero(v[sel] > 0)[0]
+            cut = float(t_v[sel][up[0]]) if up.size else b.t_start
+            a.t_end = b.t_start = min(max(cut, a.t_start), b.t_end)
+    return _fill_free(marks, t_start, t_end)
+
+
+def _fill_free(marks: list[Phase], t_start: float, t_end: float) -> list[Phase]:
+    phases: list[Phase] = []
+    cursor = t_start
+    for ph in sorted(marks, key=lambda m: m.t_start):
+        start = max(ph.t_start, cursor)
+        if start >= ph.t_end:
+            continue
+        if start > cursor:
+            phases.append(Phase("free", cursor, start))
+        phases.append(Phase(ph.phase, start, ph.t_end))
+        cursor = ph.t_end
+    if cursor < t_end:
+        phases.append(Phase("free", cursor, t_end))
+    return phases
+
+
+def _state_disagreements(state: Signal, impacts: list[Impact], contacts: list[ContactSpan],
+                         tolerance: float = 0.02) -> list[str]:
+    """Where the controller's logged state and the force signal tell different stories."""
+    notes = []
+    t, codes = state.t, state.values.astype(int)
+    entries = t[1:][(codes[1:] == 2) & (codes[:-1] != 2)]
+    onsets = np.array([imp.pulses[0].t_onset for imp in impacts]) if impacts else np.empty(0)
+    for onset in onsets:
+        near = entries[(entries >= onset - tolerance) & (entries <= onset + tolerance + 0.01)]
+        if near.size == 0:
+            later = entries[entries > onset]
+            when = f"at {later[0]:.3f} s" if later.size else "never"
+            notes.append(f"controller state: impact at {onset:.3f} s in the force, "
+                         f"but the state entered 'impact' {when}")
+    for entry in entries:
+        if onsets.size == 0 or np.min(np.abs(onsets - entry)) > tolerance + 0.01:
+            notes.append(f"controller state: 'impact' at {entry:.3f} s with no force onset "
+                         f"within {tolerance * 1e3:.0f} ms")
+    in_contact = codes == 3
+    edges = np.diff(np.concatenate([[0], in_contact.astype(np.int8), [0]]))
+    for s, e in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1):
+        t0, t1 = t[s], t[e]
+        if t1 - t0 >= CONTACT_MIN_S and not any(c.t_start < t1 and c.t_end > t0 for c in contacts):
+            notes.append(f"controller state: 'contact' {t0:.3f}–{t1:.3f} s without a sustained force")
+    for c in contacts:
+        overlap = in_contact & (t >= c.t_start) & (t <= c.t_end)
+        if not overlap.any():
+            notes.append(f"controller state: sustained force {c.t_start:.3f}–{c.t_end:.3f} s, "
+                         "but the state never was 'contact'")
+    return notes
+
+
+def segment(flight: Flight, params: SegmentParams, sign: float | None = None) -> Segmentation:
+    """Pulses, impacts, contacts and phases of a flight (the force must have samples)."""
+    force = flight.signals["force"]
+    t = force.t
+    raw = force.values.astype(np.float64)
+    warnings: list[str] = []
+    if sign is None:
+        sign = orient(raw)
+        if sign < 0:
+            warnings.append("the force was logged with compression negative; its sign was reversed")
+    f = sign * raw
+    pulses, base, noise = find_pulses(t, f, params)
+    impacts = group_impacts(pulses, params.bounce_gap_s)
+    corrected = f - base
+    contacts = find_contacts(t, corrected, impacts, params)
+    t_start, t_end = 0.0, max(flight.source.duration_s, float(t[-1]) if t.size else 0.0)
+    state = flight.get("state")
+    if state is not None and len(state):
+        phases = _phases_from_state(state, t_end)
+        if phases and phases[0].t_start > t_start:
+            phases.insert(0, Phase("free", t_start, phases[0].t_start))
+        source = "controller state"
+        warnings += _state_disagreements(state, impacts, contacts)
+    else:
+        phases = _phases_from_signals(flight, impacts, contacts, t_start, t_end, params.impact_window_s)
+        source = "signals"
+    return Segmentation(f, t, sign, noise, base, pulses, impacts, contacts, phases, source, warnings)

@@ -1,0 +1,113 @@
+"""Estimators on simulated impacts with known truth."""
+
+import pytest
+from analysis_helpers import sim_and_analyze, simulated
+
+from inspectfly_logs.analysis import analyze_flight
+from inspectfly_logs.materials import load_library
+
+
+def _check_pulse(est, truth, tol_cor=0.03, tol_es=0.03, tol_k=0.05):
+    tp = truth["pulses"][0]
+    surf = truth["surface"]
+    if tp["cor"] is not None:
+        assert est.cor.value == pytest.approx(tp["cor"], abs=tol_cor)
+        assert est.cor.ci[0] < est.cor.value < est.cor.ci[1]
+        assert est.approach_velocity.value == pytest.approx(tp["approach_velocity_mps"], rel=0.03)
+        assert est.rebound_velocity.value == pytest.approx(tp["rebound_velocity_mps"], abs=0.01)
+    assert est.cor_surface.value == pytest.approx(surf["cor_surface"], abs=tol_es)
+    assert est.k_contact.value == pytest.approx(surf["contact_stiffness_n_per_m"], rel=tol_k)
+    assert est.paper_energy_index_j is None or est.paper_energy_index_j > 0
+
+
+@pytest.mark.parametrize("material", ["wood", "cardboard", "foam", "concrete"])
+def test_estimates_on_hard_and_soft_surfaces(material):
+    res, an = sim_and_analyze({"surface": {"material": material}, "flight": {"seed": 21}})
+    _check_pulse(an.pulses[0], res.truth)
+    assert an.classification.material == material
+
+
+def test_surface_stiffness_only_bounded_when_kt_near_ku():
+    res, an = sim_and_analyze({"surface": {"material": "wood"}, "flight": {"seed": 21}})
+    est = an.pulses[0]
+    assert est.k_surface.value is None and "lower bound" in est.k_surface.reason
+    assert est.k_surface_lower < res.truth["surface"]["surface_stiffness_n_per_m"] * 1.2
+
+
+def test_surface_stiffness_with_interval_on_a_soft_surface():
+    res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"seed": 21}})
+    est = an.pulses[0]
+    k_e = res.truth["surface"]["surface_stiffness_n_per_m"]
+    assert est.k_surface.value == pytest.approx(k_e, rel=0.15)
+    assert est.k_surface.ci[0] < est.k_surface.value < est.k_surface.ci[1]
+
+
+def test_noise_and_bias():
+    res, an = sim_and_analyze({"surface": {"material": "drywall"}, "flight": {"seed": 2},
+                               "sensors": {"force_noise_n": 0.1, "force_bias_n": -0.5, "force_drift_n_per_s": 0.02}})
+    _check_pulse(an.pulses[0], res.truth, tol_cor=0.04, tol_es=0.04, tol_k=0.08)
+
+
+def test_several_bounces_each_estimated():
+    spec = {"surface": {"material": "wood"}, "flight": {"seed": 4},
+            "controller": {"approaches": 2, "hits_per_approach": 2, "hover_between_s": 0.6}}
+    res, an = sim_and_analyze(spec)
+    for est, tp in zip(an.pulses, res.truth["pulses"]):
+        assert est.cor.value == pytest.approx(tp["cor"], abs=0.03)
+    assert an.surface.cor_surface.value == pytest.approx(res.truth["surface"]["cor_surface"], abs=0.02)
+    assert an.surface.n_pulses == 4
+
+
+def test_contact_mode_reports_no_rebound_cor_but_stiffness():
+    res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
+    held = [p for p in an.pulses if p.pulse.held]
+    assert held
+    est = held[0]
+    assert est.cor.value is None and "stayed in contact" in est.cor.reason
+    assert est.rebound_velocity.value is None
+    assert est.k_contact.value == pytest.approx(res.truth["surface"]["contact_stiffness_n_per_m"], rel=0.05)
+    assert est.cor_surface.value == pytest.approx(res.truth["surface"]["cor_surface"], abs=0.03)
+    assert len(an.contacts) == 1
+    cm, tc = an.contacts[0], res.truth["contacts"][0]
+    assert cm.mean_force_n == pytest.approx(tc["mean_force_n"], abs=0.05)
+    assert cm.time_to_steady_s == pytest.approx(tc["time_to_steady_s"], abs=0.1)
+    assert cm.span.losses == tc["losses_of_contact"]
+
+
+def test_without_velocity_no_cor_with_a_reason():
+    res = simulated({"surface": {"material": "wood"}, "flight": {"seed": 21}})
+    del res.flight.signals["velocity"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    est = an.pulses[0]
+    assert est.cor.value is None and est.cor.reason == "no velocity signal"
+    assert est.k_contact.value == pytest.approx(res.truth["surface"]["contact_stiffness_n_per_m"], rel=0.05)
+
+
+def test_without_command_the_thrust_is_fitted():
+    res = simulated({"surface": {"material": "wood"}, "flight": {"seed": 21}})
+    del res.flight.signals["command"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    assert any("no controller command" in w for w in an.warnings)
+    est = an.pulses[0]
+    assert est.fit.preload is not None
+    truth = res.truth
+    assert est.k_contact.value == pytest.approx(truth["surface"]["contact_stiffness_n_per_m"], rel=0.05)
+    assert est.cor_surface.ci[0] <= truth["surface"]["cor_surface"] <= est.cor_surface.ci[1]
+    assert est.cor.ci[0] <= truth["pulses"][0]["cor"] <= est.cor.ci[1]
+
+
+def test_a_poor_fit_is_said():
+    # A soft surface's long pulse spans the controller's state changes: without the
+    # command the thrust cannot be modelled, and the report must say its fit is poor.
+    res = simulated({"surface": {"material": "cardboard"}, "flight": {"seed": 21}})
+    del res.flight.signals["command"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    assert any("fits poorly" in w for w in an.warnings)
+
+
+def test_no_impact_gives_empty_results_and_a_warning():
+    res = simulated({"surface": {"distance_m": 5.0}, "flight": {"max_duration_s": 3.0, "seed": 1}})
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    assert an.pulses == [] and an.impacts == []
+    assert "no impact was found in the log" in an.warnings
+    assert an.classification.material is None

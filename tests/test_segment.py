@@ -1,0 +1,90 @@
+import numpy as np
+import pytest
+from analysis_helpers import sim_and_analyze, simulated
+
+from inspectfly_logs.segment import SegmentParams, group_impacts, noise_sigma, segment
+
+
+def _onsets(truth):
+    return [p["t_onset"] for p in truth["pulses"]]
+
+
+@pytest.mark.parametrize("material", ["wood", "cardboard"])
+def test_pulses_match_truth_hard_and_soft(material):
+    res, an = sim_and_analyze({"surface": {"material": material}, "flight": {"seed": 21}})
+    truth = res.truth
+    assert len(an.segmentation.pulses) == len(truth["pulses"]) == 1
+    p, tp = an.segmentation.pulses[0], truth["pulses"][0]
+    assert abs(p.t_onset - tp["t_onset"]) < 2e-3
+    assert abs(p.t_separation - tp["t_separation"]) < 2e-3
+    assert p.baseline_n == pytest.approx(0.2, abs=0.02)  # the sensor's bias, re-zeroed
+
+
+def test_noise_bias_and_drift_are_removed():
+    res, an = sim_and_analyze({"surface": {"material": "drywall"}, "flight": {"seed": 2},
+                               "sensors": {"force_noise_n": 0.1, "force_bias_n": -0.5, "force_drift_n_per_s": 0.02}})
+    seg = an.segmentation
+    assert len(seg.pulses) == len(res.truth["pulses"])
+    assert seg.noise_n == pytest.approx(0.1, rel=0.15)
+    truth_bias = -0.5 + 0.02 * res.truth["pulses"][0]["t_onset"]
+    assert seg.pulses[0].baseline_n == pytest.approx(truth_bias, abs=0.03)
+
+
+def test_sign_reversed_force_is_detected_and_said():
+    res, an = sim_and_analyze({"surface": {"material": "wood"}, "sensors": {"force_sign": -1.0}, "flight": {"seed": 5}})
+    assert an.segmentation.sign == -1.0
+    assert any("sign was reversed" in w for w in an.warnings)
+    assert len(an.segmentation.pulses) == 1
+    assert an.pulses[0].k_contact.value == pytest.approx(res.truth["surface"]["contact_stiffness_n_per_m"], rel=0.05)
+
+
+def test_several_bounces_and_approaches():
+    spec = {"surface": {"material": "wood"}, "flight": {"seed": 4},
+            "controller": {"approaches": 2, "hits_per_approach": 2, "hover_between_s": 0.6}}
+    res, an = sim_and_analyze(spec)
+    assert len(an.segmentation.pulses) == len(res.truth["pulses"]) == 4
+    for p, t in zip(an.segmentation.pulses, _onsets(res.truth)):
+        assert abs(p.t_onset - t) < 2e-3
+
+
+def test_bounce_gap_groups_pulses_into_one_impact():
+    res, an = sim_and_analyze({"surface": {"material": "drywall"}, "flight": {"mode": "contact", "seed": 8}})
+    seg = an.segmentation
+    # A generous gap joins every pulse into one impact; a tiny one splits them all.
+    assert len(group_impacts(seg.pulses, 10.0)) == 1
+    assert len(group_impacts(seg.pulses, 1e-6)) == len(seg.pulses)
+
+
+def test_contact_mode_gives_a_held_pulse_and_a_contact():
+    res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
+    seg = an.segmentation
+    assert any(p.held for p in seg.pulses)
+    assert len(seg.contacts) == len(res.truth["contacts"]) == 1
+    c, tc = seg.contacts[0], res.truth["contacts"][0]
+    assert abs(c.t_start - tc["t_start"]) < 0.01 and abs(c.t_end - tc["t_end"]) < 0.01
+    assert [p.phase for p in seg.phases].count("contact") >= 1
+    assert seg.phase_source == "controller state"
+
+
+def test_phases_from_signals_without_state():
+    res = simulated({"surface": {"material": "wood"}, "flight": {"seed": 9}})
+    flight = res.flight
+    del flight.signals["state"]
+    seg = segment(flight, SegmentParams())
+    names = [p.phase for p in seg.phases]
+    assert names == ["free", "approach", "impact", "retreat", "free"] or names[:4] == ["free", "approach", "impact",
+                                                                                      "retreat"]
+    impact = next(p for p in seg.phases if p.phase == "impact")
+    assert abs(impact.t_start - res.truth["pulses"][0]["t_onset"]) < 2e-3
+
+
+def test_no_impact_flight():
+    res = simulated({"surface": {"distance_m": 5.0}, "flight": {"max_duration_s": 3.0, "seed": 1}})
+    seg = segment(res.flight, SegmentParams())
+    assert seg.pulses == [] and seg.impacts == [] and seg.contacts == []
+
+
+def test_noise_sigma_ignores_slow_drift():
+    rng = np.random.default_rng(0)
+    x = np.linspace(0, 50, 20000) + rng.normal(0, 0.03, 20000)
+    assert noise_sigma(x) == pytest.approx(0.03, rel=0.05)
