@@ -204,3 +204,34 @@ def position_hold(kp: float, kd: float, target: float, position: float | None,
     if position is None or velocity is None:
         return 0.0
     return float(np.clip(kp * (target - position) - kd * velocity, -limit, limit))
+
+
+def allocation_matrix(cant_deg: float, thrust_constant: float, torque_constant: float,
+                      arm_radius: float) -> np.ndarray:
+    """The paper's `M_α`: body wrench `[F; τ] = M_α·ω²` of a hexrotor with canted rotors.
+
+    Rotor `i = 1..6` sits at azimuth `φ_i = 60°·(i−1)` from the body x axis (counter-
+    clockwise from above) at radius `d`, is canted by `α_i = (−1)^(i+1)·α` about its own
+    arm (the radial axis `r_i`), and spins in alternating directions. Its thrust axis is
+    `e_z` rotated about `r_i` by `α_i`: `n_i = (sin α_i·sin φ_i, −sin α_i·cos φ_i, cos α_i)`.
+    Column `i` is `[c_f·n_i ; c_f·(d·r_i × n_i) + (−1)^(i+1)·c_q·n_i]`.
+    """
+    alpha = np.deg2rad(cant_deg)
+    cols = []
+    for i in range(1, 7):
+        phi = np.deg2rad(60.0 * (i - 1))
+        sign = (-1.0) ** (i + 1)
+        a = sign * alpha
+        n = np.array([np.sin(a) * np.sin(phi), -np.sin(a) * np.cos(phi), np.cos(a)])
+        r = arm_radius * np.array([np.cos(phi), np.sin(phi), 0.0])
+        cols.append(np.concatenate([thrust_constant * n, thrust_constant * np.cross(r, n) + sign * torque_constant * n]))
+    return np.column_stack(cols)
+
+
+def rotor_speeds(wrench: np.ndarray, m_alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Squared rotor speeds for body wrenches (n, 6), and the speeds (NaN where a rotor
+    would have to spin backwards: the wrench is not reachable)."""
+    omega2 = np.linalg.solve(m_alpha, np.atleast_2d(wrench).T).T
+    with np.errstate(invalid="ignore"):
+        speeds = np.where(omega2 >= 0, np.sqrt(np.maximum(omega2, 0.0)), np.nan)
+    return omega2, speeds

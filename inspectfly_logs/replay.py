@@ -1,0 +1,247 @@
+"""Offline replay of the hybrid controller, rotor allocation, and what-if flights.
+
+The replay feeds the logged measurements to the controller of control.py — the same
+one the simulator flies — at its rate: the ticks are the logged command's timestamps
+(else the logged state's, else a regular grid from the origin), and at each tick the
+controller reads the newest sample of each sensor whose log time is not after it.
+Where the log has the controller's own state and command, the two are compared;
+disagreement is the finding, not an error.
+
+A what-if flies the flight again in the simulator (sim/) against the surface
+identified from the log, or one named, from the same start, with the same controller
+and the overrides given, and compares the two flights through the same analysis.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .analysis import Analysis, analyze_flight
+from .contact import surface_stiffness
+from .control import HybridController, allocation_matrix, operational_inertia, rotor_speeds
+from .errors import UsageError
+from .flight import STATE_NAMES, Flight
+from .materials import Material
+from .segment import noise_sigma, orient
+from .vehicle import Vehicle
+
+GRAVITY = 9.81
+
+
+@dataclass
+class Replay:
+    t: np.ndarray  # tick times, s
+    state: np.ndarray  # replayed state codes
+    command: np.ndarray  # replayed force command, N
+    ticks_from: str
+    agreement: dict[str, Any] | None
+    saturation: dict[str, Any]
+    warnings: list[str] = field(default_factory=list)
+
+
+def _held(times: np.ndarray, ticks: np.ndarray) -> np.ndarray:
+    """Index of the newest sample not after each tick (−1: none yet)."""
+    return np.searchsorted(times, ticks, side="right") - 1
+
+
+def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) -> Replay:
+    c = vehicle.controller
+    v = vehicle.vehicle
+    force, vel, pos = flight.get("force"), flight.get("velocity"), flight.get("position")
+    warnings: list[str] = []
+    if vel is None:
+        raise UsageError("replay needs a velocity signal (the controller's approach law runs on it)")
+    command, state = flight.get("command"), flight.get("state")
+    if command is not None and len(command) > 1:
+        ticks, how = command.t, "the logged command's timestamps"
+    elif state is not None and len(state) > 1:
+        ticks, how = state.t, "the logged state's timestamps"
+    else:
+        ticks = np.arange(0.0, flight.source.duration_s, 1.0 / c.rate_hz)
+        how = f"a regular {c.rate_hz:g} Hz grid from the log's origin"
+    rate = 1.0 / float(np.median(np.diff(ticks))) if ticks.size > 1 else c.rate_hz
+    if abs(rate - c.rate_hz) > 0.02 * c.rate_hz:
+        warnings.append(f"the log's ticks run at {rate:.1f} Hz, the vehicle file's controller at {c.rate_hz:g} Hz")
+    lam = operational_inertia(float(v.mass_kg), v.inertia_kg_m2, v.arm_offset_m)
+    ctrl = HybridController(c, lam)
+    sign = force_sign if force_sign is not None else orient(force.values)
+    f_vals = sign * force.values
+    for t_i, f_i in zip(force.t[force.t < 0.1], f_vals[force.t < 0.1]):
+        ctrl.add_force_sample(float(t_i), float(f_i))
+    i_f, i_v = _held(force.t, ticks), _held(vel.t, ticks)
+    i_p = _held(pos.t, ticks) if pos is not None else np.full(ticks.size, -1)
+    states = np.empty(ticks.size, dtype=np.uint8)
+    commands = np.empty(ticks.size)
+    for k, t in enumerate(ticks.tolist()):
+        fk = float(f_vals[i_f[k]]) if i_f[k] >= 0 else None
+        vk = float(vel.values[i_v[k]]) if i_v[k] >= 0 else None
+        pk = float(pos.values[i_p[k]]) if i_p[k] >= 0 else None
+        states[k], commands[k] = ctrl.tick(t, fk, vk, pk)
+    agreement = _agreement(ticks, states, commands, state, command)
+    return Replay(ticks, states, commands, how, agreement, saturation(commands, ticks, vehicle), warnings)
+
+
+def _agreement(ticks, states, commands, state, command) -> dict[str, Any] | None:
+    if state is None and command is None:
+        return None
+    out: dict[str, Any] = {}
+    if state is not None and len(state):
+        idx = _held(state.t, ticks)
+        ok = idx >= 0
+        logged = state.values[np.maximum(idx, 0)]
+        same = (logged == states) & ok
+        out["state_agreement"] = float(same[ok].mean()) if ok.any() else None
+        bad = np.nonzero(ok & ~same)[0]
+        out["first_state_divergence"] = None if bad.size == 0 else {
+            "t": float(ticks[bad[0]]), "replayed": STATE_NAMES[int(states[bad[0]])],
+            "logged": STATE_NAMES[int(logged[bad[0]])]}
+    if command is not None and len(command):
+        idx = _held(command.t, ticks)
+        ok = idx >= 0
+        logged_u = command.values[np.maximum(idx, 0)]
+        diff = (commands - logged_u)[ok]
+        span = float(np.ptp(command.values)) if len(command) > 1 else 0.0
+        out["command_rms_difference_n"] = float(np.sqrt(np.mean(diff**2))) if diff.size else None
+        out["command_max_difference_n"] = float(np.max(np.abs(diff))) if diff.size else None
+        out["command_range_n"] = span
+        out["command_rms_fraction_of_range"] = (out["command_rms_difference_n"] / span) if span > 0 else None
+        tol = max(0.02 * span, 1e-9)
+        off = np.nonzero(ok & (np.abs(commands - logged_u) > tol))[0]
+        out["first_command_divergence"] = None if off.size == 0 else {
+            "t": float(ticks[off[0]]), "state": STATE_NAMES[int(states[off[0]])],
+            "replayed_n": float(commands[off[0]]), "logged_n": float(logged_u[off[0]])}
+    return out
+
+
+def saturation(commands: np.ndarray, ticks: np.ndarray, vehicle: Vehicle) -> dict[str, Any]:
+    """The replayed wrench (normal force along body y, weight along z) through `M_α`."""
+    a = vehicle.allocation
+    m_alpha = allocation_matrix(a.cant_angle_deg, a.thrust_constant, a.torque_constant, a.arm_radius_m)
+    wrench = np.zeros((commands.size, 6))
+    wrench[:, 1] = commands
+    wrench[:, 2] = float(vehicle.vehicle.mass_kg) * GRAVITY
+    omega2, speeds = rotor_speeds(wrench, m_alpha)
+    infeasible = ~np.all(omega2 >= 0, axis=1)
+    fraction = np.nanmax(speeds, axis=1) / a.max_rotor_speed_rad_s if speeds.size else np.empty(0)
+    k = int(np.nanargmax(fraction)) if fraction.size and np.isfinite(fraction).any() else None
+    worst = float(fraction[k]) if k is not None else None
+    return {
+        "max_rotor_speed_fraction": worst,
+        "t_max": float(ticks[k]) if k is not None else None,
+        "saturated": bool(worst is not None and worst > 1.0),
+        "infeasible_ticks": int(infeasible.sum()),
+        "note": "the normal force command along body y with the weight along z; the off-axis hold and torques "
+                "are not logged and taken as zero",
+    }
+
+
+# -- what-if ----------------------------------------------------------------------
+def _surface_from(analysis: Analysis) -> dict[str, Any]:
+    s = analysis.surface
+    if s.cor_surface.value is None or s.k_contact.value is None:
+        raise UsageError("what-if needs a surface identified from the log (no impact could be fitted): "
+                         "name one with --set surface.material=NAME")
+    k_u = analysis.model.tool_stiffness
+    k_e = s.k_surface.value
+    if k_e is None:
+        k_t = min(s.k_contact.value, 0.999 * k_u)
+        k_e = surface_stiffness(k_u, k_t) if k_t < k_u else 1e9
+    return {"material": "custom", "surface_stiffness_n_per_m": float(k_e),
+            "cor_surface": float(min(max(s.cor_surface.value, 0.01), 0.99))}
+
+
+def scenario_like(flight: Flight, analysis: Analysis, overrides: dict[str, dict[str, Any]]) -> dict:
+    """A simulator scenario that flies the logged flight again (module doc)."""
+    from .vehicle import SECTIONS
+
+    veh = analysis.vehicle
+    data: dict[str, dict[str, Any]] = {}
+    for name in SECTIONS:
+        params = getattr(veh, name)
+        data[name] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(params).items() if v is not None}
+    seg = analysis.segmentation
+    force, vel, pos = flight.get("force"), flight.get("velocity"), flight.get("position")
+    sensors: dict[str, Any] = {"force_rate_hz": force.rate_hz, "force_noise_n": seg.noise_n,
+                               "force_bias_n": float(np.median(seg.baseline)) * seg.sign,
+                               "force_sign": seg.sign}
+    if vel is not None:
+        sensors["velocity_rate_hz"] = vel.rate_hz
+        sensors["velocity_noise_mps"] = noise_sigma(vel.values)
+        lags = [p.checks.get("velocity_lag_s") for p in analysis.pulses if p.checks.get("velocity_lag_s") is not None]
+        if lags:
+            sensors["velocity_lag_s"] = float(np.median(lags))
+    surface = _surface_from(analysis) if "material" not in overrides.get("surface", {}) else {}
+    if pos is not None and len(pos) and analysis.pulses:
+        sensors["position_rate_hz"] = pos.rate_hz
+        first = analysis.pulses[0].t_onset
+        y0 = float(np.median(pos.values[pos.t < min(0.5, first)])) if np.any(pos.t < min(0.5, first)) else 0.0
+        at_touch = float(np.interp(first, pos.t, pos.values))
+        surface["distance_m"] = max(at_touch - y0, 0.01)
+    state = flight.get("state")
+    if state is not None and len(state) > 1:
+        entries = state.t[1:][(state.values[1:] == 1) & (state.values[:-1] == 0)]
+        if entries.size:
+            data["controller"]["hover_time_s"] = float(entries[0])
+            data["controller"]["approaches"] = int(entries.size)
+    sc = {**data, "sensors": sensors, "surface": surface,
+          "flight": {"seed": 0, "max_duration_s": flight.source.duration_s + 2.0},
+          "disturbance": {"sigma_n": 0.0}}
+    for section, content in overrides.items():
+        sc.setdefault(section, {}).update(content)
+    if "surface" in overrides and "material" in overrides["surface"]:
+        sc["surface"].pop("surface_stiffness_n_per_m", None)
+        sc["surface"].pop("cor_surface", None)
+    return sc
+
+
+def flight_metrics(an: Analysis) -> dict[str, Any]:
+    first = an.impacts[0] if an.impacts else []
+    contact = an.contacts[0] if an.contacts else None
+    return {
+        "impacts": len(an.impacts),
+        "pulses_in_first_impact": len(first),
+        "bounces": sum(1 for p in first if not p.pulse.held),  # pulses the vehicle left the surface after
+        "peak_force_n": max((p.peak_force_n for p in first), default=None),
+        "t_first_touch": first[0].t_onset if first else None,
+        "contact": contact is not None,
+        "time_to_steady_s": contact.time_to_steady_s if contact else None,
+        "force_error_rms_n": contact.force_error_rms_n if contact else None,
+        "losses_of_contact": contact.span.losses if contact else None,
+    }
+
+
+def _trace_comparison(log_an: Analysis, sim_an: Analysis) -> dict[str, Any] | None:
+    if not log_an.impacts or not sim_an.impacts:
+        return None
+    a, b = log_an.segmentation, sim_an.segmentation
+    t0a, t0b = log_an.impacts[0][0].t_onset, sim_an.impacts[0][0].t_onset
+    sel = (a.t >= t0a - 0.05) & (a.t <= t0a + 0.5)
+    fa = a.corrected[sel]
+    fb = np.interp(a.t[sel] - t0a + t0b, b.t, b.corrected)
+    peak_a, peak_b = float(fa.max()), float(fb.max())
+    return {"force_rms_difference_n": float(np.sqrt(np.mean((fa - fb) ** 2))),
+            "peak_force_log_n": peak_a, "peak_force_sim_n": peak_b,
+            "peak_force_relative_difference": (peak_b - peak_a) / peak_a if peak_a > 0 else None,
+            "first_touch_time_difference_s": t0b - t0a,
+            "window_s": [t0a - 0.05, t0a + 0.5]}
+
+
+def what_if(flight: Flight, analysis: Analysis, overrides: dict[str, dict[str, Any]],
+            library: dict[str, Material]) -> dict[str, Any]:
+    from .sim import scenario_from_dict, simulate
+
+    spec = scenario_like(flight, analysis, overrides)
+    result = simulate(scenario_from_dict(spec))
+    sim_an = analyze_flight(result.flight, result.scenario.vehicle, library)
+    logged, simulated = flight_metrics(analysis), flight_metrics(sim_an)
+    out: dict[str, Any] = {"overrides": overrides, "surface": {
+        "material": result.surface.material, "surface_stiffness_n_per_m": result.surface.stiffness_n_per_m,
+        "cor_surface": result.surface.cor_surface, "from": "named" if "surface" in overrides else "identified"},
+        "logged": logged, "simulated": simulated}
+    if not overrides:
+        out["validation"] = _trace_comparison(analysis, sim_an)
+    out["simulated_flight"] = result
+    return out
