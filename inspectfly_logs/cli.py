@@ -200,6 +200,58 @@ def analyze(
             typer.echo(f"\nwrote {out / 'report.json'}, {out / 'report.md'}, {out / 'impacts.csv'}")
 
 
+# -- replay -----------------------------------------------------------------------
+@app.command()
+def replay(
+    log: Annotated[Path, typer.Argument(help="The log: .csv (more formats to come).")],
+    what_if: Annotated[bool, typer.Option("--what-if", help="Fly the flight again in the simulator.")] = False,
+    set_: Annotated[list[str] | None, typer.Option(
+        "--set", help="What-if override: section.key=value, e.g. controller.impact_gain=0.9, "
+                      "surface.material=cardboard (repeatable).")] = None,
+    format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
+    out: Annotated[Path | None, typer.Option("--out", help="Write replay.json and replay.csv here.")] = None,
+    force: ForceOpt = None,
+    velocity: VelocityOpt = None,
+    position: PositionOpt = None,
+    state: StateOpt = None,
+    command: CommandOpt = None,
+    vehicle: VehicleOpt = None,
+    mass: MassOpt = None,
+    tool_stiffness: ToolOpt = None,
+    materials: Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")] = None,
+) -> None:
+    """Replay the hybrid controller over the log; compare it with the logged one; what-if flights."""
+    from .pipeline import AnalyzeOptions, analyze_log
+    from .replay import replay as run_replay
+    from .replay import what_if as run_what_if
+    from .replay_report import build_replay_report, render_replay_text, write_replay_dir
+    from .report import to_json
+    from .sim.scenario import merge, parse_assignment
+
+    overrides: dict[str, dict[str, Any]] = {}
+    for assignment in set_ or []:
+        overrides = merge(overrides, parse_assignment(assignment))
+    if overrides and not what_if:
+        raise typer.BadParameter("--set changes a what-if flight: add --what-if", param_hint="--set")
+    opts = AnalyzeOptions(
+        _selectors(force=force, velocity=velocity, position=position, state=state, command=command),
+        vehicle, mass, tool_stiffness, materials)
+    analysis, _, vehicle_from = analyze_log(log, opts)
+    rp = run_replay(analysis.flight, analysis.vehicle, analysis.segmentation.sign)
+    wi = None
+    if what_if:
+        from .materials import load_library
+
+        wi = run_what_if(analysis.flight, analysis, overrides, load_library(materials))
+    report = build_replay_report(analysis, rp, wi, vehicle_from)
+    if out is not None:
+        write_replay_dir(report, analysis, rp, out)
+    if format is TextOrJson.json:
+        typer.echo(to_json(report), nl=False)
+    else:
+        typer.echo(render_replay_text(report))
+
+
 @app.command("materials")
 def materials_cmd(
     materials: Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")] = None,

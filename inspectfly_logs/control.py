@@ -224,7 +224,8 @@ def allocation_matrix(cant_deg: float, thrust_constant: float, torque_constant: 
         a = sign * alpha
         n = np.array([np.sin(a) * np.sin(phi), -np.sin(a) * np.cos(phi), np.cos(a)])
         r = arm_radius * np.array([np.cos(phi), np.sin(phi), 0.0])
-        cols.append(np.concatenate([thrust_constant * n, thrust_constant * np.cross(r, n) + sign * torque_constant * n]))
+        torque = thrust_constant * np.cross(r, n) + sign * torque_constant * n
+        cols.append(np.concatenate([thrust_constant * n, torque]))
     return np.column_stack(cols)
 
 

@@ -1,0 +1,98 @@
+"""Replay and what-if against simulated flights (issue 6's targets).
+
+For each flight of the accuracy sweep's distribution (benchmarks/accuracy.py):
+replay the controller with the gains it was flown with, on the logged command's
+ticks, and measure the agreement (share of ticks in the same state, command RMS
+difference as a share of its range); then fly the what-if without overrides
+against the surface identified from the log, and compare with the log: the
+bounce count, the peak force and the time to a steady force.
+
+    python benchmarks/replay.py --flights 100 --jobs 2
+
+Targets: same state on ≥ 99.5% of ticks and command RMS ≤ 2% of its range; what-if:
+bounce count right on ≥ 95% of flights, peak force within 10%, time to steady force
+within 20%.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from accuracy import draw_scenario
+
+from inspectfly_logs.analysis import analyze_flight
+from inspectfly_logs.materials import load_library
+from inspectfly_logs.replay import replay, what_if
+from inspectfly_logs.sim import scenario_from_dict, simulate
+
+
+def run_one(args: tuple[int, int]) -> dict:
+    i, seed = args
+    try:
+        spec = draw_scenario(i, seed)
+        res = simulate(scenario_from_dict(spec))
+        library = load_library()
+        an = analyze_flight(res.flight, res.scenario.vehicle, library)
+        rp = replay(res.flight, res.scenario.vehicle)
+        out = {"flight": i, "material": spec["surface"]["material"], "mode": spec["flight"]["mode"],
+               "state_agreement": rp.agreement["state_agreement"],
+               "command_rms_fraction": rp.agreement["command_rms_fraction_of_range"]}
+        if an.impacts:
+            wi = what_if(res.flight, an, {}, library)
+            out.update(logged=wi["logged"], simulated=wi["simulated"])
+        return out
+    except Exception as exc:  # a crash is a finding
+        return {"flight": i, "error": f"{type(exc).__name__}: {exc}"}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--flights", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--jobs", type=int, default=2)
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.jobs) as pool:
+        results = list(pool.map(run_one, [(i, args.seed) for i in range(args.flights)], chunksize=1))
+    errors = [r for r in results if "error" in r]
+    ok = [r for r in results if "error" not in r]
+    states = np.array([r["state_agreement"] for r in ok])
+    cmd = np.array([r["command_rms_fraction"] for r in ok])
+    wi = [r for r in ok if "logged" in r]
+    bounces = np.mean([r["logged"]["bounces"] == r["simulated"]["bounces"] for r in wi]) if wi else float("nan")
+    peak = [abs(r["simulated"]["peak_force_n"] / r["logged"]["peak_force_n"] - 1) for r in wi
+            if r["logged"]["peak_force_n"] and r["simulated"]["peak_force_n"]]
+    steady = [abs(r["simulated"]["time_to_steady_s"] / r["logged"]["time_to_steady_s"] - 1) for r in wi
+              if r["logged"]["time_to_steady_s"] and r["simulated"]["time_to_steady_s"]]
+    contact_match = np.mean([r["logged"]["contact"] == r["simulated"]["contact"] for r in wi]) if wi else float("nan")
+    print(f"## Replay and what-if over {args.flights} simulated flights (seed {args.seed}, "
+          f"{time.perf_counter() - t0:.0f} s)\n")
+    print(f"flights that raised: {len(errors)}" + "".join(f"\n- flight {e['flight']}: {e['error']}" for e in errors))
+    print("\n| figure | result | target |\n| --- | --- | --- |")
+    print(f"| replay: ticks in the same state, min / median | {states.min():.4f} / {np.median(states):.4f} | ≥ 0.995 |")
+    print(f"| replay: flights with ≥ 99.5% of ticks agreeing | {np.mean(states >= 0.995):.3f} | 1 |")
+    print(f"| replay: command RMS / range, max / median | {cmd.max():.4f} / {np.median(cmd):.4f} | ≤ 0.02 |")
+    print(f"| what-if: bounce count right | {bounces:.3f} (n={len(wi)}) | ≥ 0.95 |")
+    print(f"| what-if: held contact (or not) right | {contact_match:.3f} | |")
+    print(f"| what-if: peak force within 10% | {np.mean(np.array(peak) <= 0.1):.3f} (median error {np.median(peak):.3f}) | 1 |")
+    if steady:
+        print(f"| what-if: time to steady force within 20% | {np.mean(np.array(steady) <= 0.2):.3f} "
+              f"(n={len(steady)}, median error {np.median(steady):.3f}) | 1 |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,106 @@
+"""Replay against the log (true and wrong gains), what-if flights, saturation."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from analysis_helpers import sim_and_analyze
+from conftest import FIXTURES
+
+from inspectfly_logs.analysis import analyze_flight
+from inspectfly_logs.materials import load_library
+from inspectfly_logs.replay import replay, what_if
+from inspectfly_logs.vehicle import vehicle_from_dict
+
+
+@pytest.mark.parametrize("spec", [
+    {"surface": {"material": "wood"}, "flight": {"seed": 21}},
+    {"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}},
+    {"surface": {"material": "drywall"}, "flight": {"seed": 2},
+     "sensors": {"force_rate_hz": 733, "velocity_rate_hz": 87}},
+])
+def test_replay_with_the_true_gains_agrees(spec):
+    res, an = sim_and_analyze(spec)
+    rp = replay(res.flight, res.scenario.vehicle)
+    ag = rp.agreement
+    assert ag["state_agreement"] >= 0.995
+    assert ag["command_rms_fraction_of_range"] <= 0.02
+    assert ag["first_state_divergence"] is None
+
+
+def test_replay_with_wrong_gains_finds_the_divergence_where_it_is():
+    res, _ = sim_and_analyze({"surface": {"material": "wood"}, "flight": {"seed": 21}})
+    truth = res.truth
+    approach_start = next(p["t_start"] for p in truth["phases"] if p["state"] == "approach")
+    impact_start = next(p["t_start"] for p in truth["phases"] if p["state"] == "impact")
+    # A different velocity gain: the command parts at the first approach tick.
+    wrong = vehicle_from_dict({"controller": {"kp_velocity": 12.0}}, "test", base=res.scenario.vehicle)
+    rp = replay(res.flight, wrong)
+    d = rp.agreement["first_command_divergence"]
+    assert d["state"] == "approach" and d["t"] == pytest.approx(approach_start, abs=0.005)
+    # A higher force threshold: the replay misses the impact the logged controller entered.
+    wrong = vehicle_from_dict({"controller": {"force_on_n": 200.0, "force_off_n": 0.4}}, "test",
+                              base=res.scenario.vehicle)
+    rp = replay(res.flight, wrong)
+    d = rp.agreement["first_state_divergence"]
+    assert d["logged"] == "impact" and d["replayed"] == "approach"
+    assert d["t"] == pytest.approx(impact_start, abs=0.005)
+    assert rp.agreement["state_agreement"] < 0.995
+
+
+def test_what_if_without_overrides_reproduces_the_flight():
+    res, an = sim_and_analyze({"surface": {"material": "wood"}, "flight": {"seed": 21}})
+    wi = what_if(res.flight, an, {}, load_library())
+    assert wi["simulated"]["bounces"] == wi["logged"]["bounces"]
+    assert wi["simulated"]["peak_force_n"] == pytest.approx(wi["logged"]["peak_force_n"], rel=0.1)
+    val = wi["validation"]
+    assert val["force_rms_difference_n"] < 0.2 * val["peak_force_log_n"]
+
+
+def test_what_if_a_higher_impact_gain_holds_the_contact():
+    # A soft surface, a long impact window and a low impact gain: the tool bounces off.
+    spec = {"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 1},
+            "controller": {"impact_gain": 0.2, "hits_per_approach": 1, "contact_time_s": 1.0,
+                           "impact_window_s": 0.08, "expected_cor": 0.34}}
+    res, an = sim_and_analyze(spec)
+    assert not an.contacts
+    wi = what_if(res.flight, an, {"controller": {"impact_gain": 1.0}}, load_library())
+    assert wi["logged"]["contact"] is False
+    assert wi["simulated"]["contact"] is True
+
+
+def test_saturation_is_flagged():
+    res, _ = sim_and_analyze({"surface": {"material": "wood"}, "flight": {"seed": 21}})
+    weak = res.scenario.vehicle
+    weak = replace(weak, allocation=replace(weak.allocation, max_rotor_speed_rad_s=500.0))
+    rp = replay(res.flight, weak)
+    assert rp.saturation["saturated"] and rp.saturation["max_rotor_speed_fraction"] > 1.0
+    assert np.isfinite(rp.saturation["t_max"])
+
+
+def test_replay_cli_json_and_out(cli, tmp_path):
+    out = tmp_path / "rp"
+    result = cli("replay", str(FIXTURES / "wood_bounce.csv"), "--format", "json", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    rep = json.loads(result.stdout)
+    assert {"schema_version", "source", "vehicle", "ticks", "states", "command", "agreement", "saturation",
+            "what_if", "warnings"} <= set(rep)
+    assert rep["agreement"]["state_agreement"] == 1.0
+    assert sorted(p.name for p in out.iterdir()) == ["replay.csv", "replay.json"]
+    assert cli("replay", str(FIXTURES / "wood_bounce.csv"), "--set", "controller.impact_gain=1").returncode == 2
+
+
+def test_replay_without_velocity_is_a_clear_error(tmp_path):
+    from inspectfly_logs.errors import UsageError
+
+    res, _ = sim_and_analyze({"surface": {"material": "wood"}, "flight": {"seed": 21}})
+    flight = res.flight
+    signals = dict(flight.signals)
+    signals.pop("velocity")
+    stripped = replace(flight, signals=signals)
+    with pytest.raises(UsageError, match="velocity"):
+        replay(stripped, res.scenario.vehicle)
+    analyze_flight(stripped, res.scenario.vehicle, load_library())  # the analysis still runs
