@@ -23,7 +23,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import math  # noqa: E402
 import sys  # noqa: E402
 import time
 from collections import Counter
@@ -121,6 +120,7 @@ def _run_one(args: tuple[int, int]) -> dict:
     k_u = truth["surface"]["tool_stiffness_n_per_m"]
     rows = []
     detected = list(an.pulses)
+    first_onsets = {imp["t_onset"] for imp in truth["impacts"]}
     used = set()
     for tp in truth["pulses"]:
         best = None
@@ -134,7 +134,8 @@ def _run_one(args: tuple[int, int]) -> dict:
                "cor_true": tp["cor"], "es_true": truth["surface"]["cor_surface"],
                "kt_true": truth["surface"]["contact_stiffness_n_per_m"],
                "ke_true": truth["surface"]["surface_stiffness_n_per_m"], "kt_ku": truth["surface"]["contact_stiffness_n_per_m"] / k_u,
-               "lowpass": spec["sensors"]["force_lowpass_hz"] > 0}
+               "lowpass": spec["sensors"]["force_lowpass_hz"] > 0,
+               "first_of_impact": tp["t_onset"] in first_onsets}
         if best is not None:
             used.add(best)
             p = detected[best]
@@ -183,6 +184,12 @@ def summarise(results: list[dict]) -> str:
         rec = len(m) / len(sub) if sub else float("nan")
         cor = [r["cor"] - r["cor_true"] for r in m if r.get("cor") is not None and r["cor_true"] is not None]
         cor_p = [r["cor_paper"] - r["cor_true"] for r in m if r.get("cor_paper") is not None and r["cor_true"] is not None]
+        first = [r for r in m if r.get("first_of_impact")]
+        cor_first = [r["cor"] - r["cor_true"] for r in first if r.get("cor") is not None and r["cor_true"] is not None]
+        cor_first_p = [r["cor_paper"] - r["cor_true"] for r in first
+                       if r.get("cor_paper") is not None and r["cor_true"] is not None]
+        cor_bounce = [r["cor"] - r["cor_true"] for r in m if not r.get("first_of_impact")
+                      and r.get("cor") is not None and r["cor_true"] is not None]
         es = [r["es"] - r["es_true"] for r in m if r.get("es") is not None]
         es_p = [r["cor_paper"] - r["es_true"] for r in m if r.get("cor_paper") is not None]
         kt = [r["kt"] / r["kt_true"] - 1 for r in m if r.get("kt") is not None]
@@ -195,6 +202,9 @@ def summarise(results: list[dict]) -> str:
                 f"| pulse recall | {rec:.4f} | (same detector) |",
                 f"| apparent CoR abs. error, median / p95 | {_stats(cor)} (n={len(cor)}) | {_stats(cor_p)} (n={len(cor_p)}) |",
                 f"| apparent CoR: truth inside 95% interval | {_coverage(m, 'cor', 'cor_ci', 'cor_true')} | no interval |",
+                f"| impacts (first pulse: the report's `cor`): CoR abs. error, median / p95 | {_stats(cor_first)} (n={len(cor_first)}) | {_stats(cor_first_p)} (n={len(cor_first_p)}) |",
+                f"| impacts: truth inside 95% interval | {_coverage(first, 'cor', 'cor_ci', 'cor_true')} | no interval |",
+                f"| bounces within an impact: CoR abs. error, median / p95 | {_stats(cor_bounce)} (n={len(cor_bounce)}) | |",
                 f"| surface CoR e_s abs. error, median / p95 | {_stats(es)} (n={len(es)}) | {_stats(es_p)} (its CoR taken as e_s) |",
                 f"| e_s: truth inside 95% interval | {_coverage(m, 'es', 'es_ci', 'es_true')} | no interval |",
                 f"| K_t rel. error, median / p95 | {_stats(kt)} (n={len(kt)}) | {_stats(kt_p)} (½·m·v_f², J) |",
@@ -236,7 +246,11 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None, help="write every pulse's figures here")
+    ap.add_argument("--from-json", type=Path, default=None, help="summarise a saved run instead of flying one")
     args = ap.parse_args()
+    if args.from_json:
+        print(summarise(json.loads(args.from_json.read_text())))
+        return
     work = [(i, args.seed) for i in range(args.flights)]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs) as pool:
@@ -244,7 +258,7 @@ def main() -> None:
     print(f"## Accuracy over {args.flights} simulated flights (seed {args.seed}, {time.perf_counter() - t0:.0f} s)\n")
     print(summarise(results))
     if args.json:
-        args.json.write_text(json.dumps(results, default=lambda o: None if isinstance(o, float) and math.isnan(o) else str(o)))
+        args.json.write_text(json.dumps(results, default=lambda o: o.tolist() if hasattr(o, "tolist") else None))
 
 
 if __name__ == "__main__":

@@ -66,7 +66,7 @@ def _selectors(**given: str | None) -> dict[str, str | None]:
 # -- sim ------------------------------------------------------------------------
 @app.command()
 def sim(
-    out: Annotated[Path, typer.Option("--out", help="Output log: FILE.csv.")],
+    out: Annotated[Path, typer.Option("--out", help="Output log: FILE.csv or FILE.mcap (ROS 2).")],
     scenario: Annotated[Path | None, typer.Option(
         "--scenario", help="Scenario TOML: the vehicle file's sections, [surface], [sensors], [disturbance], [flight].",
     )] = None,
@@ -140,7 +140,7 @@ def sim(
 # -- info -----------------------------------------------------------------------
 @app.command()
 def info(
-    log: Annotated[Path, typer.Argument(help="The log: .csv (more formats to come).")],
+    log: Annotated[Path, typer.Argument(help="The log: .csv or .mcap (ROS bags to come).")],
     format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
     force: ForceOpt = None,
     velocity: VelocityOpt = None,
@@ -163,7 +163,7 @@ def info(
 # -- analyze ----------------------------------------------------------------------
 @app.command()
 def analyze(
-    log: Annotated[Path, typer.Argument(help="The log: .csv (more formats to come).")],
+    log: Annotated[Path, typer.Argument(help="The log: .csv or .mcap (ROS bags to come).")],
     format: Annotated[ReportFormat, typer.Option("--format", help="text, json or markdown.")] = ReportFormat.text,
     out: Annotated[Path | None, typer.Option("--out", help="Write report.json, report.md, impacts.csv here.")] = None,
     force: ForceOpt = None,
@@ -203,7 +203,7 @@ def analyze(
 # -- replay -----------------------------------------------------------------------
 @app.command()
 def replay(
-    log: Annotated[Path, typer.Argument(help="The log: .csv (more formats to come).")],
+    log: Annotated[Path, typer.Argument(help="The log: .csv or .mcap (ROS bags to come).")],
     what_if: Annotated[bool, typer.Option("--what-if", help="Fly the flight again in the simulator.")] = False,
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="What-if override: section.key=value, e.g. controller.impact_gain=0.9, "

@@ -539,6 +539,11 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                 other = float(np.trapezoid(thrust.at(np.linspace(fit.t0, fit.t_separation, 200)),
                                            np.linspace(fit.t0, fit.t_separation, 200)))
                 checks["cor_impulse"] = (fit.impulse - other) / (vm.mass * before[0]) - 1.0
+                if "cor_model" in checks:
+                    # The preload's effect on the CoR, as the fitted model sees it, taken
+                    # off the measured impulse–momentum CoR.
+                    checks["cor_surface_impulse"] = (checks["cor_impulse"] + cor_from_zeta(fit.zeta)
+                                                     - checks["cor_model"])
             if v_in_est is None:
                 v_in_est = Estimate.normal(before[0], before[1], "line fit to the velocity before the onset")
     if v_in_est is None:

@@ -49,7 +49,7 @@ def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, di
         if value is not None and not value > 0:
             raise UsageError(f"{name} must be positive")
     library = load_library(opts.materials)
-    reader = open_log(log)
+    reader = open_log(log, opts.time)
     reports = choose_signals(reader, opts.selectors)
     flight = read_flight(reader, reports)
     if opts.time == "header" and flight.source.format.startswith("csv"):

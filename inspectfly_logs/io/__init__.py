@@ -14,13 +14,12 @@ from .base import Choice, LogReader, Selector
 from .csvlog import CsvLog, looks_like_csv, write_csv
 
 MAGIC = {
-    b"\x89MCAP0\r\n": "MCAP",
     b"#ROSBAG V2.0": "ROS 1 bag",
     b"SQLite format 3\x00": "SQLite3 (ROS 2 bag storage)",
 }
 
 
-def open_log(path: Path) -> LogReader:
+def open_log(path: Path, time: str = "log") -> LogReader:
     """A reader for the log at `path`, chosen by its content."""
     path = Path(path)
     if not path.exists():
@@ -34,6 +33,10 @@ def open_log(path: Path) -> LogReader:
         raise UsageError(f"cannot read {path}: {exc.strerror}") from None
     if not head:
         raise UnreadableLog(f"{path}: the file is empty")
+    if head.startswith(b"\x89MCAP0\r\n"):
+        from .mcaplog import McapLog
+
+        return McapLog(path, time)
     for magic, name in MAGIC.items():
         if head.startswith(magic):
             raise UnreadableLog(f"{path}: {name} files are not read by this version yet")
@@ -48,7 +51,12 @@ def write_flight(flight: Flight, path: Path) -> None:
     if suffix == ".csv":
         write_csv(flight, path)
         return
-    raise UsageError(f"cannot write '{suffix or path}': the simulator writes .csv")
+    if suffix == ".mcap":
+        from .mcaplog import write_mcap
+
+        write_mcap(flight, Path(path))
+        return
+    raise UsageError(f"cannot write '{suffix or path}': the simulator writes .csv and .mcap (ROS bags to come)")
 
 
 @dataclass

@@ -1,0 +1,410 @@
+"""MCAP logs: ROS 2 (`ros2msg`/`cdr`) and JSON channels, through the `mcap` library.
+
+Topics come from the file's summary; without one (a truncated or damaged file) the
+file is scanned in order up to the damage, and what was recovered is said. Messages
+are decoded with the library's ROS 2 decoder (mcap-ros2-support).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import MissingSignal, UnreadableLog
+from ..flight import STATE_CODES, STATE_NAMES, Flight, Signal, SourceInfo, TopicInfo
+from .base import Choice, Selector
+from .rosmsg import COMMAND_WORDS, DEFINITIONS, ROLE_TYPES, SENSOR_WORDS, STATE_WORDS, short_type
+
+UNITS = {"force": "N", "velocity": "m/s", "position": "m", "x": "m", "z": "m", "state": "", "command": "N"}
+AXES = ("x", "y", "z")
+
+
+def _errors() -> tuple[type[BaseException], ...]:
+    """What the library raises on a damaged file: its own errors, the codecs' (zstd, lz4),
+    and plain ones from bad lengths. Any of them means damage, never a traceback."""
+    return (Exception,)
+
+
+class McapLog:
+    """An MCAP file behind the reader interface."""
+
+    format = "mcap"
+
+    def __init__(self, path: Path, time: str = "log") -> None:
+        self.path = path
+        self.time = time
+        self.warnings: list[str] = []
+        self.recovered: dict[str, Any] | None = None
+        self.channels: dict[int, tuple[str, str, str]] = {}  # id → (topic, schema name, encoding)
+        self.counts: dict[int, int] = {}
+        self.first: dict[int, int] = {}
+        self.last: dict[int, int] = {}
+        self._records = 1
+        if not self._from_summary():
+            self._scan()
+        if self._records == 0:
+            raise UnreadableLog(f"{path}: not one valid MCAP record could be read")
+        if not self.channels:
+            where = f" (damaged: {self.recovered['stopped_at']})" if self.recovered else ""
+            raise MissingSignal(f"{path}: an MCAP file without any message{where}")
+
+    # -- what is in the file ----------------------------------------------------
+    def _from_summary(self) -> bool:
+        from mcap.reader import make_reader
+
+        try:
+            with self.path.open("rb") as fh:
+                summary = make_reader(fh).get_summary()
+        except _errors():
+            return False
+        if summary is None or summary.statistics is None:
+            return False
+        for cid, ch in summary.channels.items():
+            schema = summary.schemas.get(ch.schema_id)
+            self.channels[cid] = (ch.topic, schema.name if schema else "", ch.message_encoding)
+            self.counts[cid] = summary.statistics.channel_message_counts.get(cid, 0)
+        # Per-channel first and last times, to the chunk: from the chunk indexes.
+        for chunk in summary.chunk_indexes:
+            for cid in chunk.message_index_offsets:
+                self.first[cid] = min(self.first.get(cid, chunk.message_start_time), chunk.message_start_time)
+                self.last[cid] = max(self.last.get(cid, chunk.message_end_time), chunk.message_end_time)
+        self._span = (summary.statistics.message_start_time, summary.statistics.message_end_time)
+        return True
+
+    def _scan(self) -> None:
+        """Read the file in order up to the damage: channels, counts, first and last times."""
+        from mcap.records import Channel, Message, Schema
+        from mcap.stream_reader import StreamReader
+
+        n = records = 0
+        stop = None
+        schemas: dict[int, str] = {}
+        channels: dict[int, Channel] = {}
+        try:
+            with self.path.open("rb") as fh:
+                for record in StreamReader(fh, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
+                    records += 1
+                    if isinstance(record, Schema):
+                        schemas[record.id] = record.name
+                    elif isinstance(record, Channel):
+                        channels[record.id] = record
+                    elif isinstance(record, Message) and record.channel_id in channels:
+                        cid = record.channel_id
+                        ch = channels[cid]
+                        if cid not in self.channels:
+                            self.channels[cid] = (ch.topic, schemas.get(ch.schema_id, ""), ch.message_encoding)
+                        self.counts[cid] = self.counts.get(cid, 0) + 1
+                        self.first.setdefault(cid, record.log_time)
+                        self.last[cid] = record.log_time
+                        n += 1
+        except _errors() as exc:
+            stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+        for cid, ch in channels.items():  # channels that never got a message
+            self.channels.setdefault(cid, (ch.topic, schemas.get(ch.schema_id, ""), ch.message_encoding))
+        self._records = records
+        times = list(self.first.values()) + list(self.last.values())
+        self._span = (min(times), max(times)) if times else (0, 0)
+        if stop is not None or n == 0:
+            self.recovered = {"messages": n, "t_first_ns": self._span[0] if n else None,
+                              "t_last_ns": self._span[1] if n else None,
+                              "stopped_at": stop or "no summary: the file was read in order"}
+            if stop is not None and n:
+                self.warnings.append(f"damaged MCAP: read {n} messages "
+                                     f"({(self._span[1] - self._span[0]) * 1e-9:.2f} s) up to the damage ({stop})")
+
+    @property
+    def origin(self) -> int:
+        return int(self._span[0])
+
+    def topics(self) -> list[TopicInfo]:
+        by_topic: dict[str, list[int]] = {}
+        for cid, (topic, _, _) in self.channels.items():
+            by_topic.setdefault(topic, []).append(cid)
+        out = []
+        for topic, cids in sorted(by_topic.items()):
+            count = sum(self.counts.get(c, 0) for c in cids)
+            firsts = [self.first[c] for c in cids if c in self.first]
+            lasts = [self.last[c] for c in cids if c in self.last]
+            first = min(firsts) if firsts else self._span[0]
+            last = max(lasts) if lasts else self._span[1]
+            rate = (count - 1) / ((last - first) * 1e-9) if count > 1 and last - first > 1_000_000 else None
+            out.append(TopicInfo(topic, self.channels[cids[0]][1] or self.channels[cids[0]][2], count,
+                                 int(first), int(last), rate))
+        return out
+
+    def candidates(self, role: str) -> list[Choice]:
+        types = ROLE_TYPES.get(role)
+        if role in ("x", "z"):
+            return []  # the off-axis position comes with the pose
+        if not types:
+            return []
+        found: list[Choice] = []
+        for topic, type_name, _ in {v[:2] + (v[2],) for v in self.channels.values()}:
+            short = short_type(type_name)
+            if short not in types:
+                continue
+            words = topic.lower()
+            is_cmd = any(w in words for w in COMMAND_WORDS)
+            if role == "force" and is_cmd:
+                continue
+            if role == "command" and not is_cmd:
+                continue
+            found.append(Choice(role, Selector(f"{topic}.{types[short]}"), f"{short} on {topic}"))
+        if len(found) > 1:
+            words = {"force": SENSOR_WORDS, "command": COMMAND_WORDS, "state": STATE_WORDS}.get(role, ())
+            named = [c for c in found if any(w in c.selector.path.split(".")[0].lower() for w in words)]
+            if len(named) == 1:
+                found = [Choice(role, named[0].selector, named[0].reason + " (the topic's name breaks the tie)")]
+        return sorted(found, key=lambda c: c.selector.path)
+
+    # -- reading ----------------------------------------------------------------
+    def _split(self, selector: Selector) -> tuple[str, list[str | int]]:
+        """The longest prefix that names a topic, and the field path after it."""
+        path = selector.path
+        for topic in sorted({v[0] for v in self.channels.values()}, key=len, reverse=True):
+            if path == topic or path.startswith(topic + "."):
+                rest = path[len(topic) + 1:]
+                return topic, _field_path(rest)
+        raise MissingSignal(f"{self.path}: no topic in the log for the message path '{path}' "
+                            f"(topics: {', '.join(sorted({v[0] for v in self.channels.values()}))})")
+
+    def read(self, choices: dict[str, Choice]) -> Flight:
+        wanted: dict[str, list[tuple[str, list[str | int], Selector]]] = {}
+        for role, choice in choices.items():
+            topic, fields = self._split(choice.selector)
+            wanted.setdefault(topic, []).append((role, fields, choice.selector))
+        samples = self._decode(wanted)
+        signals: dict[str, Signal] = {}
+        axis = None
+        force = samples.get("force")
+        if force is not None and isinstance(force[1], dict):
+            # The axis that carries the interaction: the force's largest excursion.
+            values = force[1]
+            excursion = {a: float(np.max(np.abs(values[a] - np.median(values[a])))) if values[a].size else 0.0
+                         for a in AXES}
+            axis = max(excursion, key=excursion.get)
+        for role, (t, values, selector) in samples.items():
+            if isinstance(values, dict):  # a vector: the interaction axis, and the off-axis position
+                use = axis or "y"
+                if role == "position":
+                    others = [a for a in AXES if a != use]
+                    for extra, a in (("x", others[0]), ("z", others[1])):
+                        signals[extra] = Signal(t, values[a], "m", str(selector).replace("{axis}", a))
+                vals = values[use]
+                sel = str(selector).replace("{axis}", use)
+            else:
+                vals, sel = values, str(selector)
+            if role == "state":
+                signals[role] = Signal(t[vals >= 0], vals[vals >= 0].astype(np.uint8), "", sel)
+                continue
+            vals = np.asarray(vals, dtype=np.float64)
+            if selector.negate:
+                vals = -vals
+            finite = np.isfinite(vals)
+            if not finite.all():
+                self.warnings.append(f"{int((~finite).sum())} non-finite {role} samples were dropped")
+            signals[role] = Signal(t[finite], vals[finite], UNITS.get(role, ""), sel)
+        for role, sig in list(signals.items()):
+            order = np.argsort(sig.t_ns, kind="stable")
+            if np.any(np.diff(sig.t_ns) < 0):
+                self.warnings.append(f"{role}: times went backwards; samples were sorted")
+                sig = Signal(sig.t_ns[order], sig.values[order], sig.unit, sig.selector)
+            dup = np.concatenate([[False], np.diff(sig.t_ns) == 0])
+            if dup.any():
+                self.warnings.append(f"{role}: {int(dup.sum())} samples with a duplicated time were dropped")
+                sig = Signal(sig.t_ns[~dup], sig.values[~dup], sig.unit, sig.selector)
+            signals[role] = sig
+        span = self._span
+        source = SourceInfo(str(self.path), "mcap", self.origin, (span[1] - span[0]) * 1e-9, self.topics(),
+                            self.recovered, list(self.warnings))
+        return Flight(source, signals)
+
+    def _decode(self, wanted: dict[str, list]) -> dict[str, tuple[np.ndarray, Any, Selector]]:
+        from mcap.reader import NonSeekingReader, make_reader
+        from mcap_ros2.decoder import DecoderFactory
+
+        factory = DecoderFactory()
+        decoders: dict[int, Any] = {}
+        acc: dict[str, tuple[list[int], Any, Selector, list[str | int]]] = {}
+        for items in wanted.values():
+            for role, fields, selector in items:
+                vector = "{axis}" in fields
+                acc[role] = ([], {a: [] for a in AXES} if vector else [], selector, fields)
+        undecodable = 0
+        stop = None
+        try:
+            with self.path.open("rb") as fh:
+                reader = make_reader(fh) if self.recovered is None else NonSeekingReader(fh)
+                topics = list(wanted)
+                iterator = reader.iter_messages(topics=topics) if self.recovered is None else reader.iter_messages()
+                for schema, channel, message in iterator:
+                    if channel.topic not in wanted:
+                        continue
+                    msg = self._decoded(factory, decoders, schema, channel, message)
+                    if msg is None:
+                        undecodable += 1
+                        continue
+                    stamp = message.log_time
+                    if self.time == "header":
+                        header = getattr(msg, "header", None) if not isinstance(msg, dict) else msg.get("header")
+                        if header is not None:
+                            st = _get(header, "stamp")
+                            stamp = int(_get(st, "sec")) * 1_000_000_000 + int(_get(st, "nanosec"))
+                    for role, fields, _ in wanted[channel.topic]:
+                        times, values, _, _ = acc[role]
+                        try:
+                            if isinstance(values, dict):
+                                for a in AXES:
+                                    values[a].append(float(_walk(msg, [a if f == "{axis}" else f for f in fields])))
+                            else:
+                                values.append(_walk(msg, fields))
+                        except (AttributeError, KeyError, IndexError, TypeError) as exc:
+                            raise MissingSignal(f"{self.path}: no field '{'.'.join(map(str, fields))}' in "
+                                                f"{channel.topic} ({exc})") from None
+                        times.append(stamp - self.origin)
+        except MissingSignal:
+            raise
+        except _errors() as exc:
+            stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+            self.warnings.append(f"reading stopped at damage in the file ({stop})")
+            got = [t for times, *_ in acc.values() for t in times[-1:]]
+            self.recovered = {**(self.recovered or {}), "messages_read": sum(len(a[0]) for a in acc.values()),
+                              "t_last_s": max(got) * 1e-9 if got else None, "stopped_at": stop}
+        if undecodable:
+            self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
+        out: dict[str, tuple[np.ndarray, Any, Selector]] = {}
+        for role, (times, values, selector, _) in acc.items():
+            t = np.asarray(times, dtype=np.int64)
+            if isinstance(values, dict):
+                out[role] = (t, {a: np.asarray(v, dtype=np.float64) for a, v in values.items()}, selector)
+            elif role == "state":
+                out[role] = (t, _state_codes(values), selector)
+            else:
+                try:
+                    out[role] = (t, np.asarray(values, dtype=np.float64), selector)
+                except (TypeError, ValueError):
+                    raise MissingSignal(f"{self.path}: {selector} is not a number") from None
+        return out
+
+    @staticmethod
+    def _decoded(factory, decoders, schema, channel, message):
+        if channel.message_encoding == "json":
+            try:
+                return json.loads(message.data)
+            except ValueError:
+                return None
+        if channel.id not in decoders:
+            try:
+                decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+            except Exception:  # noqa: BLE001 - a schema the library cannot parse: skip its messages
+                decoders[channel.id] = None
+        decoder = decoders[channel.id]
+        if decoder is None:
+            return None
+        try:
+            return decoder(message.data)
+        except Exception:  # noqa: BLE001 - one bad message is skipped, and counted
+            return None
+
+
+def _field_path(text: str) -> list[str | int]:
+    out: list[str | int] = []
+    for part in text.split(".") if text else []:
+        while "[" in part:
+            name, _, rest = part.partition("[")
+            if name:
+                out.append(name)
+            index, _, part = rest.partition("]")
+            out.append(int(index))
+        if part:
+            out.append(part)
+    return out
+
+
+def _get(obj: Any, name: str) -> Any:
+    return obj[name] if isinstance(obj, dict) else getattr(obj, name)
+
+
+def _walk(obj: Any, fields: list[str | int]) -> Any:
+    for f in fields:
+        obj = obj[f] if isinstance(f, int) else _get(obj, f)
+    return obj
+
+
+def _state_codes(values: list) -> np.ndarray:
+    codes = np.full(len(values), -1, dtype=np.int16)
+    for i, v in enumerate(values):
+        if isinstance(v, str):
+            codes[i] = STATE_CODES.get(v.strip().lower(), -1)
+        elif isinstance(v, int | float) and 0 <= int(v) < len(STATE_NAMES):
+            codes[i] = int(v)
+    return codes
+
+
+# -- writing ----------------------------------------------------------------------
+TOPICS = {  # role → (topic, type)
+    "force": ("/ft_sensor/wrench", "geometry_msgs/msg/WrenchStamped"),
+    "velocity": ("/state_estimator/twist", "geometry_msgs/msg/TwistStamped"),
+    "position": ("/state_estimator/pose", "geometry_msgs/msg/PoseStamped"),
+    "state": ("/controller/state", "std_msgs/msg/String"),
+    "command": ("/controller/force_cmd", "std_msgs/msg/Float64"),
+}
+SIM_EPOCH_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z: the simulator's log origin
+
+
+def _stamp(t_ns: int) -> dict[str, int]:
+    return {"sec": int(t_ns // 1_000_000_000), "nanosec": int(t_ns % 1_000_000_000)}
+
+
+def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS) -> None:
+    """A ROS 2 MCAP with standard types on realistic topics, atomically (normal along y)."""
+    import os
+    import tempfile
+
+    from mcap_ros2.writer import Writer
+
+    s = flight.signals
+    rows: list[tuple[int, str, dict]] = []
+    if "force" in s:
+        rows += [(int(t), "force", {"header": {"stamp": _stamp(origin_ns + int(t)), "frame_id": "tool"},
+                                    "wrench": {"force": {"x": 0.0, "y": float(v), "z": 0.0},
+                                               "torque": {"x": 0.0, "y": 0.0, "z": 0.0}}})
+                 for t, v in zip(s["force"].t_ns, s["force"].values)]
+    if "velocity" in s:
+        rows += [(int(t), "velocity", {"header": {"stamp": _stamp(origin_ns + int(t)), "frame_id": "base_link"},
+                                       "twist": {"linear": {"x": 0.0, "y": float(v), "z": 0.0},
+                                                 "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}})
+                 for t, v in zip(s["velocity"].t_ns, s["velocity"].values)]
+    if "position" in s:
+        pos = s["position"]
+        xs = s["x"].values if "x" in s and len(s["x"]) == len(pos) else np.zeros(len(pos))
+        zs = s["z"].values if "z" in s and len(s["z"]) == len(pos) else np.zeros(len(pos))
+        rows += [(int(t), "position", {"header": {"stamp": _stamp(origin_ns + int(t)), "frame_id": "map"},
+                                       "pose": {"position": {"x": float(x), "y": float(y), "z": float(z)},
+                                                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}})
+                 for t, y, x, z in zip(pos.t_ns, pos.values, xs, zs)]
+    if "state" in s:
+        rows += [(int(t), "state", {"data": STATE_NAMES[int(v)]}) for t, v in zip(s["state"].t_ns, s["state"].values)]
+    if "command" in s:
+        rows += [(int(t), "command", {"data": float(v)}) for t, v in zip(s["command"].t_ns, s["command"].values)]
+    rows.sort(key=lambda r: r[0])
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            writer = Writer(fh, chunk_size=128 * 1024)  # small chunks: a cut file loses only its tail
+            schemas = {role: writer.register_msgdef(type_name, DEFINITIONS[type_name])
+                       for role, (_, type_name) in TOPICS.items() if role in s}
+            for t, role, msg in rows:
+                writer.write_message(TOPICS[role][0], schemas[role], msg, log_time=origin_ns + t,
+                                     publish_time=origin_ns + t)
+            writer.finish()
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

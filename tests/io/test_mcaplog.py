@@ -1,0 +1,164 @@
+"""MCAP: the simulator's files, the library's own writer, third-party logs, damage."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import CORPUS, FIXTURES
+
+from inspectfly_logs.errors import MissingSignal, UnreadableLog
+from inspectfly_logs.io import choose_signals, open_log, read_flight, write_flight
+from inspectfly_logs.sim import scenario_from_dict, simulate
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    return simulate(scenario_from_dict({"surface": {"material": "drywall"}, "flight": {"seed": 7},
+                                        "sensors": {"force_rate_hz": 611}}))
+
+
+@pytest.fixture(scope="module")
+def mcap_path(simulated, tmp_path_factory):
+    path = tmp_path_factory.mktemp("mcap") / "flight.mcap"
+    write_flight(simulated.flight, path)
+    return path
+
+
+def test_round_trip_is_exact(simulated, mcap_path):
+    reader = open_log(mcap_path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    assert flight.source.format == "mcap" and flight.source.start_time_ns > 0
+    for role, original in simulated.flight.signals.items():
+        back = flight.signals[role]
+        np.testing.assert_array_equal(back.t_ns, original.t_ns, err_msg=role)
+        np.testing.assert_array_equal(back.values, original.values, err_msg=role)
+    assert flight.signals["force"].selector == "/ft_sensor/wrench.wrench.force.y"
+
+
+def test_same_impacts_as_csv(simulated, mcap_path, tmp_path):
+    from inspectfly_logs.analysis import analyze_flight
+    from inspectfly_logs.materials import load_library
+
+    csv_path = tmp_path / "flight.csv"
+    write_flight(simulated.flight, csv_path)
+    out = []
+    for path in (csv_path, mcap_path):
+        reader = open_log(path)
+        flight = read_flight(reader, choose_signals(reader, {}))
+        an = analyze_flight(flight, simulated.scenario.vehicle, load_library())
+        out.append([(p.t_onset, p.cor.value, p.k_contact.value) for p in an.pulses])
+    assert out[0] == out[1]
+
+
+def test_library_writer_json_channel_and_selectors(tmp_path):
+    from mcap.writer import Writer
+
+    path = tmp_path / "json.mcap"
+    with path.open("wb") as fh:
+        w = Writer(fh)
+        w.start()
+        schema = w.register_schema("Sample", "jsonschema", b"{}")
+        ch = w.register_channel("/probe/ft", "json", schema)
+        other = w.register_channel("/probe/force_sensor", "json", schema)
+        for i in range(50):
+            t = 1_000_000_000 + i * 1_000_000
+            msg = {"header": {"stamp": {"sec": 1, "nanosec": i * 1_000_000}}, "data": [0.0, -float(i), 3.0]}
+            w.add_message(ch, t, json.dumps(msg).encode(), t)
+            w.add_message(other, t, json.dumps({"f": float(i)}).encode(), t)
+        w.finish()
+    reader = open_log(path)
+    assert {t.name for t in reader.topics()} == {"/probe/ft", "/probe/force_sensor"}
+    flight = read_flight(reader, choose_signals(reader, {"force": "-/probe/ft.data[1]"}))
+    np.testing.assert_array_equal(flight.signals["force"].values, np.arange(50.0))
+    np.testing.assert_array_equal(flight.signals["force"].t_ns, np.arange(50) * 1_000_000)
+    with pytest.raises(MissingSignal, match="no topic"):
+        read_flight(reader, choose_signals(reader, {"force": "/nope.data"}))
+    with pytest.raises(MissingSignal, match="no field"):
+        read_flight(reader, choose_signals(reader, {"force": "/probe/ft.wrench.force"}))
+
+
+def test_ambiguous_force_candidates_exit_4(simulated, tmp_path):
+    flight = simulated.flight
+    path = tmp_path / "two.mcap"
+    write_flight(flight, path)
+    from mcap_ros2.writer import Writer
+
+    from inspectfly_logs.io.rosmsg import DEFINITIONS
+
+    two = tmp_path / "twice.mcap"
+    with two.open("wb") as fh:
+        w = Writer(fh)
+        schema = w.register_msgdef("geometry_msgs/msg/WrenchStamped", DEFINITIONS["geometry_msgs/msg/WrenchStamped"])
+        for topic in ("/left_arm/wrench", "/right_arm/wrench"):
+            for i in range(5):
+                w.write_message(topic, schema, {"header": {"stamp": {"sec": 1, "nanosec": i}, "frame_id": ""},
+                                                "wrench": {"force": {"x": 0.0, "y": 1.0, "z": 0.0},
+                                                           "torque": {"x": 0.0, "y": 0.0, "z": 0.0}}},
+                                log_time=i + 1, publish_time=i + 1)
+        w.finish()
+    reader = open_log(two)
+    with pytest.raises(MissingSignal, match="several force candidates"):
+        read_flight(reader, choose_signals(reader, {}))
+
+
+@pytest.mark.parametrize("path", sorted(CORPUS.glob("rosbag2/**/*.mcap")), ids=lambda p: p.name)
+def test_third_party_mcap_lists_topics_and_has_no_force(cli, path):
+    info = cli("info", str(path))
+    assert info.returncode == 0, info.stderr
+    reader = open_log(path)
+    for topic in reader.topics():
+        assert topic.name in info.stdout
+    result = cli("analyze", str(path), "--mass", "2.5")
+    assert result.returncode == 4
+    assert "no force signal" in result.stderr and len(result.stderr.strip().splitlines()) == 1
+
+
+def test_damaged_files(mcap_path, tmp_path, cli):
+    data = mcap_path.read_bytes()
+    # Truncated at several points: read up to the damage, and say so.
+    for cut in (0.3, 0.6, 0.9):
+        path = tmp_path / f"cut{cut}.mcap"
+        path.write_bytes(data[: int(len(data) * cut)])
+        result = cli("info", str(path), "--format", "json")
+        assert result.returncode == 0, result.stderr
+        reader = open_log(path)
+        assert reader.recovered is not None and reader.recovered["messages"] > 0
+    # A flipped byte in the middle (a chunk whose CRC fails).
+    flipped = bytearray(data)
+    flipped[len(data) // 2] ^= 0xFF
+    path = tmp_path / "flipped.mcap"
+    path.write_bytes(bytes(flipped))
+    assert cli("info", str(path)).returncode in (0, 4)
+    # Only the magic and the header record: a log with no message, exit 4.
+    header_end = 17 + int.from_bytes(data[9:17], "little")
+    path = tmp_path / "head.mcap"
+    path.write_bytes(data[: header_end + 3])
+    assert cli("info", str(path)).returncode == 4
+    # Nothing of a log: exit 3, one line.
+    nothing = (("empty.mcap", b""), ("random.mcap", np.random.default_rng(0).bytes(5000)),
+               ("text.mcap", b"this is not an mcap file\n" * 20), ("magic.mcap", b"\x89MCAP0\r\n" + b"\xff" * 9))
+    for name, content in nothing:
+        path = tmp_path / name
+        path.write_bytes(content)
+        result = cli("info", str(path))
+        assert result.returncode == 3, (name, result.returncode, result.stderr)
+        assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+
+
+def test_mcap_fixture_analyzes_like_its_truth(cli):
+    result = cli("analyze", str(FIXTURES / "wood_bounce.mcap"), "--format", "json")
+    assert result.returncode == 0, result.stderr
+    rep = json.loads(result.stdout)
+    truth = json.loads((FIXTURES / "wood_bounce.truth.json").read_text())
+    assert len(rep["impacts"]) == len(truth["impacts"])
+    assert rep["surface"]["material"] == "wood"
+    assert rep["source"]["start_time_ns"] == 1_767_225_600_000_000_000
+
+
+def test_unreadable_without_records(tmp_path):
+    path = tmp_path / "x.mcap"
+    path.write_bytes(b"\x89MCAP0\r\n\xff\xff")
+    with pytest.raises(UnreadableLog):
+        open_log(path)
