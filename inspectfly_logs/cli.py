@@ -57,6 +57,7 @@ CommandOpt = Annotated[str | None, typer.Option("--command", help="Controller fo
 VehicleOpt = Annotated[Path | None, typer.Option("--vehicle", help="Vehicle file (TOML).")]
 MassOpt = Annotated[float | None, typer.Option("--mass", help="Vehicle mass, kg (wins over the file).")]
 ToolOpt = Annotated[float | None, typer.Option("--tool-stiffness", help="Tool spring K_u, N/m.")]
+TimeOpt = Annotated[str, typer.Option("--time", help="log (receive time, the default) or header stamps.")]
 
 
 def _selectors(**given: str | None) -> dict[str, str | None]:
@@ -66,7 +67,10 @@ def _selectors(**given: str | None) -> dict[str, str | None]:
 # -- sim ------------------------------------------------------------------------
 @app.command()
 def sim(
-    out: Annotated[Path, typer.Option("--out", help="Output log: FILE.csv or FILE.mcap (ROS 2).")],
+    out: Annotated[Path, typer.Option(
+        "--out", help="Output log: FILE.csv, FILE.mcap (ROS 2), FILE.bag (ROS 1), or DIR/ (a ROS 2 bag directory).")],
+    storage: Annotated[str, typer.Option("--storage", help="A ROS 2 bag directory's storage: sqlite3 or mcap.")]
+    = "sqlite3",
     scenario: Annotated[Path | None, typer.Option(
         "--scenario", help="Scenario TOML: the vehicle file's sections, [surface], [sensors], [disturbance], [flight].",
     )] = None,
@@ -127,7 +131,7 @@ def sim(
     for assignment in set_ or []:
         data = merge(data, parse_assignment(assignment))
     result = simulate(scenario_from_dict(data))
-    written = write_simulation(result, out)
+    written = write_simulation(result, out, storage)
     truth = result.truth
     typer.echo(f"simulated {truth['duration_s']:.2f} s on {result.surface.material} "
                f"(K_e {result.surface.stiffness_n_per_m:.3g} N/m, e_s {result.surface.cor_surface:.3f}): "
@@ -140,7 +144,7 @@ def sim(
 # -- info -----------------------------------------------------------------------
 @app.command()
 def info(
-    log: Annotated[Path, typer.Argument(help="The log: .csv or .mcap (ROS bags to come).")],
+    log: Annotated[Path, typer.Argument(help="The log: .csv, .mcap, .bag, .db3 or a ROS 2 bag directory.")],
     format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
     force: ForceOpt = None,
     velocity: VelocityOpt = None,
@@ -148,12 +152,16 @@ def info(
     state: StateOpt = None,
     command: CommandOpt = None,
     vehicle: VehicleOpt = None,
+    time: TimeOpt = "log",
 ) -> None:
     """Format, duration, signals with counts and rates, and which would be used."""
+    from .errors import UsageError
     from .info import describe, render_text
 
+    if time not in ("log", "header"):
+        raise UsageError("--time takes 'log' or 'header'")
     selectors = _selectors(force=force, velocity=velocity, position=position, state=state, command=command)
-    summary = describe(log, selectors, vehicle)
+    summary = describe(log, selectors, vehicle, time)
     if format is TextOrJson.json:
         typer.echo(json.dumps(summary, indent=2))
     else:
@@ -163,7 +171,7 @@ def info(
 # -- analyze ----------------------------------------------------------------------
 @app.command()
 def analyze(
-    log: Annotated[Path, typer.Argument(help="The log: .csv or .mcap (ROS bags to come).")],
+    log: Annotated[Path, typer.Argument(help="The log: .csv, .mcap, .bag, .db3 or a ROS 2 bag directory.")],
     format: Annotated[ReportFormat, typer.Option("--format", help="text, json or markdown.")] = ReportFormat.text,
     out: Annotated[Path | None, typer.Option("--out", help="Write report.json, report.md, impacts.csv here.")] = None,
     force: ForceOpt = None,
@@ -177,7 +185,7 @@ def analyze(
     materials: Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")] = None,
     bounce_gap: Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
     = 0.05,
-    time: Annotated[str, typer.Option("--time", help="log (receive) or header stamps.")] = "log",
+    time: TimeOpt = "log",
 ) -> None:
     """Segment a flight, estimate CoR and stiffness per impact, classify the surface."""
     from .pipeline import AnalyzeOptions, analyze_log
@@ -203,7 +211,7 @@ def analyze(
 # -- replay -----------------------------------------------------------------------
 @app.command()
 def replay(
-    log: Annotated[Path, typer.Argument(help="The log: .csv or .mcap (ROS bags to come).")],
+    log: Annotated[Path, typer.Argument(help="The log: .csv, .mcap, .bag, .db3 or a ROS 2 bag directory.")],
     what_if: Annotated[bool, typer.Option("--what-if", help="Fly the flight again in the simulator.")] = False,
     set_: Annotated[list[str] | None, typer.Option(
         "--set", help="What-if override: section.key=value, e.g. controller.impact_gain=0.9, "
@@ -219,6 +227,7 @@ def replay(
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
     materials: Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")] = None,
+    time: TimeOpt = "log",
 ) -> None:
     """Replay the hybrid controller over the log; compare it with the logged one; what-if flights."""
     from .pipeline import AnalyzeOptions, analyze_log
@@ -235,7 +244,7 @@ def replay(
         raise typer.BadParameter("--set changes a what-if flight: add --what-if", param_hint="--set")
     opts = AnalyzeOptions(
         _selectors(force=force, velocity=velocity, position=position, state=state, command=command),
-        vehicle, mass, tool_stiffness, materials)
+        vehicle, mass, tool_stiffness, materials, time=time)
     analysis, _, vehicle_from = analyze_log(log, opts)
     rp = run_replay(analysis.flight, analysis.vehicle, analysis.segmentation.sign)
     wi = None

@@ -11,9 +11,10 @@ from .io import choose_signals, open_log
 from .vehicle import find_vehicle_file, load_vehicle
 
 
-def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | None) -> dict[str, Any]:
+def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | None,
+             time: str = "log") -> dict[str, Any]:
     """A plain summary of the log (exit 0 for any readable log)."""
-    reader = open_log(log)
+    reader = open_log(log, time)
     topics = reader.topics()
     reports = choose_signals(reader, selectors)
     firsts = [t.first_ns for t in topics if t.first_ns is not None]
@@ -34,12 +35,26 @@ def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | N
     else:
         try:
             flight = reader.read({"force": reports["force"].choice})
-            if len(flight.signals["force"]) == 0:
+            force_sig = flight.signals["force"]
+            if len(force_sig) == 0:
                 warnings.append("the force signal has no valid samples")
+            resolved = force_sig.selector
+            axis = resolved[-1] if "{axis}" in signals["force"]["selector"] else None
+            signals["force"]["selector"] = resolved
+            if axis:  # the interaction axis, as the force shows it
+                for role in ROLES:
+                    sel = signals[role]["selector"]
+                    if sel and "{axis}" in sel:
+                        signals[role]["selector"] = sel.replace("{axis}", axis)
+                signals["force"]["reason"] += f"; axis {axis}: the force's largest excursion"
+            warnings += [w for w in flight.source.warnings if w not in warnings]
         except MissingSignal as exc:
             warnings.append(str(exc))
             signals["force"]["selector"] = None
             signals["force"]["reason"] = "selector names nothing in the log"
+    if reader.format == "mcap" and signals["position"]["selector"]:
+        for role in ("x", "z"):
+            signals[role]["reason"] = "the position's pose: its other two axes"
     path = vehicle_file or find_vehicle_file(log)
     vehicle = None
     if path is not None:

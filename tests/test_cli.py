@@ -86,7 +86,7 @@ def test_bad_vehicle_file_exits_2(cli, simulated, tmp_path):
     ["sim", "--out", "x.csv", "--set", "surface.colour=red"],
     ["sim", "--out", "x.csv", "--mode", "sideways"],
     ["sim", "--out", "x.csv", "--material", "granite"],
-    ["sim", "--out", "x.bag"],
+    ["sim", "--out", "x.txt"],
     ["info"],
 ])
 def test_usage_errors_exit_2(cli, tmp_path, args):

@@ -13,7 +13,7 @@ from ..flight import ROLES, Flight
 from .base import Choice, LogReader, Selector
 from .csvlog import CsvLog, looks_like_csv, write_csv
 
-MAGIC = {
+MAGIC = {  # read through rosbags
     b"#ROSBAG V2.0": "ROS 1 bag",
     b"SQLite format 3\x00": "SQLite3 (ROS 2 bag storage)",
 }
@@ -25,7 +25,9 @@ def open_log(path: Path, time: str = "log") -> LogReader:
     if not path.exists():
         raise UsageError(f"no such file or directory: {path}")
     if path.is_dir():
-        raise UnreadableLog(f"{path}: a directory is not a log this version reads")
+        from .baglog import open_bag
+
+        return open_bag(path, time)
     try:
         with path.open("rb") as handle:
             head = handle.read(4096)
@@ -37,17 +39,26 @@ def open_log(path: Path, time: str = "log") -> LogReader:
         from .mcaplog import McapLog
 
         return McapLog(path, time)
-    for magic, name in MAGIC.items():
-        if head.startswith(magic):
-            raise UnreadableLog(f"{path}: {name} files are not read by this version yet")
+    if any(head.startswith(magic) for magic in MAGIC):
+        from .baglog import open_bag
+
+        return open_bag(path, time)
     if looks_like_csv(head):
         return CsvLog(path)
     raise UnreadableLog(f"{path}: not a log (no known format: MCAP, ROS bag or CSV)")
 
 
-def write_flight(flight: Flight, path: Path) -> None:
-    """Write a flight in the format its name asks for."""
+def write_flight(flight: Flight, path: Path, storage: str = "sqlite3") -> None:
+    """Write a flight in the format its name asks for: `.csv`, `.mcap`, `.bag` (ROS 1), or
+    a ROS 2 bag directory (a name without a suffix, or ending in `/`; `storage`)."""
     suffix = Path(path).suffix.lower()
+    if suffix == ".bag" or (not suffix and not Path(path).is_file()):
+        if storage not in ("sqlite3", "mcap"):
+            raise UsageError(f"--storage takes sqlite3 or mcap, not {storage!r}")
+        from .bagwrite import write_bag
+
+        write_bag(flight, Path(path), storage)
+        return
     if suffix == ".csv":
         write_csv(flight, path)
         return
@@ -56,7 +67,7 @@ def write_flight(flight: Flight, path: Path) -> None:
 
         write_mcap(flight, Path(path))
         return
-    raise UsageError(f"cannot write '{suffix or path}': the simulator writes .csv and .mcap (ROS bags to come)")
+    raise UsageError(f"cannot write '{suffix or path}': the simulator writes .csv, .mcap, .bag or a bag directory")
 
 
 @dataclass

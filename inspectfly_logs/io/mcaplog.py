@@ -14,12 +14,10 @@ from typing import Any
 import numpy as np
 
 from ..errors import MissingSignal, UnreadableLog
-from ..flight import STATE_CODES, STATE_NAMES, Flight, Signal, SourceInfo, TopicInfo
+from ..flight import STATE_NAMES, Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
-from .rosmsg import COMMAND_WORDS, DEFINITIONS, ROLE_TYPES, SENSOR_WORDS, STATE_WORDS, short_type
-
-UNITS = {"force": "N", "velocity": "m/s", "position": "m", "x": "m", "z": "m", "state": "", "command": "N"}
-AXES = ("x", "y", "z")
+from .rosbase import Collector, candidates, header_stamp, split_path
+from .rosmsg import DEFINITIONS
 
 
 def _errors() -> tuple[type[BaseException], ...]:
@@ -136,110 +134,37 @@ class McapLog:
         return out
 
     def candidates(self, role: str) -> list[Choice]:
-        types = ROLE_TYPES.get(role)
-        if role in ("x", "z"):
-            return []  # the off-axis position comes with the pose
-        if not types:
-            return []
-        found: list[Choice] = []
-        for topic, type_name, _ in {v[:2] + (v[2],) for v in self.channels.values()}:
-            short = short_type(type_name)
-            if short not in types:
-                continue
-            words = topic.lower()
-            is_cmd = any(w in words for w in COMMAND_WORDS)
-            if role == "force" and is_cmd:
-                continue
-            if role == "command" and not is_cmd:
-                continue
-            found.append(Choice(role, Selector(f"{topic}.{types[short]}"), f"{short} on {topic}"))
-        if len(found) > 1:
-            words = {"force": SENSOR_WORDS, "command": COMMAND_WORDS, "state": STATE_WORDS}.get(role, ())
-            named = [c for c in found if any(w in c.selector.path.split(".")[0].lower() for w in words)]
-            if len(named) == 1:
-                found = [Choice(role, named[0].selector, named[0].reason + " (the topic's name breaks the tie)")]
-        return sorted(found, key=lambda c: c.selector.path)
+        return candidates({(v[0], v[1]) for v in self.channels.values()}, role)
 
     # -- reading ----------------------------------------------------------------
-    def _split(self, selector: Selector) -> tuple[str, list[str | int]]:
-        """The longest prefix that names a topic, and the field path after it."""
-        path = selector.path
-        for topic in sorted({v[0] for v in self.channels.values()}, key=len, reverse=True):
-            if path == topic or path.startswith(topic + "."):
-                rest = path[len(topic) + 1:]
-                return topic, _field_path(rest)
-        raise MissingSignal(f"{self.path}: no topic in the log for the message path '{path}' "
-                            f"(topics: {', '.join(sorted({v[0] for v in self.channels.values()}))})")
-
     def read(self, choices: dict[str, Choice]) -> Flight:
+        topics = {v[0] for v in self.channels.values()}
         wanted: dict[str, list[tuple[str, list[str | int], Selector]]] = {}
         for role, choice in choices.items():
-            topic, fields = self._split(choice.selector)
+            topic, fields = split_path(choice.selector.path, topics, str(self.path))
             wanted.setdefault(topic, []).append((role, fields, choice.selector))
-        samples = self._decode(wanted)
-        signals: dict[str, Signal] = {}
-        axis = None
-        force = samples.get("force")
-        if force is not None and isinstance(force[1], dict):
-            # The axis that carries the interaction: the force's largest excursion.
-            values = force[1]
-            excursion = {a: float(np.max(np.abs(values[a] - np.median(values[a])))) if values[a].size else 0.0
-                         for a in AXES}
-            axis = max(excursion, key=excursion.get)
-        for role, (t, values, selector) in samples.items():
-            if isinstance(values, dict):  # a vector: the interaction axis, and the off-axis position
-                use = axis or "y"
-                if role == "position":
-                    others = [a for a in AXES if a != use]
-                    for extra, a in (("x", others[0]), ("z", others[1])):
-                        signals[extra] = Signal(t, values[a], "m", str(selector).replace("{axis}", a))
-                vals = values[use]
-                sel = str(selector).replace("{axis}", use)
-            else:
-                vals, sel = values, str(selector)
-            if role == "state":
-                signals[role] = Signal(t[vals >= 0], vals[vals >= 0].astype(np.uint8), "", sel)
-                continue
-            vals = np.asarray(vals, dtype=np.float64)
-            if selector.negate:
-                vals = -vals
-            finite = np.isfinite(vals)
-            if not finite.all():
-                self.warnings.append(f"{int((~finite).sum())} non-finite {role} samples were dropped")
-            signals[role] = Signal(t[finite], vals[finite], UNITS.get(role, ""), sel)
-        for role, sig in list(signals.items()):
-            order = np.argsort(sig.t_ns, kind="stable")
-            if np.any(np.diff(sig.t_ns) < 0):
-                self.warnings.append(f"{role}: times went backwards; samples were sorted")
-                sig = Signal(sig.t_ns[order], sig.values[order], sig.unit, sig.selector)
-            dup = np.concatenate([[False], np.diff(sig.t_ns) == 0])
-            if dup.any():
-                self.warnings.append(f"{role}: {int(dup.sum())} samples with a duplicated time were dropped")
-                sig = Signal(sig.t_ns[~dup], sig.values[~dup], sig.unit, sig.selector)
-            signals[role] = sig
+        collector = Collector(wanted, str(self.path))
+        self._decode(collector)
+        signals = collector.signals(self.warnings)
         span = self._span
         source = SourceInfo(str(self.path), "mcap", self.origin, (span[1] - span[0]) * 1e-9, self.topics(),
                             self.recovered, list(self.warnings))
         return Flight(source, signals)
 
-    def _decode(self, wanted: dict[str, list]) -> dict[str, tuple[np.ndarray, Any, Selector]]:
+    def _decode(self, collector: Collector) -> None:
         from mcap.reader import NonSeekingReader, make_reader
         from mcap_ros2.decoder import DecoderFactory
 
+        wanted = collector.wanted
         factory = DecoderFactory()
         decoders: dict[int, Any] = {}
-        acc: dict[str, tuple[list[int], Any, Selector, list[str | int]]] = {}
-        for items in wanted.values():
-            for role, fields, selector in items:
-                vector = "{axis}" in fields
-                acc[role] = ([], {a: [] for a in AXES} if vector else [], selector, fields)
         undecodable = 0
-        stop = None
         try:
             with self.path.open("rb") as fh:
-                reader = make_reader(fh) if self.recovered is None else NonSeekingReader(fh)
-                topics = list(wanted)
-                iterator = reader.iter_messages(topics=topics) if self.recovered is None else reader.iter_messages()
+                if self.recovered is None:
+                    iterator = make_reader(fh).iter_messages(topics=list(wanted))
+                else:
+                    iterator = NonSeekingReader(fh).iter_messages()
                 for schema, channel, message in iterator:
                     if channel.topic not in wanted:
                         continue
@@ -249,45 +174,19 @@ class McapLog:
                         continue
                     stamp = message.log_time
                     if self.time == "header":
-                        header = getattr(msg, "header", None) if not isinstance(msg, dict) else msg.get("header")
-                        if header is not None:
-                            st = _get(header, "stamp")
-                            stamp = int(_get(st, "sec")) * 1_000_000_000 + int(_get(st, "nanosec"))
-                    for role, fields, _ in wanted[channel.topic]:
-                        times, values, _, _ = acc[role]
-                        try:
-                            if isinstance(values, dict):
-                                for a in AXES:
-                                    values[a].append(float(_walk(msg, [a if f == "{axis}" else f for f in fields])))
-                            else:
-                                values.append(_walk(msg, fields))
-                        except (AttributeError, KeyError, IndexError, TypeError) as exc:
-                            raise MissingSignal(f"{self.path}: no field '{'.'.join(map(str, fields))}' in "
-                                                f"{channel.topic} ({exc})") from None
-                        times.append(stamp - self.origin)
+                        stamp = header_stamp(msg) or stamp
+                    collector.add(channel.topic, msg, stamp - self.origin)
         except MissingSignal:
             raise
         except _errors() as exc:
             stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
             self.warnings.append(f"reading stopped at damage in the file ({stop})")
-            got = [t for times, *_ in acc.values() for t in times[-1:]]
-            self.recovered = {**(self.recovered or {}), "messages_read": sum(len(a[0]) for a in acc.values()),
+            got = [times[-1] for times, _, _ in collector.acc.values() if times]
+            self.recovered = {**(self.recovered or {}),
+                              "messages_read": sum(len(a[0]) for a in collector.acc.values()),
                               "t_last_s": max(got) * 1e-9 if got else None, "stopped_at": stop}
         if undecodable:
             self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
-        out: dict[str, tuple[np.ndarray, Any, Selector]] = {}
-        for role, (times, values, selector, _) in acc.items():
-            t = np.asarray(times, dtype=np.int64)
-            if isinstance(values, dict):
-                out[role] = (t, {a: np.asarray(v, dtype=np.float64) for a, v in values.items()}, selector)
-            elif role == "state":
-                out[role] = (t, _state_codes(values), selector)
-            else:
-                try:
-                    out[role] = (t, np.asarray(values, dtype=np.float64), selector)
-                except (TypeError, ValueError):
-                    raise MissingSignal(f"{self.path}: {selector} is not a number") from None
-        return out
 
     @staticmethod
     def _decoded(factory, decoders, schema, channel, message):
@@ -308,40 +207,6 @@ class McapLog:
             return decoder(message.data)
         except Exception:  # noqa: BLE001 - one bad message is skipped, and counted
             return None
-
-
-def _field_path(text: str) -> list[str | int]:
-    out: list[str | int] = []
-    for part in text.split(".") if text else []:
-        while "[" in part:
-            name, _, rest = part.partition("[")
-            if name:
-                out.append(name)
-            index, _, part = rest.partition("]")
-            out.append(int(index))
-        if part:
-            out.append(part)
-    return out
-
-
-def _get(obj: Any, name: str) -> Any:
-    return obj[name] if isinstance(obj, dict) else getattr(obj, name)
-
-
-def _walk(obj: Any, fields: list[str | int]) -> Any:
-    for f in fields:
-        obj = obj[f] if isinstance(f, int) else _get(obj, f)
-    return obj
-
-
-def _state_codes(values: list) -> np.ndarray:
-    codes = np.full(len(values), -1, dtype=np.int16)
-    for i, v in enumerate(values):
-        if isinstance(v, str):
-            codes[i] = STATE_CODES.get(v.strip().lower(), -1)
-        elif isinstance(v, int | float) and 0 <= int(v) < len(STATE_NAMES):
-            codes[i] = int(v)
-    return codes
 
 
 # -- writing ----------------------------------------------------------------------

@@ -30,13 +30,13 @@ def _json_safe(value):
     return value
 
 
-def write_simulation(result: SimResult, out: Path) -> list[Path]:
+def write_simulation(result: SimResult, out: Path, storage: str = "sqlite3") -> list[Path]:
     out = Path(out)
     if not out.parent.exists():
         raise UsageError(f"output folder does not exist: {out.parent}")
     truth_path = companion(out, ".truth.json")
     vehicle_path = companion(out, ".vehicle.toml")
-    write_flight(result.flight, out)
+    write_flight(result.flight, out, storage)
     atomic_write_text(truth_path, json.dumps(_json_safe(result.truth), indent=1) + "\n")
     header = ("# The vehicle file this flight was flown with (contract.md).\n"
               f"# Written by inspectfly sim, seed {result.scenario.flight.seed}.\n")

@@ -1,0 +1,180 @@
+"""ROS bags: ROS 1 `.bag` files, ROS 2 bag directories (SQLite3 or MCAP storage, split
+over several files) and a lone `.db3`, through rosbags' AnyReader and its typestores
+(custom message definitions embedded in the log included).
+
+A ROS 2 bag directory that rosbags cannot open (no `metadata.yaml`, a definition it
+cannot parse, a serialization that is not CDR) is read from its MCAP storage files
+instead, when it has any.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from ..errors import MissingSignal, UnreadableLog
+from ..flight import Flight, SourceInfo, TopicInfo
+from .base import Choice, Selector
+from .rosbase import Collector, candidates, header_stamp, split_path
+
+
+def _typestore() -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+class BagLog:
+    """A ROS 1 bag, a ROS 2 bag directory or a lone `.db3` behind the reader interface."""
+
+    def __init__(self, path: Path, time: str = "log") -> None:
+        from rosbags.highlevel import AnyReader
+
+        self.path = path
+        self.time = time
+        self.warnings: list[str] = []
+        self.recovered: dict[str, Any] | None = None
+        try:
+            with AnyReader([path], default_typestore=_typestore()) as reader:
+                self.format = "ROS 1 bag" if reader.is2 is False else "ROS 2 bag"
+                self._connections = [(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
+                self._start, self._end = reader.start_time, reader.end_time
+        except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds; all mean "cannot open"
+            why = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}" if str(exc) else type(exc).__name__
+            raise UnreadableLog(f"{path}: not a readable bag ({why})") from None
+        if self.format == "ROS 2 bag" and path.is_dir():
+            self.format = "ROS 2 bag directory"
+
+    @property
+    def origin(self) -> int:
+        return int(self._start)
+
+    def topics(self) -> list[TopicInfo]:
+        span = (self._end - self._start) * 1e-9
+        by_topic: dict[str, tuple[str, int]] = {}
+        for topic, msgtype, count in self._connections:
+            prev = by_topic.get(topic, (msgtype, 0))
+            by_topic[topic] = (msgtype, prev[1] + count)
+        return [TopicInfo(t, ty, n, self._start, self._end, (n - 1) / span if n > 1 and span > 1e-3 else None)
+                for t, (ty, n) in sorted(by_topic.items())]
+
+    def candidates(self, role: str) -> list[Choice]:
+        return candidates({(t, ty) for t, ty, _ in self._connections}, role)
+
+    def read(self, choices: dict[str, Choice]) -> Flight:
+        from rosbags.highlevel import AnyReader
+
+        topics = {t for t, _, _ in self._connections}
+        wanted: dict[str, list[tuple[str, list[str | int], Selector]]] = {}
+        for role, choice in choices.items():
+            topic, fields = split_path(choice.selector.path, topics, str(self.path))
+            wanted.setdefault(topic, []).append((role, fields, choice.selector))
+        collector = Collector(wanted, str(self.path))
+        undecodable = 0
+        try:
+            with AnyReader([self.path], default_typestore=_typestore()) as reader:
+                conns = [c for c in reader.connections if c.topic in wanted]
+                for conn, timestamp, raw in reader.messages(connections=conns):
+                    try:
+                        msg = reader.deserialize(raw, conn.msgtype)
+                    except Exception:  # noqa: BLE001 - one bad message is skipped, and counted
+                        undecodable += 1
+                        continue
+                    stamp = (header_stamp(msg) or timestamp) if self.time == "header" else timestamp
+                    collector.add(conn.topic, msg, stamp - self.origin)
+        except MissingSignal:
+            raise
+        except Exception as exc:  # noqa: BLE001 - damage: keep what was read, and say so
+            stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+            self.warnings.append(f"reading stopped at damage in the bag ({stop})")
+            self.recovered = {"messages_read": sum(len(a[0]) for a in collector.acc.values()), "stopped_at": stop}
+        if undecodable:
+            self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
+        signals = collector.signals(self.warnings)
+        source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self._start) * 1e-9,
+                            self.topics(), self.recovered, list(self.warnings))
+        return Flight(source, signals)
+
+
+def storage_files(directory: Path) -> list[Path]:
+    return sorted(p for p in directory.iterdir() if p.suffix in (".mcap", ".db3") and p.is_file())
+
+
+def open_bag(path: Path, time: str = "log") -> Any:
+    """A bag reader; a ROS 2 directory rosbags cannot open falls back to its MCAP files."""
+    try:
+        return BagLog(path, time)
+    except UnreadableLog as first:
+        if not path.is_dir():
+            raise
+        files = storage_files(path)
+        if not files:
+            raise UnreadableLog(f"{path}: a directory without a readable bag ({first})") from None
+        from .mcaplog import McapLog
+
+        parts = [McapLog(p, time) if p.suffix == ".mcap" else BagLog(p, time) for p in files]
+        if len(parts) > 1:
+            return SplitLog(path, parts, f"rosbags could not open it: {first}")
+        parts[0].warnings.append(f"{path}: read from its storage file {files[0].name} ({first})")
+        return parts[0]
+
+
+class SplitLog:
+    """A bag split over several storage files, read file by file and joined on one clock."""
+
+    format = "ROS 2 bag directory (its storage files)"
+
+    def __init__(self, path: Path, parts: list, why: str) -> None:
+        self.path = path
+        self.parts = parts
+        self.warnings = [f"{path}: read from its {len(parts)} storage files ({why})"]
+        self.origin = min(p.origin for p in parts)
+
+    def topics(self) -> list[TopicInfo]:
+        merged: dict[str, list[TopicInfo]] = {}
+        for part in self.parts:
+            for t in part.topics():
+                merged.setdefault(t.name, []).append(t)
+        out = []
+        for name, infos in sorted(merged.items()):
+            count = sum(i.count for i in infos)
+            first = min(i.first_ns for i in infos if i.first_ns is not None)
+            last = max(i.last_ns for i in infos if i.last_ns is not None)
+            rate = (count - 1) / ((last - first) * 1e-9) if count > 1 and last - first > 1_000_000 else None
+            out.append(TopicInfo(name, infos[0].type, count, first, last, rate))
+        return out
+
+    def candidates(self, role: str) -> list[Choice]:
+        seen: dict[str, Choice] = {}
+        for part in self.parts:
+            for c in part.candidates(role):
+                seen.setdefault(str(c.selector), c)
+        return sorted(seen.values(), key=lambda c: c.selector.path)
+
+    def read(self, choices: dict[str, Choice]) -> Flight:
+        import numpy as np
+
+        from ..flight import Signal
+
+        pieces: dict[str, list[Signal]] = {}
+        warnings = list(self.warnings)
+        for part in self.parts:
+            have = {t.name for t in part.topics()}
+            mine = {r: c for r, c in choices.items() if any(c.selector.path.startswith(h) for h in have)}
+            if not mine:
+                continue
+            flight = part.read(mine)
+            shift = part.origin - self.origin
+            for role, sig in flight.signals.items():
+                pieces.setdefault(role, []).append(Signal(sig.t_ns + shift, sig.values, sig.unit, sig.selector))
+            warnings += flight.source.warnings
+        signals = {}
+        for role, sigs in pieces.items():
+            t = np.concatenate([s.t_ns for s in sigs])
+            v = np.concatenate([s.values for s in sigs])
+            order = np.argsort(t, kind="stable")
+            signals[role] = Signal(t[order], v[order], sigs[0].unit, sigs[0].selector)
+        end = max(t.last_ns for t in self.topics() if t.last_ns is not None)
+        source = SourceInfo(str(self.path), self.format, self.origin, (end - self.origin) * 1e-9, self.topics(),
+                            None, warnings)
+        return Flight(source, signals)
