@@ -87,7 +87,7 @@ class BagLog:
         except Exception as exc:  # noqa: BLE001 - damage: keep what was read, and say so
             stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
             self.warnings.append(f"reading stopped at damage in the bag ({stop})")
-            self.recovered = {"messages_read": sum(len(a[0]) for a in collector.acc.values()), "stopped_at": stop}
+            self.recovered = {"messages_read": collector.count(), "stopped_at": stop}
         if undecodable:
             self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
         signals = collector.signals(self.warnings)

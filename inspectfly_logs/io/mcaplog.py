@@ -41,6 +41,8 @@ class McapLog:
         self.first: dict[int, int] = {}
         self.last: dict[int, int] = {}
         self._records = 1
+        self._summary = None
+        self.decoded_fast: set[str] = set()  # the topics the fast path decoded
         if not self._from_summary():
             self._scan()
         if self._records == 0:
@@ -60,6 +62,7 @@ class McapLog:
             return False
         if summary is None or summary.statistics is None:
             return False
+        self._summary = summary
         for cid, ch in summary.channels.items():
             schema = summary.schemas.get(ch.schema_id)
             self.channels[cid] = (ch.topic, schema.name if schema else "", ch.message_encoding)
@@ -144,18 +147,56 @@ class McapLog:
             topic, fields = split_path(choice.selector.path, topics, str(self.path))
             wanted.setdefault(topic, []).append((role, fields, choice.selector))
         collector = Collector(wanted, str(self.path))
-        self._decode(collector)
+        slow = self._decode_fast(collector)
+        if slow:
+            self._decode(collector, slow)
         signals = collector.signals(self.warnings)
         span = self._span
         source = SourceInfo(str(self.path), "mcap", self.origin, (span[1] - span[0]) * 1e-9, self.topics(),
                             self.recovered, list(self.warnings))
         return Flight(source, signals)
 
-    def _decode(self, collector: Collector) -> None:
+    def _decode_fast(self, collector: Collector) -> set[str]:
+        """Bulk-decode the fixed-layout topics (mcapfast.py); return the topics left over."""
+        from . import mcapfast
+
+        wanted = collector.wanted
+        if self._summary is None or not self._summary.chunk_indexes or self.time == "header":
+            return set(wanted)
+        fast = {}
+        for topic, items in wanted.items():
+            ids = [cid for cid, ch in self.channels.items() if ch[0] == topic]
+            if len(ids) == 1 and all(mcapfast.supports(self.channels[ids[0]][1], self.channels[ids[0]][2], f)
+                                     for _, f, _ in items):
+                fast[ids[0]] = topic
+        if not fast:
+            return set(wanted)
+        try:
+            with self.path.open("rb") as fh:
+                decoded = mcapfast.read_channels(fh, self._summary, {c: self.channels[c][1] for c in fast})
+        except Exception:  # noqa: BLE001 - any surprise in the file: the library reads it instead
+            return set(wanted)
+        for cid, topic in fast.items():
+            times, values = decoded.get(cid, (np.empty(0, np.int64), None))
+            for role, fields, _ in wanted[topic]:
+                path = ".".join(str(f) for f in fields)
+                t = times - self.origin
+                if values is None:
+                    continue
+                if "{axis}" in path:
+                    collector.add_bulk(role, t, {a: values[path.replace("{axis}", a)].astype(np.float64)
+                                                 for a in ("x", "y", "z")})
+                else:
+                    collector.add_bulk(role, t, values[path].astype(np.float64))
+        self.decoded_fast = set(fast.values())
+        return set(wanted) - set(fast.values())
+
+    def _decode(self, collector: Collector, topics: set[str] | None = None) -> None:
+        """Decode message by message with the library (for the topics given, or all)."""
         from mcap.reader import NonSeekingReader, make_reader
         from mcap_ros2.decoder import DecoderFactory
 
-        wanted = collector.wanted
+        wanted = {t: v for t, v in collector.wanted.items() if topics is None or t in topics}
         factory = DecoderFactory()
         decoders: dict[int, Any] = {}
         undecodable = 0
@@ -183,7 +224,7 @@ class McapLog:
             self.warnings.append(f"reading stopped at damage in the file ({stop})")
             got = [times[-1] for times, _, _ in collector.acc.values() if times]
             self.recovered = {**(self.recovered or {}),
-                              "messages_read": sum(len(a[0]) for a in collector.acc.values()),
+                              "messages_read": collector.count(),
                               "t_last_s": max(got) * 1e-9 if got else None, "stopped_at": stop}
         if undecodable:
             self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")

@@ -82,15 +82,18 @@ def header_stamp(msg: Any) -> int | None:
 
 
 class Collector:
-    """Fields of the chosen signals, gathered message by message."""
+    """Fields of the chosen signals, gathered message by message or in bulk."""
 
     def __init__(self, wanted: dict[str, list[tuple[str, list[str | int], Selector]]], where: str) -> None:
         self.wanted = wanted
         self.where = where
+        # role → (times, values (a list, or a dict by axis), selector, bulk blocks of (times, values))
         self.acc: dict[str, tuple[list[int], Any, Selector]] = {}
+        self.blocks: dict[str, list[tuple[np.ndarray, Any]]] = {}
         for items in wanted.values():
             for role, fields, selector in items:
                 self.acc[role] = ([], {a: [] for a in AXES} if "{axis}" in fields else [], selector)
+                self.blocks[role] = []
 
     def add(self, topic: str, msg: Any, stamp: int) -> None:
         for role, fields, _ in self.wanted[topic]:
@@ -106,17 +109,37 @@ class Collector:
                     from None
             times.append(stamp)
 
+    def add_bulk(self, role: str, times: np.ndarray, values: np.ndarray | dict[str, np.ndarray]) -> None:
+        """Many samples at once (the fast decoder), in time order within the block."""
+        self.blocks[role].append((times, values))
+
+    def count(self) -> int:
+        return sum(len(a[0]) for a in self.acc.values()) + sum(len(t) for b in self.blocks.values() for t, _ in b)
+
+    def _arrays(self, role: str) -> tuple[np.ndarray, Any]:
+        times, values, _ = self.acc[role]
+        blocks = self.blocks[role]
+        t = np.concatenate([np.asarray(times, dtype=np.int64)] + [b[0] for b in blocks])
+        if isinstance(values, dict):
+            v: Any = {a: np.concatenate([np.asarray(values[a], dtype=np.float64)] + [b[1][a] for b in blocks])
+                      for a in AXES}
+        elif blocks:
+            v = np.concatenate([np.asarray(values, dtype=np.float64)] + [b[1] for b in blocks])
+        else:
+            v = values
+        return t, v
+
     def signals(self, warnings: list[str]) -> dict[str, Signal]:
         """Signals (the force's axis chosen by its largest excursion), sorted, deduplicated."""
         out: dict[str, Signal] = {}
         axis = None
-        force = self.acc.get("force")
+        arrays = {role: self._arrays(role) for role in self.acc}
+        force = arrays.get("force")
         if force is not None and isinstance(force[1], dict):
-            vals = {a: np.asarray(v, dtype=np.float64) for a, v in force[1].items()}
-            excursion = {a: float(np.max(np.abs(v - np.median(v)))) if v.size else 0.0 for a, v in vals.items()}
+            excursion = {a: float(np.max(np.abs(v - np.median(v)))) if v.size else 0.0 for a, v in force[1].items()}
             axis = max(excursion, key=excursion.get)
-        for role, (times, values, selector) in self.acc.items():
-            t = np.asarray(times, dtype=np.int64)
+        for role, (_, _, selector) in self.acc.items():
+            t, values = arrays[role]
             if isinstance(values, dict):
                 use = axis or "y"
                 if role == "position":

@@ -1,0 +1,89 @@
+"""The bulk CDR decoder against the library's decoder, message by message."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from mcap_ros2.writer import Writer
+
+from inspectfly_logs.io import choose_signals, mcapfast, open_log, read_flight
+from inspectfly_logs.io.rosmsg import DEFINITIONS
+
+FRAMES = ["", "a", "abc", "abcd", "tool", "base_link", "a_rather_long_frame_name"]
+
+
+def _write(path, n=400, chunk_size=4096):
+    rng = np.random.default_rng(1)
+    with path.open("wb") as fh:
+        w = Writer(fh, chunk_size=chunk_size)
+        sw = w.register_msgdef("geometry_msgs/msg/WrenchStamped", DEFINITIONS["geometry_msgs/msg/WrenchStamped"])
+        sp = w.register_msgdef("geometry_msgs/msg/PoseStamped", DEFINITIONS["geometry_msgs/msg/PoseStamped"])
+        sf = w.register_msgdef("std_msgs/msg/Float64", DEFINITIONS["std_msgs/msg/Float64"])
+        for i in range(n):
+            t = 10**18 + i * 1_000_000
+            stamp = {"sec": int(t // 10**9), "nanosec": int(t % 10**9)}
+            v = rng.normal(size=7)
+            w.write_message("/ft/wrench", sw, {"header": {"stamp": stamp, "frame_id": FRAMES[i % len(FRAMES)]},
+                                               "wrench": {"force": {"x": v[0], "y": v[1], "z": v[2]},
+                                                          "torque": {"x": v[3], "y": v[4], "z": v[5]}}},
+                            log_time=t, publish_time=t)
+            if i % 3 == 0:
+                w.write_message("/pose", sp, {"header": {"stamp": stamp, "frame_id": FRAMES[(i // 3) % len(FRAMES)]},
+                                              "pose": {"position": {"x": v[0], "y": v[1], "z": v[2]},
+                                                       "orientation": {"x": v[3], "y": v[4], "z": v[5], "w": v[6]}}},
+                                log_time=t + 7, publish_time=t + 7)
+                w.write_message("/cmd", sf, {"data": float(v[6])}, log_time=t + 3, publish_time=t + 3)
+        w.finish()
+
+
+def _library(path, topic, fields):
+    out_t, out_v = [], []
+    with path.open("rb") as fh:
+        for _, _, message, decoded in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=[topic]):
+            obj = decoded
+            for f in fields:
+                obj = getattr(obj, f)
+            out_t.append(message.log_time)
+            out_v.append(obj)
+    return np.array(out_t), np.array(out_v)
+
+
+@pytest.mark.parametrize("chunk_size", [4096, 1 << 20])
+def test_fast_decoder_equals_the_library(tmp_path, chunk_size):
+    path = tmp_path / "f.mcap"
+    _write(path, chunk_size=chunk_size)
+    with path.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+        ids = {ch.topic: cid for cid, ch in summary.channels.items()}
+        types = {cid: summary.schemas[ch.schema_id].name for cid, ch in summary.channels.items()}
+        decoded = mcapfast.read_channels(fh, summary, types)
+    for topic, names in (("/ft/wrench", mcapfast.LAYOUTS["WrenchStamped"][1]),
+                         ("/pose", mcapfast.LAYOUTS["PoseStamped"][1]), ("/cmd", ("data",))):
+        times, values = decoded[ids[topic]]
+        for name in names:
+            lt, lv = _library(path, topic, name.split("."))
+            np.testing.assert_array_equal(times, lt)
+            np.testing.assert_array_equal(values[name], lv, err_msg=f"{topic} {name}")
+        if topic != "/cmd":
+            lt, lv = _library(path, topic, ["header", "stamp", "nanosec"])
+            np.testing.assert_array_equal(values["nanosec"], lv)
+
+
+def test_reader_uses_the_fast_path_and_matches(tmp_path):
+    path = tmp_path / "f.mcap"
+    _write(path)
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {"force": "/ft/wrench.wrench.force.y",
+                                                         "command": "/cmd.data"}))
+    assert reader.decoded_fast == {"/ft/wrench", "/cmd", "/pose"}  # the pose was found as the position
+    lt, lv = _library(path, "/ft/wrench", ["wrench", "force", "y"])
+    np.testing.assert_array_equal(flight.signals["force"].values, lv)
+    np.testing.assert_array_equal(flight.signals["force"].t_ns, lt - lt.min())
+
+
+def test_layout_mismatch_is_refused():
+    with pytest.raises(mcapfast.LayoutError):
+        mcapfast._dtype("geometry_msgs/msg/WrenchStamped", b"\x00\x01\x00\x00" + b"\x00" * 20)
