@@ -93,6 +93,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--keep", type=Path, default=None, help="keep the generated logs here")
+    ap.add_argument("--formats", default="mcap,sqlite3,ros1", help="which of mcap, sqlite3, ros1 to measure")
     args = ap.parse_args()
     from inspectfly_logs.io import write_flight
     from inspectfly_logs.vehicle import vehicle_to_toml
@@ -105,6 +106,8 @@ def main() -> None:
     vehicle.write_text(vehicle_to_toml(res.scenario.vehicle))
     files = {"ROS 2 MCAP (zstd)": work / "flight.mcap", "ROS 2 SQLite3 bag": work / "flight_sqlite3",
              "ROS 1 bag": work / "flight.bag"}
+    keys = dict(zip(files, ("mcap", "sqlite3", "ros1")))
+    files = {k: v for k, v in files.items() if keys[k] in args.formats.split(",")}
     print(f"## Ingestion: {args.minutes:g} minutes, {n_msgs / 1e6:.2f} M messages "
           f"({reps} approaches; 1 kHz force, 200 Hz velocity, 100 Hz pose)\n")
     for name, path in files.items():

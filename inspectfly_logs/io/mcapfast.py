@@ -106,10 +106,12 @@ def _message_index(fh: BinaryIO, offset: int) -> tuple[np.ndarray, np.ndarray]:
     return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
 
 
-def read_channels(fh: BinaryIO, summary: Any, channels: dict[int, str]) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """For each channel id (→ its type name): log times and a structured array of its
-    messages, in time order, decoded in bulk chunk by chunk."""
-    parts: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {c: [] for c in channels}
+def read_channels(fh: BinaryIO, summary: Any, channels: dict[int, str],
+                  fields: dict[int, list[str]] | None = None) -> dict[int, tuple[np.ndarray, dict[str, np.ndarray]]]:
+    """For each channel id (→ its type name): log times and its messages' fields (only
+    those asked for, else all) as float64 columns, in time order, decoded chunk by
+    chunk so that no more than one chunk's bytes are held at a time."""
+    parts: dict[int, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = {c: [] for c in channels}
     dtypes: dict[tuple[int, int], np.dtype] = {}
     for index in summary.chunk_indexes:
         here = [c for c in channels if c in index.message_index_offsets]
@@ -130,15 +132,14 @@ def read_channels(fh: BinaryIO, summary: Any, channels: dict[int, str]) -> dict[
                     s0 = int(starts[sel][0])
                     dtypes[key] = _dtype(channels[cid], records[s0: s0 + int(length)].tobytes())
                 raw = records[starts[sel][:, None] + np.arange(int(length))]
-                parts[cid].append((times[sel], np.ascontiguousarray(raw).view(dtypes[key]).ravel()))
+                view = np.ascontiguousarray(raw).view(dtypes[key]).ravel()
+                names = (fields or {}).get(cid) or list(view.dtype.names)
+                parts[cid].append((times[sel], {n: view[n].astype(np.float64) for n in names}))
     out = {}
     for cid, blocks in parts.items():
         if not blocks:
             continue
         t = np.concatenate([b[0] for b in blocks])
-        names = blocks[0][1].dtype.names
-        # Blocks of other frame_id lengths have other item sizes: repack to one layout.
-        values = np.concatenate([np.rec.fromarrays([b[1][n] for n in names], names=names) for b in blocks])
         order = np.argsort(t, kind="stable")
-        out[cid] = (t[order], values[order])
+        out[cid] = (t[order], {n: np.concatenate([b[1][n] for b in blocks])[order] for n in blocks[0][1]})
     return out

@@ -171,9 +171,15 @@ class McapLog:
                 fast[ids[0]] = topic
         if not fast:
             return set(wanted)
+        columns: dict[int, list[str]] = {}
+        for cid, topic in fast.items():
+            for _, fields, _ in wanted[topic]:
+                path = ".".join(str(f) for f in fields)
+                columns.setdefault(cid, []).extend(
+                    [path.replace("{axis}", a) for a in ("x", "y", "z")] if "{axis}" in path else [path])
         try:
             with self.path.open("rb") as fh:
-                decoded = mcapfast.read_channels(fh, self._summary, {c: self.channels[c][1] for c in fast})
+                decoded = mcapfast.read_channels(fh, self._summary, {c: self.channels[c][1] for c in fast}, columns)
         except Exception:  # noqa: BLE001 - any surprise in the file: the library reads it instead
             return set(wanted)
         for cid, topic in fast.items():
@@ -184,10 +190,9 @@ class McapLog:
                 if values is None:
                     continue
                 if "{axis}" in path:
-                    collector.add_bulk(role, t, {a: values[path.replace("{axis}", a)].astype(np.float64)
-                                                 for a in ("x", "y", "z")})
+                    collector.add_bulk(role, t, {a: values[path.replace("{axis}", a)] for a in ("x", "y", "z")})
                 else:
-                    collector.add_bulk(role, t, values[path].astype(np.float64))
+                    collector.add_bulk(role, t, values[path])
         self.decoded_fast = set(fast.values())
         return set(wanted) - set(fast.values())
 
