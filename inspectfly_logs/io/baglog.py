@@ -15,7 +15,7 @@ from typing import Any
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
-from .rosbase import Collector, candidates, header_stamp, split_path
+from .rosbase import Collector, candidates, frame_of, frame_warning, header_stamp, split_path
 
 
 def _typestore() -> Any:
@@ -70,6 +70,9 @@ class BagLog:
             topic, fields = split_path(choice.selector.path, topics, str(self.path))
             wanted.setdefault(topic, []).append((role, fields, choice.selector))
         collector = Collector(wanted, str(self.path))
+        velocity_topic = (split_path(choices["velocity"].selector.path, topics, str(self.path))[0]
+                          if "velocity" in choices else None)
+        frame: str | None = None
         undecodable = 0
         try:
             with AnyReader([self.path], default_typestore=_typestore()) as reader:
@@ -81,6 +84,8 @@ class BagLog:
                         undecodable += 1
                         continue
                     stamp = (header_stamp(msg) or timestamp) if self.time == "header" else timestamp
+                    if frame is None and conn.topic == velocity_topic:
+                        frame = frame_of(msg) or ""
                     collector.add(conn.topic, msg, stamp - self.origin)
         except MissingSignal:
             raise
@@ -90,6 +95,10 @@ class BagLog:
             self.recovered = {"messages_read": collector.count(), "stopped_at": stop}
         if undecodable:
             self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
+        if velocity_topic is not None:
+            note = frame_warning(frame, velocity_topic)
+            if note:
+                self.warnings.append(note)
         signals = collector.signals(self.warnings)
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self._start) * 1e-9,
                             self.topics(), self.recovered, list(self.warnings))

@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import STATE_NAMES, Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
-from .rosbase import Collector, candidates, header_stamp, split_path
+from .rosbase import Collector, candidates, frame_of, frame_warning, header_stamp, split_path
 from .rosmsg import DEFINITIONS
 
 
@@ -150,6 +150,11 @@ class McapLog:
         slow = self._decode_fast(collector)
         if slow:
             self._decode(collector, slow)
+        if "velocity" in choices:
+            topic = split_path(choices["velocity"].selector.path, topics, str(self.path))[0]
+            note = frame_warning(self._first_frame(topic), topic)
+            if note:
+                self.warnings.append(note)
         signals = collector.signals(self.warnings)
         span = self._span
         source = SourceInfo(str(self.path), "mcap", self.origin, (span[1] - span[0]) * 1e-9, self.topics(),
@@ -233,6 +238,21 @@ class McapLog:
                               "t_last_s": max(got) * 1e-9 if got else None, "stopped_at": stop}
         if undecodable:
             self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
+
+    def _first_frame(self, topic: str) -> str | None:
+        """The frame of a topic's first message (one message decoded by the library)."""
+        from mcap.reader import make_reader
+        from mcap_ros2.decoder import DecoderFactory
+
+        try:
+            with self.path.open("rb") as fh:
+                factory = DecoderFactory()
+                for schema, channel, message in make_reader(fh).iter_messages(topics=[topic]):
+                    msg = self._decoded(factory, {}, schema, channel, message)
+                    return frame_of(msg) if msg is not None else None
+        except Exception:  # noqa: BLE001 - damage: no frame to report
+            return None
+        return None
 
     @staticmethod
     def _decoded(factory, decoders, schema, channel, message):

@@ -184,3 +184,30 @@ def state_codes(values: list) -> np.ndarray:
         elif isinstance(v, int | float | np.integer) and 0 <= int(v) < len(STATE_NAMES):
             codes[i] = int(v)
     return codes
+
+
+BODY_FRAMES = ("base_link", "base", "body", "fcu")
+WORLD_FRAMES = ("map", "odom", "world", "local_origin")
+
+
+def frame_of(msg: Any) -> str | None:
+    """The frame a velocity is expressed in: `child_frame_id` (Odometry) or the header's."""
+    for getter in (lambda m: get(m, "child_frame_id"), lambda m: get(get(m, "header"), "frame_id")):
+        try:
+            frame = getter(msg)
+        except (AttributeError, KeyError, TypeError):
+            continue
+        if isinstance(frame, str):
+            return frame
+    return None
+
+
+def frame_warning(frame: str | None, topic: str) -> str | None:
+    """contract.md's frame rules, as far as this version goes: say what was assumed."""
+    name = (frame or "").strip("/").lower()
+    if any(name == b or name.endswith("/" + b) for b in BODY_FRAMES):
+        return None
+    if any(name == w or name.endswith("/" + w) for w in WORLD_FRAMES):
+        return (f"the velocity on {topic} is in the world frame '{frame}': it is not yet rotated into the body "
+                "frame, so it is used as if the world axis were the surface normal")
+    return f"the velocity on {topic} names no known frame ('{frame or ''}'): taken as the body frame"

@@ -162,3 +162,35 @@ def test_unreadable_without_records(tmp_path):
     path.write_bytes(b"\x89MCAP0\r\n\xff\xff")
     with pytest.raises(UnreadableLog):
         open_log(path)
+
+
+@pytest.mark.parametrize("frame,expected", [("base_link", None), ("odom", "world frame"),
+                                            ("sensor_7", "no known frame")])
+def test_velocity_frame_is_said(tmp_path, frame, expected):
+    from mcap_ros2.writer import Writer
+
+    from inspectfly_logs.io.rosmsg import DEFINITIONS
+
+    path = tmp_path / "frames.mcap"
+    with path.open("wb") as fh:
+        w = Writer(fh)
+        sw = w.register_msgdef("geometry_msgs/msg/WrenchStamped", DEFINITIONS["geometry_msgs/msg/WrenchStamped"])
+        st = w.register_msgdef("geometry_msgs/msg/TwistStamped", DEFINITIONS["geometry_msgs/msg/TwistStamped"])
+        zero = {"x": 0.0, "y": 0.0, "z": 0.0}
+        for i in range(20):
+            stamp = {"sec": 1, "nanosec": i}
+            force = {"x": 0.0, "y": float(i), "z": 0.0}
+            w.write_message("/ft/wrench", sw, {"header": {"stamp": stamp, "frame_id": "tool"},
+                                               "wrench": {"force": force, "torque": zero}},
+                            log_time=i + 1, publish_time=i + 1)
+            w.write_message("/twist", st, {"header": {"stamp": stamp, "frame_id": frame},
+                                           "twist": {"linear": {"x": 0.0, "y": 0.2, "z": 0.0}, "angular": zero}},
+                            log_time=i + 1, publish_time=i + 1)
+        w.finish()
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    notes = [w for w in flight.source.warnings if "velocity on /twist" in w]
+    if expected is None:
+        assert notes == []
+    else:
+        assert len(notes) == 1 and expected in notes[0]
