@@ -292,10 +292,9 @@ def _stamp(t_ns: int) -> dict[str, int]:
 
 def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS) -> None:
     """A ROS 2 MCAP with standard types on realistic topics, atomically (normal along y)."""
-    import os
-    import tempfile
-
     from mcap_ros2.writer import Writer
+
+    from .atomic import atomic_write
 
     s = flight.signals
     rows: list[tuple[int, str, dict]] = []
@@ -322,20 +321,14 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS) -> Non
     if "command" in s:
         rows += [(int(t), "command", {"data": float(v)}) for t, v in zip(s["command"].t_ns, s["command"].values)]
     rows.sort(key=lambda r: r[0])
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            writer = Writer(fh, chunk_size=128 * 1024)  # small chunks: a cut file loses only its tail
-            schemas = {role: writer.register_msgdef(type_name, DEFINITIONS[type_name])
-                       for role, (_, type_name) in TOPICS.items() if role in s}
-            for t, role, msg in rows:
-                writer.write_message(TOPICS[role][0], schemas[role], msg, log_time=origin_ns + t,
-                                     publish_time=origin_ns + t)
-            writer.finish()
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+
+    def write(fh: Any) -> None:
+        writer = Writer(fh, chunk_size=128 * 1024)  # small chunks: a cut file loses only its tail
+        schemas = {role: writer.register_msgdef(type_name, DEFINITIONS[type_name])
+                   for role, (_, type_name) in TOPICS.items() if role in s}
+        for t, role, msg in rows:
+            writer.write_message(TOPICS[role][0], schemas[role], msg, log_time=origin_ns + t,
+                                 publish_time=origin_ns + t)
+        writer.finish()
+
+    atomic_write(path, write, binary=True)
