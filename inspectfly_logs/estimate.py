@@ -127,16 +127,14 @@ class PulseFit:
     rms_n: float
     n: int
     trajectory: Trajectory
-    x: np.ndarray  # the solution, to restart from
-    disturbance: float = 0.0
 
     @property
     def separated(self) -> bool:
         return self.t_separation is not None
 
 
-def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: float,
-         disturbance: float = 0.0) -> tuple[ExactAxis, float | None, float | None]:
+def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
+         t_end: float) -> tuple[ExactAxis, float | None, float | None]:
     """The contact model flown from the touch; returns the axis and (t_sep, v_sep)."""
     k, zeta, v_in, t0 = math.exp(theta[0]), math.exp(theta[1]), theta[2], theta[3]
     c = damping(zeta, k, vm.mass)
@@ -146,7 +144,6 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     axis.mode = CONTACT
     z = np.zeros(N_STATE)
     z[ONE], z[V] = 1.0, v_in
-    z[D] = disturbance
     if thrust is not None:
         z[A], z[U] = float(thrust.at(t0)[0]), float(thrust.command(t0)[0])
         breaks = thrust.breaks(t0, t_end)
@@ -157,7 +154,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         z[A], z[U] = vm.drag * v_in, theta[5]
         breaks = np.arange(t0 + step, t_end, step)
     if thrust is not None and len(theta) > 5:
-        z[D] = disturbance + theta[5]  # the fitted constant disturbance
+        z[D] = theta[5]  # the fitted constant disturbance
     points = np.concatenate([[t0], breaks, [t_end]])
     steps = np.diff(points).tolist()
     commands = thrust.command(points).tolist() if thrust is not None else [z[U]] * points.size
@@ -174,10 +171,8 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
 
 
 def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int,
-              vm: VehicleModel, thrust: Thrust | None, disturbance: float = 0.0,
-              start: np.ndarray | None = None) -> PulseFit | None:
-    """Whole-pulse least-squares fit of the contact model (module doc); `disturbance`
-    is a known constant force (from the velocity fit), `start` a previous solution."""
+              vm: VehicleModel, thrust: Thrust | None) -> PulseFit | None:
+    """Whole-pulse least-squares fit of the contact model (module doc)."""
     i0 = pulse.i0
     if i0 < 2:
         return None
@@ -203,19 +198,12 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     j = i0 + (int(clear[0]) if clear.size else 0)
     best: tuple[float, np.ndarray, object] | None = None
     starts = [(k_back, zeta0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
-    if start is not None:
-        k_back = int(j - np.searchsorted(t, start[3], side="right") + 1)
-        starts = [(k_back, None)] if 1 <= k_back <= j else starts
     for k_back, zeta0 in starts:
         if j - k_back < 0:
             continue
         t_lo, t_hi = float(t[j - k_back]), float(t[j - k_back + 1])
         # x = (ln K, ln ζ, v⁻, t0, β of the sensor's low-pass [, thrust or disturbance])
-        if zeta0 is None:
-            x0 = [float(v) for v in start]
-            x0[3] = min(max(x0[3], t_lo), t_hi)
-        else:
-            x0 = [math.log(k0), math.log(zeta0), v0, 0.5 * (t_lo + t_hi), 0.999]
+        x0 = [math.log(k0), math.log(zeta0), v0, 0.5 * (t_lo + t_hi), 0.999]
         lb = [math.log(1.0), math.log(1e-3), 1e-3, t_lo, 0.01]
         ub = [math.log(1e9), math.log(8.0), 10.0, t_hi, 1.0]
         if thrust is None:  # the thrust the step tends to, without a command
@@ -229,7 +217,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         x0 = list(np.clip(x0, lb, ub))
 
         def resid(x: np.ndarray) -> np.ndarray:
-            axis, _, _ = _fly(x, vm, thrust, t_end, disturbance)
+            axis, _, _ = _fly(x, vm, thrust, t_end)
             r = (_sensed(axis.trajectory, tt, x[3], x[4], before) - ff) / s
             if thrust is not None and not pulse.held:
                 return np.append(r, x[5] / DISTURBANCE_PRIOR_N)
@@ -254,7 +242,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         cov = np.linalg.pinv(jac.T @ jac) * scale
     except np.linalg.LinAlgError:
         return None
-    axis, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])), disturbance)
+    axis, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])))
     traj = axis.trajectory
     impulse = _impulse(traj, x[3], t_sep if t_sep is not None else t_end)
     # Uncertainties of the impulse and of (v_in, Δv) through the fit's covariance.
@@ -264,7 +252,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         step = 1e-6 * max(abs(x[i]), 1e-3) if i != 3 else 1e-7
         xp = x.copy()
         xp[i] += step
-        axp, tsp, vsp = _fly(xp, vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3), disturbance)
+        axp, tsp, vsp = _fly(xp, vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3))
         grads[0, i] = (_impulse(axp.trajectory, xp[3], tsp if tsp is not None else t_end) - impulse) / step
         if v_sep is not None and vsp is not None:
             grads[2, i] = ((xp[2] - vsp) - (x[2] - v_sep)) / step
@@ -272,7 +260,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     return PulseFit(math.exp(x[0]), math.exp(x[1]), float(x[2]), float(x[3]), float(x[4]),
                     (vm.drag * float(x[2]), float(x[5])) if thrust is None else None, cov, t_sep, v_sep, impulse,
                     float(math.sqrt(max(full[0, 0], 0.0))), full[1:, 1:],
-                    float(s * math.sqrt(2 * cost / n)), n, traj, x, disturbance)
+                    float(s * math.sqrt(2 * cost / n)), n, traj)
 
 
 def _sensed(traj: Trajectory, times: np.ndarray, t0: float, beta: float, before: float) -> np.ndarray:

@@ -55,7 +55,7 @@ def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, di
     if opts.time == "header" and flight.source.format.startswith("csv"):
         flight.source.warnings.append("a CSV has one clock: --time header makes no difference")
     found = None if opts.vehicle_file else find_vehicle_file(log)
-    vehicle = resolve_vehicle(log, opts.vehicle_file, opts.mass_kg, opts.tool_stiffness)
+    vehicle = resolve_vehicle(log, opts.vehicle_file or found, opts.mass_kg, opts.tool_stiffness)
     if vehicle.mass_kg is None:
         raise UsageError("no vehicle mass: give --mass KG or --vehicle FILE.toml "
                          "(no NAME.vehicle.toml or vehicle.toml was found beside the log)")

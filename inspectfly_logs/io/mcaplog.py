@@ -75,37 +75,42 @@ class McapLog:
         self._span = (summary.statistics.message_start_time, summary.statistics.message_end_time)
         return True
 
-    def _scan(self) -> None:
-        """Read the file in order up to the damage: channels, counts, first and last times."""
+    def _in_order(self):
+        """(schema, channel, message) in file order, up to the damage (which raises)."""
         from mcap.records import Channel, Message, Schema
         from mcap.stream_reader import StreamReader
 
-        n = records = 0
-        stop = None
-        schemas: dict[int, str] = {}
+        schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
+        with self.path.open("rb") as fh:
+            for record in StreamReader(fh, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
+                self._records += 1
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                    yield schemas.get(record.schema_id), record, None
+                elif isinstance(record, Message) and record.channel_id in channels:
+                    ch = channels[record.channel_id]
+                    yield schemas.get(ch.schema_id), ch, record
+
+    def _scan(self) -> None:
+        """Read the file in order up to the damage: channels, counts, first and last times."""
+        n = 0
+        stop = None
+        self._records = 0
         try:
-            with self.path.open("rb") as fh:
-                for record in StreamReader(fh, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
-                    records += 1
-                    if isinstance(record, Schema):
-                        schemas[record.id] = record.name
-                    elif isinstance(record, Channel):
-                        channels[record.id] = record
-                    elif isinstance(record, Message) and record.channel_id in channels:
-                        cid = record.channel_id
-                        ch = channels[cid]
-                        if cid not in self.channels:
-                            self.channels[cid] = (ch.topic, schemas.get(ch.schema_id, ""), ch.message_encoding)
-                        self.counts[cid] = self.counts.get(cid, 0) + 1
-                        self.first.setdefault(cid, record.log_time)
-                        self.last[cid] = record.log_time
-                        n += 1
+            for schema, channel, message in self._in_order():
+                cid = channel.id
+                self.channels.setdefault(cid, (channel.topic, schema.name if schema else "", channel.message_encoding))
+                if message is None:
+                    continue
+                self.counts[cid] = self.counts.get(cid, 0) + 1
+                self.first.setdefault(cid, message.log_time)
+                self.last[cid] = message.log_time
+                n += 1
         except _errors() as exc:
             stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
-        for cid, ch in channels.items():  # channels that never got a message
-            self.channels.setdefault(cid, (ch.topic, schemas.get(ch.schema_id, ""), ch.message_encoding))
-        self._records = records
         times = list(self.first.values()) + list(self.last.values())
         self._span = (min(times), max(times)) if times else (0, 0)
         if stop is not None or n == 0:
@@ -203,7 +208,7 @@ class McapLog:
 
     def _decode(self, collector: Collector, topics: set[str] | None = None) -> None:
         """Decode message by message with the library (for the topics given, or all)."""
-        from mcap.reader import NonSeekingReader, make_reader
+        from mcap.reader import make_reader
         from mcap_ros2.decoder import DecoderFactory
 
         wanted = {t: v for t, v in collector.wanted.items() if topics is None or t in topics}
@@ -214,10 +219,10 @@ class McapLog:
             with self.path.open("rb") as fh:
                 if self.recovered is None:
                     iterator = make_reader(fh).iter_messages(topics=list(wanted))
-                else:
-                    iterator = NonSeekingReader(fh).iter_messages()
+                else:  # damaged: the same in-order walk as the scan, up to the damage
+                    iterator = self._in_order()
                 for schema, channel, message in iterator:
-                    if channel.topic not in wanted:
+                    if message is None or channel.topic not in wanted:
                         continue
                     msg = self._decoded(factory, decoders, schema, channel, message)
                     if msg is None:

@@ -4,7 +4,7 @@ disturbance and flight plan, from a scenario TOML, flags and `--set` overrides."
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -172,12 +172,3 @@ def resolve_surface(spec: SurfaceSpec, rng: np.random.Generator,
     if not 0.0 < e_s < 1.0:
         raise UsageError(f"surface.cor_surface must lie in (0, 1), not {e_s}")
     return ResolvedSurface(spec.material, float(k_e), float(e_s))
-
-
-def with_overrides(scenario: Scenario, **sections: dict[str, Any]) -> Scenario:
-    """A copy of the scenario with some keys changed (validated)."""
-    data = merge(scenario.to_dict(), sections)
-    return scenario_from_dict(data)
-
-
-__all__ = ["Scenario", "scenario_from_dict", "resolve_surface", "with_overrides", "replace"]

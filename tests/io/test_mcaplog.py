@@ -125,6 +125,11 @@ def test_damaged_files(mcap_path, tmp_path, cli):
         assert result.returncode == 0, result.stderr
         reader = open_log(path)
         assert reader.recovered is not None and reader.recovered["messages"] > 0
+    # The analysis goes on with what was recovered: the impact lies before a 90% cut.
+    rep = cli("analyze", str(tmp_path / "cut0.9.mcap"), "--mass", "2.5", "--format", "json")
+    assert rep.returncode == 0, rep.stderr
+    report = json.loads(rep.stdout)
+    assert report["source"]["recovered"]["messages"] > 0 and len(report["impacts"]) >= 1
     # A flipped byte in the middle (a chunk whose CRC fails).
     flipped = bytearray(data)
     flipped[len(data) // 2] ^= 0xFF
