@@ -61,8 +61,8 @@ print(json.dumps({{"seconds": time.perf_counter() - t0, "messages": n, "peak_rss
 """
 
 
-def make_flight(minutes: float):
-    """One simulated approach, repeated to fill the time (force, velocity, position)."""
+def make_flight(minutes: float, roles: tuple[str, ...] = ("force", "velocity", "position", "x", "z")):
+    """One simulated approach, repeated to fill the time (by default force, velocity, position)."""
     import numpy as np
 
     from inspectfly_logs.flight import Flight, Signal, SourceInfo
@@ -73,7 +73,7 @@ def make_flight(minutes: float):
     period = int((res.truth["duration_s"] + 0.1) * 1e9)
     reps = int(minutes * 60e9 // period)
     signals = {}
-    for role in ("force", "velocity", "position", "x", "z"):
+    for role in roles:
         s = base[role]
         t = np.concatenate([s.t_ns + k * period for k in range(reps)])
         signals[role] = Signal(t, np.tile(s.values, reps), s.unit, s.selector)

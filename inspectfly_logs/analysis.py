@@ -21,6 +21,7 @@ from .estimate import (
 )
 from .flight import Flight
 from .materials import Material
+from .parallel import fork_map
 from .segment import Segmentation, SegmentParams, segment
 from .vehicle import Vehicle
 
@@ -46,6 +47,23 @@ def vehicle_model(vehicle: Vehicle) -> VehicleModel:
                         vehicle.controller.max_force_n)
 
 
+PARALLEL_MIN_PULSES = 16  # below this a process pool costs more than it saves
+
+
+def _estimate(shared: tuple[Flight, Segmentation, VehicleModel], index: int) -> PulseEstimate:
+    flight, seg, model = shared
+    return estimate_pulse(flight, seg, index, model)
+
+
+def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel) -> list[PulseEstimate]:
+    """Every pulse's estimates. The fits are independent, so a long flight's run in
+    worker processes; the results are the same as one by one."""
+    done = fork_map(_estimate, list(range(len(seg.pulses))), (flight, seg, model), PARALLEL_MIN_PULSES)
+    for pulse, est in zip(seg.pulses, done):
+        est.pulse = pulse  # the segmentation's own object (a worker's is a copy): impacts refer to it
+    return done
+
+
 def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material],
                    bounce_gap_s: float = 0.05, force_sign: float | None = None,
                    vehicle_from_file: bool = True) -> Analysis:
@@ -55,7 +73,7 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
     seg = segment(flight, params, sign=force_sign)
     warnings = list(flight.source.warnings) + list(seg.warnings)
     model = vehicle_model(vehicle)
-    pulses = [estimate_pulse(flight, seg, i, model) for i in range(len(seg.pulses))]
+    pulses = estimate_pulses(flight, seg, model)
     for p in pulses:
         warnings += p.notes
     by_pulse = {id(p.pulse): p for p in pulses}

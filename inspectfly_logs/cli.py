@@ -58,6 +58,16 @@ VehicleOpt = Annotated[Path | None, typer.Option("--vehicle", help="Vehicle file
 MassOpt = Annotated[float | None, typer.Option("--mass", help="Vehicle mass, kg (wins over the file).")]
 ToolOpt = Annotated[float | None, typer.Option("--tool-stiffness", help="Tool spring K_u, N/m.")]
 TimeOpt = Annotated[str, typer.Option("--time", help="log (receive time, the default) or header stamps.")]
+MaterialsOpt = Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")]
+RerunOpt = Annotated[Path | None, typer.Option("--rerun", help="Write a Rerun recording of the flight (FILE.rrd).")]
+
+
+def _check_rrd(path: Path | None, option: str) -> None:
+    """Before the log is read: a recording is a .rrd file (never the log itself)."""
+    from .errors import UsageError
+
+    if path is not None and (path.suffix != ".rrd" or path.is_dir()):
+        raise UsageError(f"{option} takes a .rrd file, not '{path}'")
 
 
 def _selectors(**given: str | None) -> dict[str, str | None]:
@@ -173,7 +183,11 @@ def info(
 def analyze(
     log: Annotated[Path, typer.Argument(help="The log: .csv, .mcap, .bag, .db3 or a ROS 2 bag directory.")],
     format: Annotated[ReportFormat, typer.Option("--format", help="text, json or markdown.")] = ReportFormat.text,
-    out: Annotated[Path | None, typer.Option("--out", help="Write report.json, report.md, impacts.csv here.")] = None,
+    out: Annotated[Path | None, typer.Option(
+        "--out", help="Write report.json, report.md, impacts.csv and figures/ here.")] = None,
+    figures: Annotated[bool, typer.Option(
+        "--figures/--no-figures", help="With --out: the PNG figures report.md shows.")] = True,
+    rerun: RerunOpt = None,
     force: ForceOpt = None,
     velocity: VelocityOpt = None,
     position: PositionOpt = None,
@@ -182,7 +196,7 @@ def analyze(
     vehicle: VehicleOpt = None,
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
-    materials: Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")] = None,
+    materials: MaterialsOpt = None,
     bounce_gap: Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
     = 0.05,
     time: TimeOpt = "log",
@@ -191,21 +205,34 @@ def analyze(
     from .pipeline import AnalyzeOptions, analyze_log
     from .report import build_report, render_markdown, render_text, to_json, write_report_dir
 
+    _check_rrd(rerun, "--rerun")
     opts = AnalyzeOptions(
         _selectors(force=force, velocity=velocity, position=position, state=state, command=command),
         vehicle, mass, tool_stiffness, materials, bounce_gap, time)
     analysis, signals, vehicle_from = analyze_log(log, opts)
     report = build_report(analysis, signals, vehicle_from)
+    written: list[Path] = []
     if out is not None:
-        write_report_dir(report, out)
+        figs = None
+        if figures:
+            from .viz.figures import write_figures
+
+            figs = write_figures(analysis, report, out / "figures")
+        written += write_report_dir(report, out, figs)
+        if figs:
+            written.append(out / "figures")
+    if rerun is not None:
+        from .viz.recording import write_recording
+
+        written.append(write_recording(rerun, analysis, report))
     if format is ReportFormat.json:
         typer.echo(to_json(report), nl=False)
     elif format is ReportFormat.markdown:
         typer.echo(render_markdown(report), nl=False)
     else:
         typer.echo(render_text(report))
-        if out is not None:
-            typer.echo(f"\nwrote {out / 'report.json'}, {out / 'report.md'}, {out / 'impacts.csv'}")
+        if written:
+            typer.echo("\nwrote " + ", ".join(str(p) for p in written))
 
 
 # -- replay -----------------------------------------------------------------------
@@ -218,6 +245,7 @@ def replay(
                       "surface.material=cardboard (repeatable).")] = None,
     format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
     out: Annotated[Path | None, typer.Option("--out", help="Write replay.json and replay.csv here.")] = None,
+    rerun: RerunOpt = None,
     force: ForceOpt = None,
     velocity: VelocityOpt = None,
     position: PositionOpt = None,
@@ -226,7 +254,7 @@ def replay(
     vehicle: VehicleOpt = None,
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
-    materials: Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")] = None,
+    materials: MaterialsOpt = None,
     time: TimeOpt = "log",
 ) -> None:
     """Replay the hybrid controller over the log; compare it with the logged one; what-if flights."""
@@ -242,6 +270,7 @@ def replay(
         overrides = merge(overrides, parse_assignment(assignment))
     if overrides and not what_if:
         raise typer.BadParameter("--set changes a what-if flight: add --what-if", param_hint="--set")
+    _check_rrd(rerun, "--rerun")
     opts = AnalyzeOptions(
         _selectors(force=force, velocity=velocity, position=position, state=state, command=command),
         vehicle, mass, tool_stiffness, materials, time=time)
@@ -255,15 +284,69 @@ def replay(
     report = build_replay_report(analysis, rp, wi, vehicle_from)
     if out is not None:
         write_replay_dir(report, analysis, rp, out)
+    if rerun is not None:
+        from .report import build_report
+        from .viz.recording import write_recording
+
+        write_recording(rerun, analysis, build_report(analysis, {}, vehicle_from), rp, wi)
     if format is TextOrJson.json:
         typer.echo(to_json(report), nl=False)
     else:
         typer.echo(render_replay_text(report))
 
 
+# -- view -------------------------------------------------------------------------
+@app.command()
+def view(
+    log: Annotated[Path, typer.Argument(help="The log: .csv, .mcap, .bag, .db3 or a ROS 2 bag directory.")],
+    save: Annotated[Path | None, typer.Option(
+        "--save", help="Write the recording to FILE.rrd instead of opening the viewer (headless).")] = None,
+    with_replay: Annotated[bool, typer.Option(
+        "--replay", help="Add the replayed controller's state and command.")] = False,
+    force: ForceOpt = None,
+    velocity: VelocityOpt = None,
+    position: PositionOpt = None,
+    state: StateOpt = None,
+    command: CommandOpt = None,
+    vehicle: VehicleOpt = None,
+    mass: MassOpt = None,
+    tool_stiffness: ToolOpt = None,
+    materials: MaterialsOpt = None,
+    bounce_gap: Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
+    = 0.05,
+    time: TimeOpt = "log",
+) -> None:
+    """Open the segmented flight in the Rerun viewer, or save it (--save FILE.rrd)."""
+    from .pipeline import AnalyzeOptions, analyze_log
+    from .report import build_report
+
+    _check_rrd(save, "--save")
+    from .viz import recording
+
+    if save is None:
+        recording.check_display()
+    opts = AnalyzeOptions(
+        _selectors(force=force, velocity=velocity, position=position, state=state, command=command),
+        vehicle, mass, tool_stiffness, materials, bounce_gap, time)
+    analysis, signals, vehicle_from = analyze_log(log, opts)
+    report = build_report(analysis, signals, vehicle_from)
+    rp = None
+    if with_replay:
+        from .replay import replay as run_replay
+
+        rp = run_replay(analysis.flight, analysis.vehicle, analysis.segmentation.sign)
+    impacts = f"{len(analysis.impacts)} impact" + ("" if len(analysis.impacts) == 1 else "s")
+    if save is not None:
+        recording.write_recording(save, analysis, report, rp)
+        typer.echo(f"wrote {save} ({impacts}); open it with: rerun {save}")
+    else:
+        recording.open_viewer(analysis, report, rp)
+        typer.echo(f"sent {log} to the Rerun viewer ({impacts})")
+
+
 @app.command("materials")
 def materials_cmd(
-    materials: Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")] = None,
+    materials: MaterialsOpt = None,
     format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
 ) -> None:
     """List the material library (the default one, or yours)."""
@@ -312,6 +395,12 @@ def main() -> None:
         code = 130
     except BrokenPipeError:
         code = 0
+    except OSError as exc:  # an output that cannot be written: a usage error, said plainly
+        if debug:
+            raise
+        where = f": {exc.filename}" if exc.filename else ""
+        _echo_err(f"{exc.strerror or exc}{where}")
+        code = 2
     except Exception as exc:  # noqa: BLE001 - the last line of defence against tracebacks
         ctx = getattr(exc, "ctx", None)
         if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:

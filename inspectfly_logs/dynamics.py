@@ -117,6 +117,18 @@ class Trajectory:
         self._t0[n], self._modes[n], self._z0[n] = t, mode, z
         self._n = n + 1
 
+    def __getstate__(self) -> dict:
+        """Pickled (from a worker process) without the transition-matrix cache or spare rows."""
+        state = self.__dict__.copy()
+        n = self._n
+        state.update(_t0=self._t0[:n].copy(), _modes=self._modes[:n].copy(), _z0=self._z0[:n].copy(), _phi_cache={})
+        return state
+
+    @property
+    def t_end(self) -> float:
+        """The last time the motion was flown to."""
+        return float(self._t0[self._n - 1]) if self._n else float("-inf")
+
     def state_at(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Exact states (n, 9) and modes (n,) at times `t` (within the simulated span)."""
         times = np.atleast_1d(np.asarray(t, dtype=float))

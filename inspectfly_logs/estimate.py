@@ -277,6 +277,22 @@ def _sensed(traj: Trajectory, times: np.ndarray, t0: float, beta: float, before:
     return out
 
 
+def fitted_force(seg: Segmentation, est: PulseEstimate) -> tuple[np.ndarray, np.ndarray] | None:
+    """The fitted model's force as the sensor would report it, at the force samples
+    around the pulse (bias removed): what a plot overlays on the measured pulse."""
+    fit, pulse = est.fit, est.pulse
+    if fit is None:
+        return None
+    lo = max(pulse.i0 - 3, 1)
+    hi = (pulse.i1 + 5) if not pulse.held else int(np.searchsorted(seg.t, pulse.t_onset + HELD_FIT_WINDOW_S))
+    t = seg.t[lo : min(hi, seg.t.size - 1) + 1]
+    t = t[t <= fit.trajectory.t_end]
+    if t.size == 0:
+        return None
+    before = float(seg.force[lo - 1] - pulse.baseline_n)
+    return t, _sensed(fit.trajectory, t, fit.t0, fit.lowpass_beta, before)
+
+
 def _impulse(traj: Trajectory, t0: float, t1: float) -> float:
     z, _ = traj.state_at(np.array([t0, t1]))
     return float(z[1, JF] - z[0, JF])

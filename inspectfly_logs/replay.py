@@ -243,5 +243,5 @@ def what_if(flight: Flight, analysis: Analysis, overrides: dict[str, dict[str, A
         "logged": logged, "simulated": simulated}
     if not overrides:
         out["validation"] = _trace_comparison(analysis, sim_an)
-    out["simulated_flight"] = result
+    out["simulated_analysis"] = sim_an  # for the recording; not part of the JSON
     return out

@@ -179,7 +179,18 @@ HEAD = ["impact", "onset s", "ms", "v⁻ m/s", "v⁺ m/s", "CoR (95%)", "e_s (95
         "peak N", "samples"]
 
 
-def _verdict(report: dict[str, Any]) -> str:
+def pulse_summary(p: dict[str, Any]) -> str:
+    """One line of a pulse's estimates, as the reports print them (a figure's or an event's text)."""
+    if p["held"]:
+        parts = ["held (no rebound)"]
+    else:
+        parts = [f"CoR {_pm(p['cor'], p.get('cor_ci'))}", f"e_s {_pm(p['cor_surface'], p.get('cor_surface_ci'))}"]
+    parts += [f"K_t {_stiff(p, 'contact_stiffness_n_per_m')} N/m", f"K_e {_stiff(p, 'surface_stiffness_n_per_m')} N/m",
+              f"v⁻ {_pm(p['approach_velocity_mps'], None)} m/s", f"peak {p['peak_force_n']:.2f} N"]
+    return ", ".join(parts)
+
+
+def verdict_text(report: dict[str, Any]) -> str:
     s = report["surface"]
     if s["material"] is None:
         return "no surface estimate"
@@ -204,7 +215,7 @@ def render_text(report: dict[str, Any]) -> str:
         out += ["  " + "  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
     else:
         out.append("impacts  none")
-    out += ["", "surface  " + _verdict(report)]
+    out += ["", "surface  " + verdict_text(report)]
     for c in report["contacts"]:
         steady = f"{c['time_to_steady_s']:.3f} s" if c["time_to_steady_s"] is not None else "never"
         out.append(f"contact  {c['t_start']:.2f}–{c['t_end']:.2f} s: mean {c['mean_force_n']:.3f} N, error "
@@ -215,14 +226,18 @@ def render_text(report: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
-def render_markdown(report: dict[str, Any]) -> str:
+def render_markdown(report: dict[str, Any], figures: dict[str, Any] | None = None) -> str:
+    """The report as Markdown; `figures` (paths relative to report.md, by kind) are embedded."""
+    figures = figures or {}
     src, veh = report["source"], report["vehicle"]
     out = [f"# inspectfly report: `{Path(src['path']).name}`", "",
            f"- log: `{src['path']}` ({src['format']}, {src['duration_s']:.2f} s)",
            f"- vehicle: {veh['mass_kg']:g} kg, tool spring K_u {veh['tool_stiffness_n_per_m']:g} N/m "
            f"(from {veh['from']})",
-           f"- surface: **{_verdict(report)}**", "", "## Phases", "", "| phase | start s | end s |",
-           "| --- | --- | --- |"]
+           f"- surface: **{verdict_text(report)}**", ""]
+    if figures.get("flight"):
+        out += [f"![position, velocity and force against time, phase boundaries dashed]({figures['flight']})", ""]
+    out += ["## Phases", "", "| phase | start s | end s |", "| --- | --- | --- |"]
     out += [f"| {p['phase']} | {p['t_start']:.3f} | {p['t_end']:.3f} |" for p in report["phases"]]
     out += ["", "## Impacts", ""]
     rows = _rows(report)
@@ -234,6 +249,11 @@ def render_markdown(report: dict[str, Any]) -> str:
                 "95% interval. The paper's `½·m·v⁺²` is in `report.json` as `paper_energy_index_j` (J)."]
     else:
         out.append("No impact was found.")
+    for k, fig in enumerate(figures.get("impacts") or [], 1):
+        out += ["", f"### Impact {k}", "", f"![impact {k}: measured force, fitted model and velocity]({fig})"]
+    if figures.get("bounces"):
+        out += ["", "### Velocity through each impact", "", f"![the velocity of every impact from its onset]"
+                f"({figures['bounces']})"]
     if report["contacts"]:
         out += ["", "## Contacts", "", "| start s | end s | mean N | error RMS N | noise floor N | "
                 "time to steady s | losses |", "| --- | --- | --- | --- | --- | --- | --- |"]
@@ -274,12 +294,21 @@ def to_json(report: dict[str, Any]) -> str:
     return json.dumps(report, indent=2, ensure_ascii=False) + "\n"
 
 
-def write_report_dir(report: dict[str, Any], out: Path) -> list[Path]:
-    """`report.json`, `report.md` and `impacts.csv` in `out`, each whole or not at all."""
+def write_report_dir(report: dict[str, Any], out: Path, figures: dict[str, Any] | None = None) -> list[Path]:
+    """`report.json`, `report.md` and `impacts.csv` in `out`, each whole or not at all;
+    `figures` (paths already written, by kind) are linked from report.md."""
     out.mkdir(parents=True, exist_ok=True)
-    files = {"report.json": to_json(report), "report.md": render_markdown(report), "impacts.csv": impacts_csv(report)}
+    links = {kind: _relative(value, out) for kind, value in (figures or {}).items() if value}
+    files = {"report.json": to_json(report), "report.md": render_markdown(report, links),
+             "impacts.csv": impacts_csv(report)}
     paths = []
     for name, text in files.items():
         atomic_write_text(out / name, text)
         paths.append(out / name)
     return paths
+
+
+def _relative(value: Any, base: Path) -> Any:
+    if isinstance(value, list):
+        return [_relative(v, base) for v in value]
+    return Path(value).resolve().relative_to(base.resolve()).as_posix()

@@ -99,7 +99,7 @@ def test_text_markdown_and_out_dir(cli, tmp_path):
     text = cli("analyze", str(FIXTURES / "wood_multi.csv"), "--out", str(out))
     assert text.returncode == 0, text.stderr
     assert "impacts" in text.stdout and "surface  wood" in text.stdout
-    assert sorted(p.name for p in out.iterdir()) == ["impacts.csv", "report.json", "report.md"]
+    assert sorted(p.name for p in out.iterdir()) == ["figures", "impacts.csv", "report.json", "report.md"]
     _check_report(json.loads((out / "report.json").read_text()))
     rows = (out / "impacts.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + 4  # a header and one row per pulse

@@ -100,7 +100,8 @@ def test_help_is_light():
     code = ("import sys; sys.argv=['inspectfly','--help']\n"
             "from inspectfly_logs import cli\n"
             "try:\n    cli.main()\nexcept SystemExit:\n    pass\n"
-            "heavy = {'pandas','scipy','mcap','rosbags','rerun'} & {m.split('.')[0] for m in sys.modules}\n"
+            "heavy = {'pandas','scipy','mcap','rosbags','rerun','matplotlib'}\n"
+            "heavy &= {m.split('.')[0] for m in sys.modules}\n"
             "print('HEAVY', sorted(heavy))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert "HEAVY []" in result.stdout, result.stdout + result.stderr

@@ -1,0 +1,57 @@
+"""Independent pieces of work (the pulses' fits, the impacts' figures) spread over
+forked worker processes on a long flight.
+
+The workers inherit what they need by fork (nothing large is pickled on the way in);
+only the results travel back. Where fork is not available, inside a daemon worker (a
+benchmark's pool), or with little to do, the work runs in this process.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from typing import Any
+
+_SHARED: dict[str, Any] = {}
+
+
+def jobs_for(n_items: int, min_items: int) -> int:
+    """`INSPECTFLY_JOBS` if set, else one a core; one below `min_items` items."""
+    import multiprocessing as mp
+
+    env = os.environ.get("INSPECTFLY_JOBS", "").strip()
+    want = int(env) if env.isdigit() else (os.cpu_count() or 1)
+    if n_items < min_items or not sys.platform.startswith("linux") or mp.current_process().daemon:
+        return 1
+    return max(1, min(want, n_items))
+
+
+def _run(batch: list[Any]) -> list[Any]:
+    func, shared = _SHARED["func"], _SHARED["shared"]
+    return [func(shared, item) for item in batch]
+
+
+def fork_map(func: Callable[[Any, Any], Any], items: list[Any], shared: Any, min_items: int) -> list[Any]:
+    """`[func(shared, item) for item in items]`, in order, in worker processes when worth it."""
+    jobs = jobs_for(len(items), min_items)
+    if jobs > 1:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        n_batches = min(len(items), jobs * 4)
+        batches = [items[k::n_batches] for k in range(n_batches)]  # interleaved: even loads
+        _SHARED.update(func=func, shared=shared)
+        try:
+            with ProcessPoolExecutor(jobs, mp_context=mp.get_context("fork")) as pool:
+                results = list(pool.map(_run, batches))
+        except (OSError, RuntimeError):  # no processes to be had: in this process below
+            results = None
+        finally:
+            _SHARED.clear()
+        if results is not None:
+            out: list[Any] = [None] * len(items)
+            for k, batch_results in enumerate(results):
+                out[k::n_batches] = batch_results
+            return out
+    return [func(shared, item) for item in items]
