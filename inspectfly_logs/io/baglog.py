@@ -5,6 +5,10 @@ over several files) and a lone `.db3`, through rosbags' AnyReader and its typest
 A ROS 2 bag directory that rosbags cannot open (no `metadata.yaml`, a definition it
 cannot parse, a serialization that is not CDR) is read from its MCAP storage files
 instead, when it has any.
+
+The fast path for SQLite3 storage: the wanted topics' rows are selected straight from
+the `messages` table, a batch at a time, and fixed-layout CDR messages decoded in bulk
+(mcapfast.decode_payloads); any surprise leaves the topic to rosbags.
 """
 
 from __future__ import annotations
@@ -49,6 +53,44 @@ class BagLog:
     def origin(self) -> int:
         return int(self._start)
 
+    def _sqlite_files(self) -> list[Path]:
+        if self.path.is_file():
+            return [self.path] if self.path.suffix == ".db3" else []
+        files = storage_files(self.path)
+        return files if files and all(f.suffix == ".db3" for f in files) else []
+
+    def _read_fast(self, collector: Collector) -> set[str]:
+        """Bulk-decode the fixed-layout topics of SQLite3 storage; return the topics left over."""
+        from . import mcapfast
+
+        wanted = collector.wanted
+        files = self._sqlite_files()
+        types = {t: ty for t, ty, _ in self._connections}
+        fast = {topic for topic, items in wanted.items()
+                if all(mcapfast.supports(types.get(topic, ""), "cdr", f) for _, f, _ in items)}
+        if not files or self.time == "header" or not fast:
+            return set(wanted)
+        done: set[str] = set()
+        for topic in sorted(fast):
+            columns = []
+            for _, fields, _ in wanted[topic]:
+                path = ".".join(str(f) for f in fields)
+                columns += [path.replace("{axis}", a) for a in ("x", "y", "z")] if "{axis}" in path else [path]
+            try:
+                blocks = [block for f in files for block in _sqlite_rows(f, topic, types[topic], columns)]
+            except Exception:  # noqa: BLE001 - any surprise in the file: rosbags reads this topic instead
+                continue
+            for t, values in blocks:
+                for role, fields, _ in wanted[topic]:
+                    path = ".".join(str(f) for f in fields)
+                    if "{axis}" in path:
+                        collector.add_bulk(role, t - self.origin,
+                                           {a: values[path.replace("{axis}", a)] for a in ("x", "y", "z")})
+                    else:
+                        collector.add_bulk(role, t - self.origin, values[path])
+            done.add(topic)
+        return set(wanted) - done
+
     def topics(self) -> list[TopicInfo]:
         span = (self._end - self._start) * 1e-9
         by_topic: dict[str, tuple[str, int]] = {}
@@ -74,10 +116,18 @@ class BagLog:
                           if "velocity" in choices else None)
         frame: str | None = None
         undecodable = 0
+        left = self._read_fast(collector)
         try:
             with AnyReader([self.path], default_typestore=_typestore()) as reader:
-                conns = [c for c in reader.connections if c.topic in wanted]
+                conns = [c for c in reader.connections if c.topic in left or
+                         (c.topic == velocity_topic and frame is None)]
                 for conn, timestamp, raw in reader.messages(connections=conns):
+                    if conn.topic not in left:  # read fast: its first message only, for the frame
+                        if frame is None:
+                            frame = frame_of(reader.deserialize(raw, conn.msgtype)) or ""
+                        if not any(c.topic in left for c in conns):
+                            break
+                        continue
                     try:
                         msg = reader.deserialize(raw, conn.msgtype)
                     except Exception:  # noqa: BLE001 - one bad message is skipped, and counted
@@ -103,6 +153,31 @@ class BagLog:
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self._start) * 1e-9,
                             self.topics(), self.recovered, list(self.warnings))
         return Flight(source, signals)
+
+
+SQL_BATCH = 100_000  # rows decoded at a time: memory stays bounded on long bags
+
+
+def _sqlite_rows(db: Path, topic: str, msgtype: str, columns: list[str]):
+    """(log times, columns) of one topic's rows, a batch at a time, read-only."""
+    import sqlite3
+
+    import numpy as np
+
+    from . import mcapfast
+
+    con = sqlite3.connect(f"file:{db}?mode=ro&immutable=1", uri=True)
+    try:
+        ids = [r[0] for r in con.execute("SELECT id FROM topics WHERE name = ? AND serialization_format = 'cdr'",
+                                         (topic,))]
+        for topic_id in ids:
+            cur = con.execute("SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY timestamp",
+                              (topic_id,))
+            while rows := cur.fetchmany(SQL_BATCH):
+                times = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
+                yield times, mcapfast.decode_payloads(msgtype, [r[1] for r in rows], columns)
+    finally:
+        con.close()
 
 
 def storage_files(directory: Path) -> list[Path]:

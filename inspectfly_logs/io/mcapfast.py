@@ -13,7 +13,8 @@ the payload's start, after the 4-byte encapsulation header):
     float64 @4.
 
 Anything else (strings, other types, big-endian CDR, a payload whose length does not
-fit its layout) is left to the library's decoder.
+fit its layout) is left to the library's decoder. `decode_payloads` is the same
+decoder for payloads gathered another way (the rows of a ROS 2 SQLite3 bag).
 """
 
 from __future__ import annotations
@@ -143,3 +144,18 @@ def read_channels(fh: BinaryIO, summary: Any, channels: dict[int, str],
         order = np.argsort(t, kind="stable")
         out[cid] = (t[order], {n: np.concatenate([b[1][n] for b in blocks])[order] for n in blocks[0][1]})
     return out
+
+
+def decode_payloads(type_name: str, payloads: list[bytes], names: list[str]) -> dict[str, np.ndarray]:
+    """Fields of a list of CDR payloads of one type, in their order: payloads of one
+    length are joined and viewed through one layout."""
+    lengths = np.fromiter((len(b) for b in payloads), dtype=np.int64, count=len(payloads))
+    cols = {n: np.empty(len(payloads)) for n in names}
+    for length in np.unique(lengths):
+        where = np.nonzero(lengths == length)[0]
+        first = payloads[int(where[0])]
+        dtype = _dtype(type_name, first)
+        view = np.frombuffer(b"".join([payloads[i] for i in where.tolist()]), dtype=dtype)
+        for n in names:
+            cols[n][where] = view[n]
+    return cols

@@ -1,0 +1,86 @@
+"""The SQLite3 bag fast path (SQL over `messages`, bulk CDR decode) against rosbags'
+own reader and decoder, on a bag written by rosbags' own writer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inspectfly_logs.io import baglog, choose_signals, mcapfast, open_log, read_flight
+
+FRAMES = ["", "a", "abc", "abcd", "tool", "base_link", "a_rather_long_frame_name"]
+
+
+def _write_bag(path, n=700):
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+    Vector3, Wrench = ts.types["geometry_msgs/msg/Vector3"], ts.types["geometry_msgs/msg/Wrench"]
+    WrenchStamped, Twist = ts.types["geometry_msgs/msg/WrenchStamped"], ts.types["geometry_msgs/msg/Twist"]
+    TwistStamped, Float64 = ts.types["geometry_msgs/msg/TwistStamped"], ts.types["std_msgs/msg/Float64"]
+    rng = np.random.default_rng(3)
+    with Writer(path, version=9) as w:
+        cw = w.add_connection("/ft_sensor/wrench", WrenchStamped.__msgtype__, typestore=ts)
+        cv = w.add_connection("/state_estimator/twist", TwistStamped.__msgtype__, typestore=ts)
+        cc = w.add_connection("/controller/force_cmd", Float64.__msgtype__, typestore=ts)
+        for i in range(n):
+            t = 1_700_000_000_000_000_000 + i * 1_000_000
+            v = rng.normal(size=6)
+            v[1] += 30.0 if 300 <= i < 320 else 0.0  # an excursion along y: the force's axis
+            hdr = Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=FRAMES[i % len(FRAMES)])
+            w.write(cw, t, ts.serialize_cdr(WrenchStamped(header=hdr, wrench=Wrench(
+                force=Vector3(x=v[0], y=v[1], z=v[2]), torque=Vector3(x=v[3], y=v[4], z=v[5]))),
+                WrenchStamped.__msgtype__))
+            if i % 5 == 0:
+                hdr = Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id=FRAMES[(i // 5) % 7])
+                w.write(cv, t + 11, ts.serialize_cdr(TwistStamped(header=hdr, twist=Twist(
+                    linear=Vector3(x=v[3], y=v[4], z=v[5]), angular=Vector3(x=0.0, y=0.0, z=0.0))),
+                    TwistStamped.__msgtype__))
+                w.write(cc, t + 5, ts.serialize_cdr(Float64(data=float(v[0])), Float64.__msgtype__))
+
+
+def _read(path, selectors):
+    reader = open_log(path)
+    return read_flight(reader, choose_signals(reader, selectors))
+
+
+@pytest.mark.parametrize("selectors", [{}, {"velocity": "/state_estimator/twist.twist.linear.x",
+                                             "command": "-/controller/force_cmd.data"}])
+def test_fast_path_equals_rosbags(tmp_path, monkeypatch, selectors):
+    bag = tmp_path / "bag"
+    _write_bag(bag)
+    calls = []
+    real = mcapfast.decode_payloads
+    monkeypatch.setattr(mcapfast, "decode_payloads", lambda *a: calls.append(a[0]) or real(*a))
+    fast = _read(bag, selectors)
+    assert {"geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/TwistStamped", "std_msgs/msg/Float64"} <= \
+        set(calls)
+    monkeypatch.setattr(baglog.BagLog, "_read_fast", lambda self, collector: set(collector.wanted))
+    slow = _read(bag, selectors)
+    assert set(fast.signals) == set(slow.signals) >= {"force", "velocity", "command"}
+    for role in slow.signals:
+        np.testing.assert_array_equal(fast.signals[role].t_ns, slow.signals[role].t_ns, err_msg=role)
+        np.testing.assert_array_equal(fast.signals[role].values, slow.signals[role].values, err_msg=role)
+    assert fast.source.warnings == slow.source.warnings  # the velocity's frame is still checked
+
+
+def test_lone_db3_and_batches(tmp_path, monkeypatch):
+    bag = tmp_path / "bag"
+    _write_bag(bag, n=350)
+    monkeypatch.setattr(baglog, "SQL_BATCH", 64)  # many batches
+    db3 = next(bag.glob("*.db3"))
+    whole, lone = _read(bag, {}), _read(db3, {})
+    for role in whole.signals:
+        np.testing.assert_array_equal(whole.signals[role].values, lone.signals[role].values)
+    assert len(whole.signals["force"]) == 350
+
+
+def test_header_time_takes_the_library_path(tmp_path, monkeypatch):
+    bag = tmp_path / "bag"
+    _write_bag(bag, n=200)
+    reader = open_log(bag, "header")
+    flight = read_flight(reader, choose_signals(reader, {}))
+    t = flight.signals["force"].t_ns
+    assert np.all(np.diff(t) == 1_000_000) and t[0] == 0
