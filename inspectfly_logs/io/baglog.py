@@ -8,7 +8,7 @@ instead, when it has any.
 
 The fast path for SQLite3 storage: the wanted topics' rows are selected straight from
 the `messages` table, a batch at a time, and fixed-layout CDR messages decoded in bulk
-(mcapfast.decode_payloads); any surprise leaves the topic to rosbags.
+(layouts.decode_payloads); any surprise leaves the topic to rosbags.
 """
 
 from __future__ import annotations
@@ -61,13 +61,13 @@ class BagLog:
 
     def _read_fast(self, collector: Collector) -> set[str]:
         """Bulk-decode the fixed-layout topics of SQLite3 storage; return the topics left over."""
-        from . import mcapfast
+        from .layouts import supports
 
         wanted = collector.wanted
         files = self._sqlite_files()
         types = {t: ty for t, ty, _ in self._connections}
         fast = {topic for topic, items in wanted.items()
-                if all(mcapfast.supports(types.get(topic, ""), "cdr", f) for _, f, _ in items)}
+                if all(supports(types.get(topic, ""), "cdr", f) for _, f, _ in items)}
         if not files or self.time == "header" or not fast:
             return set(wanted)
         done: set[str] = set()
@@ -164,7 +164,7 @@ def _sqlite_rows(db: Path, topic: str, msgtype: str, columns: list[str]):
 
     import numpy as np
 
-    from . import mcapfast
+    from . import layouts
 
     con = sqlite3.connect(f"file:{db}?mode=ro&immutable=1", uri=True)
     try:
@@ -175,7 +175,7 @@ def _sqlite_rows(db: Path, topic: str, msgtype: str, columns: list[str]):
                               (topic_id,))
             while rows := cur.fetchmany(SQL_BATCH):
                 times = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
-                yield times, mcapfast.decode_payloads(msgtype, [r[1] for r in rows], columns)
+                yield times, layouts.decode_payloads(msgtype, [r[1] for r in rows], columns)
     finally:
         con.close()
 

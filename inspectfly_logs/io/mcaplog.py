@@ -1,8 +1,9 @@
-"""MCAP logs: ROS 2 (`ros2msg`/`cdr`) and JSON channels, through the `mcap` library.
+"""MCAP logs: ROS 2 (`ros2msg`/`cdr`), ROS 1 (`ros1msg`/`ros1`) and JSON channels,
+through the `mcap` library.
 
 Topics come from the file's summary; without one (a truncated or damaged file) the
 file is scanned in order up to the damage, and what was recovered is said. Messages
-are decoded with the library's ROS 2 decoder (mcap-ros2-support).
+are decoded with the library's ROS decoders (mcap-ros2-support, mcap-ros1-support).
 """
 
 from __future__ import annotations
@@ -169,6 +170,7 @@ class McapLog:
     def _decode_fast(self, collector: Collector) -> set[str]:
         """Bulk-decode the fixed-layout topics (mcapfast.py); return the topics left over."""
         from . import mcapfast
+        from .layouts import supports
 
         wanted = collector.wanted
         if self._summary is None or not self._summary.chunk_indexes or self.time == "header":
@@ -176,7 +178,7 @@ class McapLog:
         fast = {}
         for topic, items in wanted.items():
             ids = [cid for cid, ch in self.channels.items() if ch[0] == topic]
-            if len(ids) == 1 and all(mcapfast.supports(self.channels[ids[0]][1], self.channels[ids[0]][2], f)
+            if len(ids) == 1 and all(supports(self.channels[ids[0]][1], self.channels[ids[0]][2], f)
                                      for _, f, _ in items):
                 fast[ids[0]] = topic
         if not fast:
@@ -189,7 +191,7 @@ class McapLog:
                     [path.replace("{axis}", a) for a in ("x", "y", "z")] if "{axis}" in path else [path])
         try:
             with self.path.open("rb") as fh:
-                decoded = mcapfast.read_channels(fh, self._summary, {c: self.channels[c][1] for c in fast}, columns)
+                decoded = mcapfast.read_channels(fh, self._summary, {c: self.channels[c][1:] for c in fast}, columns)
         except Exception:  # noqa: BLE001 - any surprise in the file: the library reads it instead
             return set(wanted)
         for cid, topic in fast.items():
@@ -209,10 +211,9 @@ class McapLog:
     def _decode(self, collector: Collector, topics: set[str] | None = None) -> None:
         """Decode message by message with the library (for the topics given, or all)."""
         from mcap.reader import make_reader
-        from mcap_ros2.decoder import DecoderFactory
 
         wanted = {t: v for t, v in collector.wanted.items() if topics is None or t in topics}
-        factory = DecoderFactory()
+        factory = RosDecoders()
         decoders: dict[int, Any] = {}
         undecodable = 0
         try:
@@ -247,11 +248,10 @@ class McapLog:
     def _first_frame(self, topic: str) -> str | None:
         """The frame of a topic's first message (one message decoded by the library)."""
         from mcap.reader import make_reader
-        from mcap_ros2.decoder import DecoderFactory
 
         try:
             with self.path.open("rb") as fh:
-                factory = DecoderFactory()
+                factory = RosDecoders()
                 for schema, channel, message in make_reader(fh).iter_messages(topics=[topic]):
                     msg = self._decoded(factory, {}, schema, channel, message)
                     return frame_of(msg) if msg is not None else None
@@ -278,6 +278,23 @@ class McapLog:
             return decoder(message.data)
         except Exception:  # noqa: BLE001 - one bad message is skipped, and counted
             return None
+
+
+class RosDecoders:
+    """The ROS support packages' decoder factories in one: ROS 2 (`cdr`), then ROS 1 (`ros1`)."""
+
+    def __init__(self) -> None:
+        from mcap_ros1.decoder import DecoderFactory as Ros1Factory
+        from mcap_ros2.decoder import DecoderFactory as Ros2Factory
+
+        self.factories = (Ros2Factory(), Ros1Factory())
+
+    def decoder_for(self, message_encoding: str, schema: Any) -> Any:
+        for factory in self.factories:
+            decoder = factory.decoder_for(message_encoding, schema)
+            if decoder is not None:
+                return decoder
+        return None
 
 
 # -- writing ----------------------------------------------------------------------

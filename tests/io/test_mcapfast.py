@@ -8,7 +8,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from mcap_ros2.writer import Writer
 
-from inspectfly_logs.io import choose_signals, mcapfast, open_log, read_flight
+from inspectfly_logs.io import choose_signals, layouts, mcapfast, open_log, read_flight
 from inspectfly_logs.io.rosmsg import DEFINITIONS
 
 FRAMES = ["", "a", "abc", "abcd", "tool", "base_link", "a_rather_long_frame_name"]
@@ -58,10 +58,10 @@ def test_fast_decoder_equals_the_library(tmp_path, chunk_size):
     with path.open("rb") as fh:
         summary = make_reader(fh).get_summary()
         ids = {ch.topic: cid for cid, ch in summary.channels.items()}
-        types = {cid: summary.schemas[ch.schema_id].name for cid, ch in summary.channels.items()}
+        types = {cid: (summary.schemas[ch.schema_id].name, "cdr") for cid, ch in summary.channels.items()}
         decoded = mcapfast.read_channels(fh, summary, types)
-    for topic, names in (("/ft/wrench", mcapfast.LAYOUTS["WrenchStamped"][1]),
-                         ("/pose", mcapfast.LAYOUTS["PoseStamped"][1]), ("/cmd", ("data",))):
+    for topic, names in (("/ft/wrench", layouts.LAYOUTS["WrenchStamped"][1]),
+                         ("/pose", layouts.LAYOUTS["PoseStamped"][1]), ("/cmd", ("data",))):
         times, values = decoded[ids[topic]]
         for name in names:
             lt, lv = _library(path, topic, name.split("."))
@@ -85,5 +85,67 @@ def test_reader_uses_the_fast_path_and_matches(tmp_path):
 
 
 def test_layout_mismatch_is_refused():
-    with pytest.raises(mcapfast.LayoutError):
-        mcapfast._dtype("geometry_msgs/msg/WrenchStamped", b"\x00\x01\x00\x00" + b"\x00" * 20)
+    with pytest.raises(layouts.LayoutError):
+        layouts.message_dtype("geometry_msgs/msg/WrenchStamped", b"\x00\x01\x00\x00" + b"\x00" * 20)
+
+
+def _write_ros1(path, n=300):
+    """An MCAP with ROS 1 channels (`ros1msg` schemas, `ros1` messages), serialised by rosbags."""
+    from mcap.writer import Writer as McapWriter
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    rng = np.random.default_rng(5)
+    with path.open("wb") as fh:
+        w = McapWriter(fh, chunk_size=2048)
+        w.start("ros1", "test")
+        chans = {}
+        for topic, msgtype in (("/ft_sensor/wrench", "geometry_msgs/msg/WrenchStamped"),
+                               ("/odom_twist", "geometry_msgs/msg/TwistStamped"),
+                               ("/controller/force_cmd", "std_msgs/msg/Float64")):
+            text, _ = ts.generate_msgdef(msgtype, ros_version=1)
+            sid = w.register_schema(msgtype.replace("/msg/", "/"), "ros1msg", text.encode())
+            chans[topic] = (w.register_channel(topic, "ros1", sid), msgtype)
+        for i in range(n):
+            t = 1_700_000_000_000_000_000 + i * 1_000_000
+            v = rng.normal(size=6)
+            v[1] += 25.0 if 100 <= i < 110 else 0.0
+            hdr = T["std_msgs/msg/Header"](seq=i, stamp=T["builtin_interfaces/msg/Time"](sec=t // 10**9,
+                                                                                      nanosec=t % 10**9),
+                                           frame_id=FRAMES[i % len(FRAMES)])
+            vec = T["geometry_msgs/msg/Vector3"]
+            msgs = {"/ft_sensor/wrench": T["geometry_msgs/msg/WrenchStamped"](header=hdr, wrench=T[
+                "geometry_msgs/msg/Wrench"](force=vec(x=v[0], y=v[1], z=v[2]), torque=vec(x=v[3], y=v[4], z=v[5])))}
+            if i % 4 == 0:
+                msgs["/odom_twist"] = T["geometry_msgs/msg/TwistStamped"](header=hdr, twist=T[
+                    "geometry_msgs/msg/Twist"](linear=vec(x=v[3], y=v[4], z=v[5]), angular=vec(x=0.0, y=0.0, z=0.0)))
+                msgs["/controller/force_cmd"] = T["std_msgs/msg/Float64"](data=float(v[0]))
+            for topic, msg in msgs.items():
+                cid, msgtype = chans[topic]
+                w.add_message(cid, log_time=t, publish_time=t, data=bytes(ts.serialize_ros1(msg, msgtype)))
+        w.finish()
+
+
+def test_ros1_channels_fast_and_library_agree(tmp_path, monkeypatch):
+    from inspectfly_logs.io import mcaplog
+
+    path = tmp_path / "ros1.mcap"
+    _write_ros1(path)
+    reader = open_log(path)
+    fast = read_flight(reader, choose_signals(reader, {}))
+    assert reader.decoded_fast == {"/ft_sensor/wrench", "/odom_twist", "/controller/force_cmd"}
+    monkeypatch.setattr(mcaplog.McapLog, "_decode_fast", lambda self, collector: set(collector.wanted))
+    reader = open_log(path)
+    slow = read_flight(reader, choose_signals(reader, {}))  # mcap-ros1-support's decoder
+    assert set(fast.signals) == set(slow.signals) >= {"force", "velocity", "command"}
+    for role in slow.signals:
+        np.testing.assert_array_equal(fast.signals[role].t_ns, slow.signals[role].t_ns)
+        np.testing.assert_array_equal(fast.signals[role].values, slow.signals[role].values)
+    assert len(fast.signals["force"]) == 300 and np.ptp(fast.signals["force"].values) > 20
+
+
+def test_ros1_layout_checks_its_length():
+    with pytest.raises(layouts.LayoutError):
+        layouts.message_dtype("geometry_msgs/WrenchStamped", b"\x00" * 12 + b"\x03\x00\x00\x00abc" + b"\x00" * 40,
+                              "ros1")

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from inspectfly_logs.io import baglog, choose_signals, mcapfast, open_log, read_flight
+from inspectfly_logs.io import baglog, choose_signals, layouts, open_log, read_flight
 
 FRAMES = ["", "a", "abc", "abcd", "tool", "base_link", "a_rather_long_frame_name"]
 
@@ -52,8 +52,8 @@ def test_fast_path_equals_rosbags(tmp_path, monkeypatch, selectors):
     bag = tmp_path / "bag"
     _write_bag(bag)
     calls = []
-    real = mcapfast.decode_payloads
-    monkeypatch.setattr(mcapfast, "decode_payloads", lambda *a: calls.append(a[0]) or real(*a))
+    real = layouts.decode_payloads
+    monkeypatch.setattr(layouts, "decode_payloads", lambda *a: calls.append(a[0]) or real(*a))
     fast = _read(bag, selectors)
     assert {"geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/TwistStamped", "std_msgs/msg/Float64"} <= \
         set(calls)

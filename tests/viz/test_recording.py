@@ -219,3 +219,17 @@ def test_unwritable_recording_is_one_line_and_leaves_nothing(cli, tmp_path):
     assert result.returncode == 2
     assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]
+
+
+def test_a_flight_without_impacts_still_records(cli, tmp_path):
+    lines = (FIXTURES / "wood_bounce.csv").read_text().splitlines()
+    log = tmp_path / "hover.csv"
+    log.write_text("\n".join([lines[0]] + [r for r in lines[1:] if float(r.split(",")[0]) < 2.0]) + "\n")
+    rrd = tmp_path / "hover.rrd"
+    report = _analyze(cli, log, rrd, "--vehicle", str(FIXTURES / "wood_bounce.vehicle.toml"))
+    assert report["impacts"] == []
+    data = read_rrd(rrd)
+    assert "/events/impacts" not in data and not any(e.startswith("/force/model") for e in data)
+    assert "/world/surface" not in data and "/world/path" in data
+    assert [s[0] for s in data["/phases"]["columns"]["StateChange:state"]] == [p["phase"] for p in report["phases"]]
+    assert "no surface estimate" in data["/events/surface"]["columns"]["TextLog:text"][0][0]
