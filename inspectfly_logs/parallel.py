@@ -3,7 +3,9 @@ forked worker processes on a long flight.
 
 The workers inherit what they need by fork (nothing large is pickled on the way in);
 only the results travel back. Where fork is not available, inside a daemon worker (a
-benchmark's pool), or with little to do, the work runs in this process.
+benchmark's pool), or with little to do, the work runs in this process. Either way the
+BLAS runs single-threaded: the work is many small matrices, and a threaded BLAS in
+two processes on two cores made the fits four times slower (measured).
 """
 
 from __future__ import annotations
@@ -28,8 +30,11 @@ def jobs_for(n_items: int, min_items: int) -> int:
 
 
 def _run(batch: list[Any]) -> list[Any]:
+    from threadpoolctl import threadpool_limits
+
     func, shared = _SHARED["func"], _SHARED["shared"]
-    return [func(shared, item) for item in batch]
+    with threadpool_limits(1):
+        return [func(shared, item) for item in batch]
 
 
 def fork_map(func: Callable[[Any, Any], Any], items: list[Any], shared: Any, min_items: int) -> list[Any]:
@@ -54,4 +59,7 @@ def fork_map(func: Callable[[Any, Any], Any], items: list[Any], shared: Any, min
             for k, batch_results in enumerate(results):
                 out[k::n_batches] = batch_results
             return out
-    return [func(shared, item) for item in items]
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return [func(shared, item) for item in items]

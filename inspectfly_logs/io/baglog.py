@@ -16,6 +16,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
@@ -60,7 +62,10 @@ class BagLog:
         return files if files and all(f.suffix == ".db3" for f in files) else []
 
     def _read_fast(self, collector: Collector) -> set[str]:
-        """Bulk-decode the fixed-layout topics of SQLite3 storage; return the topics left over."""
+        """Bulk-decode the fixed-layout topics (SQLite3 storage, or a ROS 1 bag through its
+        index records); return the topics left over for rosbags."""
+        if self.format == "ROS 1 bag":
+            return self._read_fast_ros1(collector)
         from .layouts import supports
 
         wanted = collector.wanted
@@ -72,24 +77,41 @@ class BagLog:
             return set(wanted)
         done: set[str] = set()
         for topic in sorted(fast):
-            columns = []
-            for _, fields, _ in wanted[topic]:
-                path = ".".join(str(f) for f in fields)
-                columns += [path.replace("{axis}", a) for a in ("x", "y", "z")] if "{axis}" in path else [path]
+            columns = [c for _, fields, _ in wanted[topic] for c in _columns(fields)]
             try:
                 blocks = [block for f in files for block in _sqlite_rows(f, topic, types[topic], columns)]
             except Exception:  # noqa: BLE001 - any surprise in the file: rosbags reads this topic instead
                 continue
             for t, values in blocks:
-                for role, fields, _ in wanted[topic]:
-                    path = ".".join(str(f) for f in fields)
-                    if "{axis}" in path:
-                        collector.add_bulk(role, t - self.origin,
-                                           {a: values[path.replace("{axis}", a)] for a in ("x", "y", "z")})
-                    else:
-                        collector.add_bulk(role, t - self.origin, values[path])
+                _add_columns(collector, wanted[topic], t - self.origin, values)
             done.add(topic)
         return set(wanted) - done
+
+    def _read_fast_ros1(self, collector: Collector) -> set[str]:
+        from . import ros1bag
+        from .layouts import supports
+
+        wanted = collector.wanted
+        if self.time == "header":
+            return set(wanted)
+        try:
+            with self.path.open("rb") as fh:
+                index = ros1bag.read_index(fh)
+                conns = {cid: c for cid, c in index.connections.items() if c.topic in wanted and
+                         all(supports(c.type, "ros1", f) for _, f, _ in wanted[c.topic])}
+                topics = {c.topic for c in conns.values()}
+                # a topic is read fast only if every one of its connections can be
+                topics -= {c.topic for cid, c in index.connections.items() if cid not in conns}
+                cols = {cid: [n for _, f, _ in wanted[c.topic] for n in _columns(f)]
+                        for cid, c in conns.items() if c.topic in topics}
+                decoded = ros1bag.read_connections(fh, index, cols)
+        except Exception:  # noqa: BLE001 - any surprise in the file: rosbags reads it instead
+            return set(wanted)
+        for cid in cols:
+            if cid in decoded:
+                t, values = decoded[cid]
+                _add_columns(collector, wanted[index.connections[cid].topic], t - self.origin, values)
+        return set(wanted) - topics
 
     def topics(self) -> list[TopicInfo]:
         span = (self._end - self._start) * 1e-9
@@ -155,14 +177,26 @@ class BagLog:
         return Flight(source, signals)
 
 
+def _add_columns(collector: Collector, items: list, t: np.ndarray, values: dict[str, np.ndarray]) -> None:
+    for role, fields, _ in items:
+        path = ".".join(str(f) for f in fields)
+        if "{axis}" in path:
+            collector.add_bulk(role, t, {a: values[path.replace("{axis}", a)] for a in ("x", "y", "z")})
+        else:
+            collector.add_bulk(role, t, values[path])
+
+
+def _columns(fields: list[str | int]) -> list[str]:
+    path = ".".join(str(f) for f in fields)
+    return [path.replace("{axis}", a) for a in ("x", "y", "z")] if "{axis}" in path else [path]
+
+
 SQL_BATCH = 100_000  # rows decoded at a time: memory stays bounded on long bags
 
 
 def _sqlite_rows(db: Path, topic: str, msgtype: str, columns: list[str]):
     """(log times, columns) of one topic's rows, a batch at a time, read-only."""
     import sqlite3
-
-    import numpy as np
 
     from . import layouts
 
@@ -185,10 +219,18 @@ def storage_files(directory: Path) -> list[Path]:
 
 
 def open_bag(path: Path, time: str = "log") -> Any:
-    """A bag reader; a ROS 2 directory rosbags cannot open falls back to its MCAP files."""
+    """A bag reader; a ROS 2 directory rosbags cannot open falls back to its storage
+    files, a ROS 1 bag without a usable index to the scan of its chunks."""
     try:
         return BagLog(path, time)
     except UnreadableLog as first:
+        if path.is_file():
+            from .ros1bag import BagFormatError, ScannedBag
+
+            try:
+                return ScannedBag(path, time, str(first).partition("(")[2].rstrip(")"))
+            except (BagFormatError, OSError):
+                raise first from None
         if not path.is_dir():
             raise
         files = storage_files(path)
@@ -236,8 +278,6 @@ class SplitLog:
         return sorted(seen.values(), key=lambda c: c.selector.path)
 
     def read(self, choices: dict[str, Choice]) -> Flight:
-        import numpy as np
-
         from ..flight import Signal
 
         pieces: dict[str, list[Signal]] = {}
