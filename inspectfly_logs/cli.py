@@ -54,6 +54,10 @@ VelocityOpt = Annotated[str | None, typer.Option("--velocity", help="Normal velo
 PositionOpt = Annotated[str | None, typer.Option("--position", help="Normal position signal.")]
 StateOpt = Annotated[str | None, typer.Option("--state", help="Controller state signal.")]
 CommandOpt = Annotated[str | None, typer.Option("--command", help="Controller force command signal.")]
+PoseOpt = Annotated[str | None, typer.Option(
+    "--pose", help="A PoseStamped or Odometry topic: the position and the orientation (which rotates a "
+                   "world-frame velocity into the body frame).")]
+ImuOpt = Annotated[str | None, typer.Option("--imu", help="An Imu's acceleration along the normal.")]
 VehicleOpt = Annotated[Path | None, typer.Option("--vehicle", help="Vehicle file (TOML).")]
 MassOpt = Annotated[float | None, typer.Option("--mass", help="Vehicle mass, kg (wins over the file).")]
 ToolOpt = Annotated[float | None, typer.Option("--tool-stiffness", help="Tool spring K_u, N/m.")]
@@ -161,6 +165,8 @@ def info(
     position: PositionOpt = None,
     state: StateOpt = None,
     command: CommandOpt = None,
+    pose: PoseOpt = None,
+    imu: ImuOpt = None,
     vehicle: VehicleOpt = None,
     time: TimeOpt = "log",
 ) -> None:
@@ -170,7 +176,8 @@ def info(
 
     if time not in ("log", "header"):
         raise UsageError("--time takes 'log' or 'header'")
-    selectors = _selectors(force=force, velocity=velocity, position=position, state=state, command=command)
+    selectors = _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
+                   pose=pose, imu=imu)
     summary = describe(log, selectors, vehicle, time)
     if format is TextOrJson.json:
         typer.echo(json.dumps(summary, indent=2))
@@ -193,6 +200,8 @@ def analyze(
     position: PositionOpt = None,
     state: StateOpt = None,
     command: CommandOpt = None,
+    pose: PoseOpt = None,
+    imu: ImuOpt = None,
     vehicle: VehicleOpt = None,
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
@@ -207,7 +216,8 @@ def analyze(
 
     _check_rrd(rerun, "--rerun")
     opts = AnalyzeOptions(
-        _selectors(force=force, velocity=velocity, position=position, state=state, command=command),
+        _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
+                   pose=pose, imu=imu),
         vehicle, mass, tool_stiffness, materials, bounce_gap, time)
     analysis, signals, vehicle_from = analyze_log(log, opts)
     report = build_report(analysis, signals, vehicle_from)
@@ -251,6 +261,8 @@ def replay(
     position: PositionOpt = None,
     state: StateOpt = None,
     command: CommandOpt = None,
+    pose: PoseOpt = None,
+    imu: ImuOpt = None,
     vehicle: VehicleOpt = None,
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
@@ -272,7 +284,8 @@ def replay(
         raise typer.BadParameter("--set changes a what-if flight: add --what-if", param_hint="--set")
     _check_rrd(rerun, "--rerun")
     opts = AnalyzeOptions(
-        _selectors(force=force, velocity=velocity, position=position, state=state, command=command),
+        _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
+                   pose=pose, imu=imu),
         vehicle, mass, tool_stiffness, materials, time=time)
     analysis, _, vehicle_from = analyze_log(log, opts)
     rp = run_replay(analysis.flight, analysis.vehicle, analysis.segmentation.sign)
@@ -308,6 +321,8 @@ def view(
     position: PositionOpt = None,
     state: StateOpt = None,
     command: CommandOpt = None,
+    pose: PoseOpt = None,
+    imu: ImuOpt = None,
     vehicle: VehicleOpt = None,
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
@@ -326,7 +341,8 @@ def view(
     if save is None:
         recording.check_display()
     opts = AnalyzeOptions(
-        _selectors(force=force, velocity=velocity, position=position, state=state, command=command),
+        _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
+                   pose=pose, imu=imu),
         vehicle, mass, tool_stiffness, materials, bounce_gap, time)
     analysis, signals, vehicle_from = analyze_log(log, opts)
     report = build_report(analysis, signals, vehicle_from)

@@ -14,8 +14,10 @@ import numpy as np
 STATE_NAMES: tuple[str, ...] = ("hover", "approach", "impact", "contact", "retreat")
 STATE_CODES: dict[str, int] = {name: code for code, name in enumerate(STATE_NAMES)}
 
-#: The roles a signal can play in the analysis.
-ROLES: tuple[str, ...] = ("force", "velocity", "position", "x", "z", "state", "command")
+#: The roles a signal can play in the analysis. `orientation` (a quaternion x, y, z, w
+#: a sample) rotates a world-frame velocity into the body frame; `imu` is the
+#: acceleration along the normal.
+ROLES: tuple[str, ...] = ("force", "velocity", "position", "x", "z", "state", "command", "orientation", "imu")
 
 
 @dataclass(frozen=True)

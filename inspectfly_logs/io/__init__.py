@@ -79,17 +79,44 @@ class RoleReport:
     candidates: list[Choice] = field(default_factory=list)
 
 
+def _pose_selectors(reader: LogReader, pose: str) -> dict[str, str]:
+    """`--pose TOPIC`: the position and the orientation of that whole message."""
+    from .rosmsg import POSE_ROLES, ROLE_TYPES, short_type
+
+    types = {t.name: t.type for t in reader.topics()}
+    topic = pose.rstrip(".")
+    if topic not in types:
+        raise UsageError(f"--pose names no topic of the log: '{pose}' (topics: {', '.join(sorted(types))})")
+    short = short_type(types[topic])
+    if short not in ROLE_TYPES["orientation"]:
+        raise UsageError(f"--pose takes a PoseStamped or Odometry topic; {topic} is a {types[topic]}")
+    return {role: f"{topic}.{ROLE_TYPES[role][short]}" for role in POSE_ROLES}
+
+
 def choose_signals(reader: LogReader, selectors: dict[str, str | None]) -> dict[str, RoleReport]:
-    """Signals for each role: the user's selector, else the reader's single candidate."""
+    """Signals for each role: the user's selector, else the reader's single candidate
+    (the orientation from the position's topic when there are several)."""
+    selectors = dict(selectors)
+    if selectors.get("pose"):
+        for role, path in _pose_selectors(reader, selectors["pose"]).items():
+            selectors[role] = selectors.get(role) or path
     reports: dict[str, RoleReport] = {}
     for role in ROLES:
         given = selectors.get(role)
         if given:
-            choice = Choice(role, Selector.parse(given), "given by --" + role)
+            how = "given by --pose" if selectors.get("pose") and role in ("position", "orientation") \
+                and given.startswith(selectors["pose"].rstrip(".") + ".") else "given by --" + role
+            choice = Choice(role, Selector.parse(given), how)
             reports[role] = RoleReport(role, choice, [choice])
             continue
         candidates = reader.candidates(role)
         reports[role] = RoleReport(role, candidates[0] if len(candidates) == 1 else None, candidates)
+    orient, position = reports["orientation"], reports["position"]
+    if orient.choice is None and orient.candidates and position.choice is not None:
+        topic = position.choice.selector.path.split(".")[0]
+        same = [c for c in orient.candidates if c.selector.path.split(".")[0] == topic]
+        if len(same) == 1:
+            orient.choice = Choice("orientation", same[0].selector, same[0].reason + " (the position's topic)")
     return reports
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
-from .rosbase import Collector, candidates, frame_of, frame_warning, header_stamp, split_path
+from .rosbase import Collector, add_columns, candidates, expand, frame_of, header_stamp, split_path
 
 
 def _typestore() -> Any:
@@ -77,13 +77,13 @@ class BagLog:
             return set(wanted)
         done: set[str] = set()
         for topic in sorted(fast):
-            columns = [c for _, fields, _ in wanted[topic] for c in _columns(fields)]
+            columns = [c for _, fields, _ in wanted[topic] for c in expand(fields)]
             try:
                 blocks = [block for f in files for block in _sqlite_rows(f, topic, types[topic], columns)]
             except Exception:  # noqa: BLE001 - any surprise in the file: rosbags reads this topic instead
                 continue
             for t, values in blocks:
-                _add_columns(collector, wanted[topic], t - self.origin, values)
+                add_columns(collector, wanted[topic], t - self.origin, values)
             done.add(topic)
         return set(wanted) - done
 
@@ -102,7 +102,7 @@ class BagLog:
                 topics = {c.topic for c in conns.values()}
                 # a topic is read fast only if every one of its connections can be
                 topics -= {c.topic for cid, c in index.connections.items() if cid not in conns}
-                cols = {cid: [n for _, f, _ in wanted[c.topic] for n in _columns(f)]
+                cols = {cid: [n for _, f, _ in wanted[c.topic] for n in expand(f)]
                         for cid, c in conns.items() if c.topic in topics}
                 decoded = ros1bag.read_connections(fh, index, cols)
         except Exception:  # noqa: BLE001 - any surprise in the file: rosbags reads it instead
@@ -110,7 +110,7 @@ class BagLog:
         for cid in cols:
             if cid in decoded:
                 t, values = decoded[cid]
-                _add_columns(collector, wanted[index.connections[cid].topic], t - self.origin, values)
+                add_columns(collector, wanted[index.connections[cid].topic], t - self.origin, values)
         return set(wanted) - topics
 
     def topics(self) -> list[TopicInfo]:
@@ -167,28 +167,10 @@ class BagLog:
             self.recovered = {"messages_read": collector.count(), "stopped_at": stop}
         if undecodable:
             self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
-        if velocity_topic is not None:
-            note = frame_warning(frame, velocity_topic)
-            if note:
-                self.warnings.append(note)
-        signals = collector.signals(self.warnings)
+        signals = collector.signals(self.warnings, (frame, velocity_topic) if velocity_topic is not None else None)
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self._start) * 1e-9,
                             self.topics(), self.recovered, list(self.warnings))
         return Flight(source, signals)
-
-
-def _add_columns(collector: Collector, items: list, t: np.ndarray, values: dict[str, np.ndarray]) -> None:
-    for role, fields, _ in items:
-        path = ".".join(str(f) for f in fields)
-        if "{axis}" in path:
-            collector.add_bulk(role, t, {a: values[path.replace("{axis}", a)] for a in ("x", "y", "z")})
-        else:
-            collector.add_bulk(role, t, values[path])
-
-
-def _columns(fields: list[str | int]) -> list[str]:
-    path = ".".join(str(f) for f in fields)
-    return [path.replace("{axis}", a) for a in ("x", "y", "z")] if "{axis}" in path else [path]
 
 
 SQL_BATCH = 100_000  # rows decoded at a time: memory stays bounded on long bags

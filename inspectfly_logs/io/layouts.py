@@ -48,9 +48,9 @@ def supports(type_name: str, encoding: str, fields: list[str | int]) -> bool:
     layout = LAYOUTS.get(short_type(type_name))
     if layout is None or encoding not in ENCODINGS:
         return False
-    path = ".".join(str(f) for f in fields)
-    names = layout[1]
-    return path in names or (path.endswith("{axis}") and path.replace("{axis}", "x") in names)
+    from .rosbase import expand
+
+    return all(path in layout[1] for path in expand(fields))
 
 
 def message_dtype(type_name: str, sample: bytes, encoding: str = "cdr") -> np.dtype:

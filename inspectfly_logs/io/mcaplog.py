@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import STATE_NAMES, Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
-from .rosbase import Collector, candidates, frame_of, frame_warning, header_stamp, split_path
+from .rosbase import Collector, add_columns, candidates, expand, frame_of, header_stamp, split_path
 from .rosmsg import DEFINITIONS
 
 
@@ -156,12 +156,11 @@ class McapLog:
         slow = self._decode_fast(collector)
         if slow:
             self._decode(collector, slow)
+        frame = None
         if "velocity" in choices:
             topic = split_path(choices["velocity"].selector.path, topics, str(self.path))[0]
-            note = frame_warning(self._first_frame(topic), topic)
-            if note:
-                self.warnings.append(note)
-        signals = collector.signals(self.warnings)
+            frame = (self._first_frame(topic), topic)
+        signals = collector.signals(self.warnings, frame)
         span = self._span
         source = SourceInfo(str(self.path), "mcap", self.origin, (span[1] - span[0]) * 1e-9, self.topics(),
                             self.recovered, list(self.warnings))
@@ -183,28 +182,16 @@ class McapLog:
                 fast[ids[0]] = topic
         if not fast:
             return set(wanted)
-        columns: dict[int, list[str]] = {}
-        for cid, topic in fast.items():
-            for _, fields, _ in wanted[topic]:
-                path = ".".join(str(f) for f in fields)
-                columns.setdefault(cid, []).extend(
-                    [path.replace("{axis}", a) for a in ("x", "y", "z")] if "{axis}" in path else [path])
+        columns = {cid: [c for _, fields, _ in wanted[topic] for c in expand(fields)] for cid, topic in fast.items()}
         try:
             with self.path.open("rb") as fh:
                 decoded = mcapfast.read_channels(fh, self._summary, {c: self.channels[c][1:] for c in fast}, columns)
         except Exception:  # noqa: BLE001 - any surprise in the file: the library reads it instead
             return set(wanted)
         for cid, topic in fast.items():
-            times, values = decoded.get(cid, (np.empty(0, np.int64), None))
-            for role, fields, _ in wanted[topic]:
-                path = ".".join(str(f) for f in fields)
-                t = times - self.origin
-                if values is None:
-                    continue
-                if "{axis}" in path:
-                    collector.add_bulk(role, t, {a: values[path.replace("{axis}", a)] for a in ("x", "y", "z")})
-                else:
-                    collector.add_bulk(role, t, values[path])
+            if cid in decoded:
+                times, values = decoded[cid]
+                add_columns(collector, wanted[topic], times - self.origin, values)
         self.decoded_fast = set(fast.values())
         return set(wanted) - set(fast.values())
 

@@ -24,7 +24,7 @@ import numpy as np
 from ..flight import Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
 from .layouts import decode_in_buffer, decode_payloads
-from .rosbase import Collector, candidates, header_stamp, split_path
+from .rosbase import Collector, add_columns, candidates, expand, header_stamp, split_path
 from .rosmsg import short_type
 
 MAGIC = b"#ROSBAG V2.0\n"
@@ -343,7 +343,7 @@ class ScannedBag:
             t = np.asarray(times, dtype=np.int64)
             items = wanted[conn.topic]
             if all(supports(conn.type, "ros1", f) for _, f, _ in items):
-                names = [n for _, f, _ in items for n in _columns(f)]
+                names = [n for _, f, _ in items for n in expand(f)]
                 if self.time == "header" and short_type(conn.type) != "Float64":
                     names += ["sec", "nanosec"]
                 try:
@@ -353,11 +353,7 @@ class ScannedBag:
                 if cols is not None:
                     if self.time == "header" and "sec" in cols:
                         t = cols["sec"].astype(np.int64) * 1_000_000_000 + cols["nanosec"].astype(np.int64)
-                    for role, f, _ in items:
-                        path = ".".join(str(x) for x in f)
-                        values = ({a: cols[path.replace("{axis}", a)] for a in ("x", "y", "z")}
-                                  if "{axis}" in path else cols[path])
-                        collector.add_bulk(role, t - self.origin, values)
+                    add_columns(collector, items, t - self.origin, cols)
                     continue
             store = store or _typestore_for(self._scan.connections.values())
             msgtype = _ros2_name(conn.type)
@@ -373,11 +369,6 @@ class ScannedBag:
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self.origin) * 1e-9,
                             self.topics(), self.recovered, warnings)
         return Flight(source, signals)
-
-
-def _columns(fields: list[str | int]) -> list[str]:
-    path = ".".join(str(f) for f in fields)
-    return [path.replace("{axis}", a) for a in ("x", "y", "z")] if "{axis}" in path else [path]
 
 
 def _typestore_for(connections) -> Any:

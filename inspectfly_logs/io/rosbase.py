@@ -12,8 +12,33 @@ from ..flight import STATE_CODES, STATE_NAMES, Signal
 from .base import Choice, Selector
 from .rosmsg import COMMAND_WORDS, ROLE_TYPES, SENSOR_WORDS, STATE_WORDS, short_type
 
-UNITS = {"force": "N", "velocity": "m/s", "position": "m", "x": "m", "z": "m", "state": "", "command": "N"}
+UNITS = {"force": "N", "velocity": "m/s", "position": "m", "x": "m", "z": "m", "state": "", "command": "N",
+         "orientation": "", "imu": "m/s^2"}
 AXES = ("x", "y", "z")
+#: a field path's placeholder → the fields it stands for (a vector, a quaternion)
+PLACEHOLDERS = {"{axis}": AXES, "{quat}": ("x", "y", "z", "w")}
+
+
+def placeholder(fields: list[str | int] | str) -> tuple[str, tuple[str, ...]] | None:
+    for token, parts in PLACEHOLDERS.items():
+        if token in fields:
+            return token, parts
+    return None
+
+
+def expand(fields: list[str | int]) -> list[str]:
+    """A field path as the dotted paths it stands for (three for a vector, four for a quaternion)."""
+    path = ".".join(str(f) for f in fields)
+    ph = placeholder(fields)
+    return [path.replace(ph[0], a) for a in ph[1]] if ph else [path]
+
+
+def add_columns(collector: Collector, items: list, times: np.ndarray, values: dict[str, np.ndarray]) -> None:
+    """Bulk-decoded columns (dotted paths → arrays) into the collector, role by role."""
+    for role, fields, _ in items:
+        path = ".".join(str(f) for f in fields)
+        ph = placeholder(fields)
+        collector.add_bulk(role, times, {a: values[path.replace(ph[0], a)] for a in ph[1]} if ph else values[path])
 
 
 def candidates(topic_types: set[tuple[str, str]], role: str) -> list[Choice]:
@@ -92,7 +117,8 @@ class Collector:
         self.blocks: dict[str, list[tuple[np.ndarray, Any]]] = {}
         for items in wanted.values():
             for role, fields, selector in items:
-                self.acc[role] = ([], {a: [] for a in AXES} if "{axis}" in fields else [], selector)
+                ph = placeholder(fields)
+                self.acc[role] = ([], {a: [] for a in ph[1]} if ph else [], selector)
                 self.blocks[role] = []
 
     def add(self, topic: str, msg: Any, stamp: int) -> None:
@@ -100,8 +126,9 @@ class Collector:
             times, values, _ = self.acc[role]
             try:
                 if isinstance(values, dict):
-                    for a in AXES:
-                        values[a].append(float(walk(msg, [a if f == "{axis}" else f for f in fields])))
+                    token = placeholder(fields)[0]
+                    for a in values:
+                        values[a].append(float(walk(msg, [a if f == token else f for f in fields])))
                 else:
                     values.append(walk(msg, fields))
             except (AttributeError, KeyError, IndexError, TypeError) as exc:
@@ -122,15 +149,18 @@ class Collector:
         t = np.concatenate([np.asarray(times, dtype=np.int64)] + [b[0] for b in blocks])
         if isinstance(values, dict):
             v: Any = {a: np.concatenate([np.asarray(values[a], dtype=np.float64)] + [b[1][a] for b in blocks])
-                      for a in AXES}
+                      for a in values}
         elif blocks:
             v = np.concatenate([np.asarray(values, dtype=np.float64)] + [b[1] for b in blocks])
         else:
             v = values
         return t, v
 
-    def signals(self, warnings: list[str]) -> dict[str, Signal]:
-        """Signals (the force's axis chosen by its largest excursion), sorted, deduplicated."""
+    def signals(self, warnings: list[str], velocity_frame: tuple[str | None, str] | None = None
+                ) -> dict[str, Signal]:
+        """Signals (the force's axis chosen by its largest excursion), sorted, deduplicated.
+        `velocity_frame` is (the velocity's frame, its topic): a world-frame velocity is
+        rotated into the body frame with the logged orientation (contract.md)."""
         out: dict[str, Signal] = {}
         axis = None
         arrays = {role: self._arrays(role) for role in self.acc}
@@ -138,8 +168,15 @@ class Collector:
         if force is not None and isinstance(force[1], dict):
             excursion = {a: float(np.max(np.abs(v - np.median(v)))) if v.size else 0.0 for a, v in force[1].items()}
             axis = max(excursion, key=excursion.get)
+        if velocity_frame is not None and "velocity" in arrays:
+            arrays["velocity"] = self._velocity_in_body(arrays, velocity_frame, warnings)
         for role, (_, _, selector) in self.acc.items():
             t, values = arrays[role]
+            if role == "orientation" and isinstance(values, dict):
+                quat = np.column_stack([values[a] for a in ("x", "y", "z", "w")])
+                finite = np.isfinite(quat).all(axis=1)
+                out[role] = Signal(t[finite], quat[finite], "", str(selector))
+                continue
             if isinstance(values, dict):
                 use = axis or "y"
                 if role == "position":
@@ -176,6 +213,54 @@ class Collector:
         return out
 
 
+    def _velocity_in_body(self, arrays: dict, velocity_frame: tuple[str | None, str], warnings: list[str]):
+        frame, topic = velocity_frame
+        t, values = arrays["velocity"]
+        kind = frame_kind(frame)
+        if kind == "body":
+            return t, values
+        if kind == "unknown":
+            warnings.append(f"the velocity on {topic} names no known frame ('{frame or ''}'): taken as the body frame")
+            return t, values
+        orientation = arrays.get("orientation")
+        if not isinstance(values, dict):
+            warnings.append(f"the velocity on {topic} is in the world frame '{frame}', but only one of its axes "
+                            "was selected: used as logged (select the vector, e.g. twist.linear, to rotate it)")
+            return t, values
+        if orientation is None or not isinstance(orientation[1], dict) or orientation[0].size == 0:
+            warnings.append(f"the velocity on {topic} is in the world frame '{frame}' and no orientation is logged "
+                            "(give --pose): used as if the world axes were the body's")
+            return t, values
+        q_t, q = orientation[0], np.column_stack([orientation[1][a] for a in ("x", "y", "z", "w")])
+        v = np.column_stack([values[a] for a in AXES])
+        body = rotate_into_body(v, quaternion_at(q_t, q, t))
+        warnings.append(f"the velocity on {topic} is in the world frame '{frame}': rotated into the body frame "
+                        f"with the logged orientation ({self.acc['orientation'][2]})")
+        return t, {a: body[:, i] for i, a in enumerate(AXES)}
+
+
+def quaternion_at(q_t: np.ndarray, q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Orientation (x, y, z, w) at times `t`: normalised linear interpolation between
+    the logged samples (the sign kept continuous), held at the ends."""
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    flips = np.concatenate([[1.0], np.sign(np.sum(q[1:] * q[:-1], axis=1))])
+    flips[flips == 0] = 1.0
+    q = q * np.cumprod(flips)[:, None]
+    if q_t.size == 1:
+        return np.repeat(q, t.size, axis=0)
+    k = np.clip(np.searchsorted(q_t, t, side="right") - 1, 0, q_t.size - 2)
+    f = np.clip((t - q_t[k]) / np.maximum(q_t[k + 1] - q_t[k], 1), 0.0, 1.0)[:, None]
+    out = (1.0 - f) * q[k] + f * q[k + 1]
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def rotate_into_body(v_world: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """`Rᵀ·v` for the body-to-world rotations `q` (x, y, z, w; ROS's convention)."""
+    u, w = -q[:, :3], q[:, 3:4]  # the inverse rotation
+    t = 2.0 * np.cross(u, v_world)
+    return v_world + w * t + np.cross(u, t)
+
+
 def state_codes(values: list) -> np.ndarray:
     codes = np.full(len(values), -1, dtype=np.int16)
     for i, v in enumerate(values):
@@ -202,12 +287,11 @@ def frame_of(msg: Any) -> str | None:
     return None
 
 
-def frame_warning(frame: str | None, topic: str) -> str | None:
-    """contract.md's frame rules, as far as this version goes: say what was assumed."""
+def frame_kind(frame: str | None) -> str:
+    """contract.md's frame rules: `body`, `world` or `unknown` (taken as the body)."""
     name = (frame or "").strip("/").lower()
     if any(name == b or name.endswith("/" + b) for b in BODY_FRAMES):
-        return None
+        return "body"
     if any(name == w or name.endswith("/" + w) for w in WORLD_FRAMES):
-        return (f"the velocity on {topic} is in the world frame '{frame}': it is not yet rotated into the body "
-                "frame, so it is used as if the world axis were the surface normal")
-    return f"the velocity on {topic} names no known frame ('{frame or ''}'): taken as the body frame"
+        return "world"
+    return "unknown"

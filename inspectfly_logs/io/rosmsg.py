@@ -48,7 +48,11 @@ ROLE_TYPES: dict[str, dict[str, str]] = {
     "position": {"PoseStamped": "pose.position.{axis}", "Odometry": "pose.pose.position.{axis}"},
     "state": {"String": "data", "UInt8": "data"},
     "command": {"Float64": "data", "WrenchStamped": "wrench.force.{axis}"},
+    "orientation": {"PoseStamped": "pose.orientation.{quat}", "Odometry": "pose.pose.orientation.{quat}"},
+    "imu": {"Imu": "linear_acceleration.{axis}"},
 }
+#: the roles a whole pose message (`--pose`) gives
+POSE_ROLES = ("position", "orientation")
 #: topic-name words that break ties (contract.md)
 SENSOR_WORDS = ("ft", "force", "wrench", "sensor")
 COMMAND_WORDS = ("cmd", "command", "setpoint")

@@ -12,7 +12,7 @@ Entities:
 
 - `/force/{raw,corrected,command}`, `/force/model/impact_NNN` (the fitted contact
   model), `/force/{onset,separation,peak}` (markers); `/velocity/normal`;
-  `/position/{normal,off_axis,altitude}`;
+  `/position/{normal,off_axis,altitude}`; `/acceleration/normal` (an IMU, when given);
 - `/phases` (the analysis' phases, a state series), `/phases/controller` (the logged
   controller state); `/events/phases`, `/events/impacts` (text logs); `/surface`;
 - `/world/{path,surface,impacts,vehicle}`: the 3-D path coloured by phase, the surface
@@ -105,7 +105,7 @@ def _changes(t_ns: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, list[str]
     return t_ns[keep], names
 
 
-def blueprint() -> rrb.Blueprint:
+def blueprint(has_imu: bool = False) -> rrb.Blueprint:
     """Force, velocity and position on one linked time axis, the phases, the 3-D path and the events."""
     link = rrb.TimeAxis(link=rrb.components.LinkAxis.LinkToGlobal)
     return rrb.Blueprint(
@@ -114,8 +114,10 @@ def blueprint() -> rrb.Blueprint:
                 rrb.TimeSeriesView(origin="/force", name="normal force (N)", axis_x=link),
                 rrb.TimeSeriesView(origin="/velocity", name="normal velocity (m/s)", axis_x=link),
                 rrb.TimeSeriesView(origin="/position", name="position (m)", axis_x=link),
+                rrb.TimeSeriesView(origin="/acceleration", name="IMU acceleration (m/s²)", axis_x=link,
+                                   visible=has_imu),
                 rrb.StateTimelineView(origin="/phases", name="phases"),
-                row_shares=[3, 2, 2, 1],
+                row_shares=[3, 2, 2, 1, 1] if has_imu else [3, 2, 2, 0, 1],
             ),
             rrb.Vertical(
                 rrb.Spatial3DView(origin="/world", name="path and surface"),
@@ -149,6 +151,9 @@ def log_analysis(rec: rr.RecordingStream, an: Analysis, report: dict[str, Any]) 
         sig = flight.get(role)
         if sig is not None and len(sig):
             w.series(path, sig.t_ns, sig.values, name, color)
+    imu = flight.get("imu")
+    if imu is not None and len(imu):
+        w.series("/acceleration/normal", imu.t_ns, imu.values, "IMU acceleration", (148, 103, 189))
     state = flight.get("state")
     if state is not None and len(state):
         w.states("/phases/controller", *_changes(state.t_ns, state.values))
@@ -318,7 +323,7 @@ def write_recording(path: Path, an: Analysis, report: dict[str, Any], replay: An
         raise OSError(exc.errno, f"cannot write the recording ({exc.strerror})", str(path)) from None
     rec = _new_stream()
     try:
-        rec.save(tmp, default_blueprint=blueprint())
+        rec.save(tmp, default_blueprint=blueprint(an.flight.get("imu") is not None))
         rec.send_recording_name(Path(an.flight.source.path).name)
         if an.flight.source.start_time_ns is not None:
             rec.send_recording_start_time_nanos(int(an.flight.source.start_time_ns))
@@ -345,7 +350,7 @@ def open_viewer(an: Analysis, report: dict[str, Any], replay: Any = None,
     """Spawn the Rerun viewer and stream the recording to it."""
     check_display()
     rec = _new_stream()
-    rec.spawn(default_blueprint=blueprint())
+    rec.spawn(default_blueprint=blueprint(an.flight.get("imu") is not None))
     rec.send_recording_name(Path(an.flight.source.path).name)
     log_analysis(rec, an, report)
     log_replay(rec, an, replay, what_if)
