@@ -13,6 +13,7 @@ the `messages` table, a batch at a time, and fixed-layout CDR messages decoded i
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,10 @@ def _typestore() -> Any:
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
+class _NothingLeft(Exception):
+    """Every wanted topic was read fast: the library's pass is skipped."""
+
+
 class BagLog:
     """A ROS 1 bag, a ROS 2 bag directory or a lone `.db3` behind the reader interface."""
 
@@ -40,6 +45,9 @@ class BagLog:
         self.time = time
         self.warnings: list[str] = []
         self.recovered: dict[str, Any] | None = None
+        self._ros1_index = None
+        if path.is_file() and self._open_ros1_index():
+            return
         try:
             with AnyReader([path], default_typestore=_typestore()) as reader:
                 self.format = "ROS 1 bag" if reader.is2 is False else "ROS 2 bag"
@@ -51,9 +59,56 @@ class BagLog:
         if self.format == "ROS 2 bag" and path.is_dir():
             self.format = "ROS 2 bag directory"
 
+    def _open_ros1_index(self) -> bool:
+        """A ROS 1 bag's topics and span from its own index (rosbags reads every index
+        entry, message by message, to open one); False: not one, or its index is unusable."""
+        from .ros1bag import MAGIC, BagFormatError, _ros2_name, read_index
+
+        try:
+            with self.path.open("rb") as fh:
+                if fh.read(len(MAGIC)) != MAGIC:
+                    return False
+                index = read_index(fh)
+        except (BagFormatError, OSError, KeyError, struct.error, ValueError):
+            return False
+        counts = index.counts()
+        self.format = "ROS 1 bag"
+        self._ros1_index = index
+        self._connections = [(c.topic, _ros2_name(c.type), counts.get(cid, 0))
+                             for cid, c in sorted(index.connections.items())]
+        self._start, self._end = index.start_ns, index.end_ns
+        return True
+
     @property
     def origin(self) -> int:
         return int(self._start)
+
+    def _fast_frame(self, topic: str) -> str | None:
+        """The frame of a topic read fast, from its first payload (no library pass for it)."""
+        from .layouts import frame_id
+
+        try:
+            if self._ros1_index is not None:
+                from .ros1bag import first_payload
+
+                cids = [cid for cid, c in self._ros1_index.connections.items() if c.topic == topic]
+                with self.path.open("rb") as fh:
+                    payload = first_payload(fh, self._ros1_index, cids[0]) if cids else None
+                return frame_id(payload) if payload else None
+            import sqlite3
+
+            for db in self._sqlite_files():
+                con = sqlite3.connect(f"file:{db}?mode=ro&immutable=1", uri=True)
+                try:
+                    row = con.execute("SELECT m.data FROM messages m JOIN topics t ON m.topic_id = t.id "
+                                      "WHERE t.name = ? ORDER BY m.id LIMIT 1", (topic,)).fetchone()
+                finally:
+                    con.close()
+                if row is not None:
+                    return frame_id(row[0])
+        except Exception:  # noqa: BLE001 - no frame to be had this way
+            return None
+        return None
 
     def _sqlite_files(self) -> list[Path]:
         if self.path.is_file():
@@ -96,7 +151,7 @@ class BagLog:
             return set(wanted)
         try:
             with self.path.open("rb") as fh:
-                index = ros1bag.read_index(fh)
+                index = self._ros1_index or ros1bag.read_index(fh)
                 conns = {cid: c for cid, c in index.connections.items() if c.topic in wanted and
                          all(supports(c.type, "ros1", f) for _, f, _ in wanted[c.topic])}
                 topics = {c.topic for c in conns.values()}
@@ -139,7 +194,11 @@ class BagLog:
         frame: str | None = None
         undecodable = 0
         left = self._read_fast(collector)
+        if velocity_topic is not None and velocity_topic not in left:
+            frame = self._fast_frame(velocity_topic)
         try:
+            if not left and (frame is not None or velocity_topic is None):
+                raise _NothingLeft
             with AnyReader([self.path], default_typestore=_typestore()) as reader:
                 conns = [c for c in reader.connections if c.topic in left or
                          (c.topic == velocity_topic and frame is None)]
@@ -161,6 +220,8 @@ class BagLog:
                     collector.add(conn.topic, msg, stamp - self.origin)
         except MissingSignal:
             raise
+        except _NothingLeft:
+            pass
         except Exception as exc:  # noqa: BLE001 - damage: keep what was read, and say so
             stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
             self.warnings.append(f"reading stopped at damage in the bag ({stop})")

@@ -111,3 +111,15 @@ def decode_in_buffer(type_name: str, buffer: np.ndarray, starts: np.ndarray, len
         for name in names or list(dtype.names):
             out.setdefault(name, np.empty(n))[sel] = view[name]
     return out
+
+
+def frame_id(payload: bytes) -> str | None:
+    """The header's `frame_id` of a stamped message's payload (None if it has none that fits)."""
+    at = 12  # the string's length: after seq, secs, nsecs (ROS 1) or encapsulation, sec, nanosec (CDR)
+    if len(payload) < at + 4:
+        return None
+    (n,) = struct.unpack_from("<I", payload, at)
+    text = payload[at + 4 : at + 4 + n]
+    if len(text) < n:
+        return None
+    return text.rstrip(b"\0").decode("utf-8", errors="replace")

@@ -126,6 +126,20 @@ class Connection:
 class BagIndex:
     connections: dict[int, Connection] = field(default_factory=dict)
     chunks: list[tuple[int, dict[int, int]]] = field(default_factory=list)  # (position, connection → count)
+    start_ns: int = 0
+    end_ns: int = 0
+
+    def counts(self) -> dict[int, int]:
+        out: dict[int, int] = {}
+        for _, counts in self.chunks:
+            for cid, n in counts.items():
+                out[cid] = out.get(cid, 0) + n
+        return out
+
+
+def _time(raw: bytes) -> int:
+    sec, nsec = struct.unpack("<II", raw)
+    return sec * 1_000_000_000 + nsec
 
 
 def _connection(header: dict[str, bytes], data: bytes) -> tuple[int, Connection]:
@@ -161,7 +175,30 @@ def read_index(fh: BinaryIO) -> BagIndex:
             pos = struct.unpack("<Q", header["chunk_pos"])[0]
             pairs = np.frombuffer(data, dtype="<u4").reshape(-1, 2)
             index.chunks.append((pos, {int(c): int(n) for c, n in pairs}))
+            start, end = _time(header["start_time"]), _time(header["end_time"])
+            index.start_ns = start if len(index.chunks) == 1 else min(index.start_ns, start)
+            index.end_ns = max(index.end_ns, end)
+    if not index.connections:
+        raise BagFormatError("the index lists no connection")
     return index
+
+
+def first_payload(fh: BinaryIO, index: BagIndex, cid: int) -> bytes | None:
+    """The first message of one connection (for its frame), from the first chunk holding it."""
+    for pos, counts in sorted(index.chunks):
+        if cid not in counts:
+            continue
+        fh.seek(pos)
+        rec = read_record(fh)
+        if rec is None or _op(rec[0]) != OP_CHUNK:
+            raise BagFormatError("a chunk is not where the index says")
+        import io
+
+        chunk = io.BytesIO(_decompress(rec[0]["compression"], rec[1]))
+        while (inner := read_record(chunk)) is not None:
+            if _op(inner[0]) == OP_MSG and _u32(inner[0], "conn") == cid:
+                return inner[1]
+    return None
 
 
 def read_connections(fh: BinaryIO, index: BagIndex, wanted: dict[int, list[str]]
