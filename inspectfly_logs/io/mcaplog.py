@@ -43,6 +43,7 @@ class McapLog:
         self.last: dict[int, int] = {}
         self._records = 1
         self._summary = None
+        self.bad_chunks: list[str] = []  # chunks skipped: a failed CRC or decompression
         self.decoded_fast: set[str] = set()  # the topics the fast path decoded
         if not self._from_summary():
             self._scan()
@@ -77,23 +78,36 @@ class McapLog:
         return True
 
     def _in_order(self):
-        """(schema, channel, message) in file order, up to the damage (which raises)."""
-        from mcap.records import Channel, Message, Schema
-        from mcap.stream_reader import StreamReader
+        """(schema, channel, message) in file order, up to the damage (which raises). A
+        chunk that fails its CRC or decompression is skipped (said in `bad_chunks`) and
+        the walk goes on: its length still leads to the next record."""
+        from mcap.records import Channel, Chunk, Message, Schema
+        from mcap.stream_reader import StreamReader, breakup_chunk
 
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
+        self.bad_chunks: list[str] = []
         with self.path.open("rb") as fh:
-            for record in StreamReader(fh, skip_magic=False, emit_chunks=False, validate_crcs=True).records:
+            for outer in StreamReader(fh, skip_magic=False, emit_chunks=True, validate_crcs=False).records:
                 self._records += 1
-                if isinstance(record, Schema):
-                    schemas[record.id] = record
-                elif isinstance(record, Channel):
-                    channels[record.id] = record
-                    yield schemas.get(record.schema_id), record, None
-                elif isinstance(record, Message) and record.channel_id in channels:
-                    ch = channels[record.channel_id]
-                    yield schemas.get(ch.schema_id), ch, record
+                if isinstance(outer, Chunk):
+                    try:
+                        inner = breakup_chunk(outer, validate_crc=True)
+                    except Exception as exc:  # noqa: BLE001 - the codecs' and the CRC's errors alike
+                        self.bad_chunks.append(f"a chunk of {outer.message_start_time}–{outer.message_end_time} ns "
+                                               f"({type(exc).__name__})")
+                        continue
+                else:
+                    inner = [outer]
+                for record in inner:
+                    if isinstance(record, Schema):
+                        schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        channels[record.id] = record
+                        yield schemas.get(record.schema_id), record, None
+                    elif isinstance(record, Message) and record.channel_id in channels:
+                        ch = channels[record.channel_id]
+                        yield schemas.get(ch.schema_id), ch, record
 
     def _scan(self) -> None:
         """Read the file in order up to the damage: channels, counts, first and last times."""
@@ -156,6 +170,11 @@ class McapLog:
         slow = self._decode_fast(collector)
         if slow:
             self._decode(collector, slow)
+        if self.bad_chunks:
+            self.warnings.append(f"{len(self.bad_chunks)} damaged chunks (a failed CRC or decompression) were "
+                                 f"skipped and the records after them read: {'; '.join(self.bad_chunks[:3])}")
+            self.recovered = {**(self.recovered or {}), "chunks_skipped": len(self.bad_chunks),
+                              "skipped": self.bad_chunks[:20]}
         frame = None
         if "velocity" in choices:
             topic = split_path(choices["velocity"].selector.path, topics, str(self.path))[0]
@@ -183,11 +202,14 @@ class McapLog:
         if not fast:
             return set(wanted)
         columns = {cid: [c for _, fields, _ in wanted[topic] for c in expand(fields)] for cid, topic in fast.items()}
+        bad: list[str] = []
         try:
             with self.path.open("rb") as fh:
-                decoded = mcapfast.read_channels(fh, self._summary, {c: self.channels[c][1:] for c in fast}, columns)
+                decoded = mcapfast.read_channels(fh, self._summary, {c: self.channels[c][1:] for c in fast}, columns,
+                                                 bad)
         except Exception:  # noqa: BLE001 - any surprise in the file: the library reads it instead
             return set(wanted)
+        self.bad_chunks += [b for b in bad if b not in self.bad_chunks]
         for cid, topic in fast.items():
             if cid in decoded:
                 times, values = decoded[cid]
@@ -202,24 +224,35 @@ class McapLog:
         wanted = {t: v for t, v in collector.wanted.items() if topics is None or t in topics}
         factory = RosDecoders()
         decoders: dict[int, Any] = {}
-        undecodable = 0
+        counted = {"undecodable": 0}
+
+        def take(iterator) -> None:
+            for schema, channel, message in iterator:
+                if message is None or channel.topic not in wanted:
+                    continue
+                msg = self._decoded(factory, decoders, schema, channel, message)
+                if msg is None:
+                    counted["undecodable"] += 1
+                    continue
+                stamp = message.log_time
+                if self.time == "header":
+                    stamp = header_stamp(msg) or stamp
+                collector.add(channel.topic, msg, stamp - self.origin)
+
         try:
-            with self.path.open("rb") as fh:
-                if self.recovered is None:
-                    iterator = make_reader(fh).iter_messages(topics=list(wanted))
-                else:  # damaged: the same in-order walk as the scan, up to the damage
-                    iterator = self._in_order()
-                for schema, channel, message in iterator:
-                    if message is None or channel.topic not in wanted:
-                        continue
-                    msg = self._decoded(factory, decoders, schema, channel, message)
-                    if msg is None:
-                        undecodable += 1
-                        continue
-                    stamp = message.log_time
-                    if self.time == "header":
-                        stamp = header_stamp(msg) or stamp
-                    collector.add(channel.topic, msg, stamp - self.origin)
+            indexed = self.recovered is None and not self.bad_chunks
+            if indexed:  # the library's indexed reader, in log-time order ...
+                try:
+                    with self.path.open("rb") as fh:
+                        take(make_reader(fh).iter_messages(topics=list(wanted)))
+                except MissingSignal:
+                    raise
+                except _errors():  # ... and on a damaged chunk, the walk below from the start
+                    collector.reset(set(wanted))
+                    counted["undecodable"] = 0
+                    indexed = False
+            if not indexed:  # the same in-order walk as the scan: past bad chunks, up to the damage
+                take(self._in_order())
         except MissingSignal:
             raise
         except _errors() as exc:
@@ -229,8 +262,8 @@ class McapLog:
             self.recovered = {**(self.recovered or {}),
                               "messages_read": collector.count(),
                               "t_last_s": max(got) * 1e-9 if got else None, "stopped_at": stop}
-        if undecodable:
-            self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
+        if counted["undecodable"]:
+            self.warnings.append(f"{counted['undecodable']} messages could not be decoded and were skipped")
 
     def _first_frame(self, topic: str) -> str | None:
         """The frame of a topic's first message (one message decoded by the library)."""

@@ -121,6 +121,14 @@ class Collector:
                 self.acc[role] = ([], {a: [] for a in ph[1]} if ph else [], selector)
                 self.blocks[role] = []
 
+    def reset(self, topics: set[str]) -> None:
+        """Forget what was gathered for these topics (to read them again another way)."""
+        for topic in topics:
+            for role, fields, selector in self.wanted[topic]:
+                ph = placeholder(fields)
+                self.acc[role] = ([], {a: [] for a in ph[1]} if ph else [], selector)
+                self.blocks[role] = []
+
     def add(self, topic: str, msg: Any, stamp: int) -> None:
         for role, fields, _ in self.wanted[topic]:
             times, values, _ = self.acc[role]

@@ -199,3 +199,37 @@ def test_velocity_frame_is_said(tmp_path, frame, expected):
         assert notes == []
     else:
         assert len(notes) == 1 and expected in notes[0]
+
+
+@pytest.mark.parametrize("summary", [True, False])
+def test_reading_goes_on_past_a_bad_chunk(simulated, mcap_path, tmp_path, summary):
+    """A chunk whose bytes are damaged is skipped; the chunks after it are still read,
+    with the summary (the fast path and the library) and without it (the in-order walk)."""
+    from mcap.reader import make_reader
+
+    data = bytearray(mcap_path.read_bytes())
+    with mcap_path.open("rb") as fh:
+        chunks = make_reader(fh).get_summary().chunk_indexes
+    assert len(chunks) >= 4
+    bad = chunks[len(chunks) // 2]
+    at = bad.chunk_start_offset + bad.chunk_length - bad.compressed_size // 2
+    data[at : at + 16] = bytes(16)  # zeros in the middle of its compressed records
+    if not summary:
+        data = data[: chunks[-1].chunk_start_offset + chunks[-1].chunk_length]  # no summary, no footer
+    path = tmp_path / "bad_chunk.mcap"
+    path.write_bytes(bytes(data))
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    force = flight.signals["force"]
+    original = simulated.flight.signals["force"]
+    t_bad = (bad.message_start_time - reader.origin, bad.message_end_time - reader.origin)
+    inside = (original.t_ns >= t_bad[0]) & (original.t_ns <= t_bad[1])
+    assert flight.source.recovered["chunks_skipped"] == 1
+    assert any("damaged chunks" in w for w in flight.source.warnings)
+    assert 0 <= len(force) - int((~inside).sum()) <= 2  # everything but the bad chunk's messages
+    assert force.t_ns[-1] > t_bad[1] and len(force) < len(original)
+    state = simulated.flight.signals["state"]
+    s_inside = (state.t_ns >= t_bad[0]) & (state.t_ns <= t_bad[1])
+    # The library's path read on past it too (a message at a chunk's edge may sit in its neighbour).
+    assert 0 <= len(flight.signals["state"]) - int((~s_inside).sum()) <= 2
+    assert flight.signals["state"].t_ns[-1] > t_bad[1]
