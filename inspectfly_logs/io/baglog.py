@@ -46,6 +46,7 @@ class BagLog:
         self.warnings: list[str] = []
         self.recovered: dict[str, Any] | None = None
         self._ros1_index = None
+        self._damaged = False  # rosbags could not open it: the fast path only
         if path.is_file() and self._open_ros1_index():
             return
         try:
@@ -55,9 +56,50 @@ class BagLog:
                 self._start, self._end = reader.start_time, reader.end_time
         except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds; all mean "cannot open"
             why = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}" if str(exc) else type(exc).__name__
-            raise UnreadableLog(f"{path}: not a readable bag ({why})") from None
+            if not self._open_damaged_sqlite(why):
+                raise UnreadableLog(f"{path}: not a readable bag ({why})") from None
         if self.format == "ROS 2 bag" and path.is_dir():
             self.format = "ROS 2 bag directory"
+
+    def _open_damaged_sqlite(self, why: str) -> bool:
+        """SQLite3 storage rosbags will not open (a damaged page): its topics from the
+        `topics` table, its messages counted in time order up to the damage. Only the
+        fast path's types can then be read."""
+        import sqlite3
+
+        files = self._sqlite_files()
+        if not files:
+            return False
+        connections: dict[str, list] = {}
+        start = end = None
+        stop = None
+        for db in files:
+            try:
+                con = sqlite3.connect(f"file:{db}?mode=ro&immutable=1", uri=True)
+                names = {i: (n, t) for i, n, t in con.execute("SELECT id, name, type FROM topics")}
+            except sqlite3.Error:
+                return False
+            try:
+                for topic_id, stamp in con.execute("SELECT topic_id, timestamp FROM messages ORDER BY timestamp"):
+                    name, type_name = names.get(topic_id, ("", ""))
+                    connections.setdefault(name, [name, type_name, 0])[2] += 1
+                    start = stamp if start is None else min(start, stamp)
+                    end = stamp if end is None else max(end, stamp)
+            except sqlite3.DatabaseError as exc:
+                stop = f"{db.name}: {exc}"
+            finally:
+                con.close()
+            for name, type_name in names.values():
+                connections.setdefault(name, [name, type_name, 0])
+        if start is None:
+            return False
+        self.format = "ROS 2 bag"
+        self._connections = [tuple(c) for c in connections.values()]
+        self._start, self._end = start, end
+        self._damaged = True
+        self.warnings.append(f"rosbags could not open the bag ({why}): read from its SQLite3 tables"
+                             + (f" up to a damaged page ({stop})" if stop else ""))
+        return True
 
     def _open_ros1_index(self) -> bool:
         """A ROS 1 bag's topics and span from its own index (rosbags reads every index
@@ -133,9 +175,17 @@ class BagLog:
         done: set[str] = set()
         for topic in sorted(fast):
             columns = [c for _, fields, _ in wanted[topic] for c in expand(fields)]
+            blocks = []
             try:
-                blocks = [block for f in files for block in _sqlite_rows(f, topic, types[topic], columns)]
-            except Exception:  # noqa: BLE001 - any surprise in the file: rosbags reads this topic instead
+                for f in files:
+                    for b in _sqlite_rows(f, topic, types[topic], columns):  # kept as they come: damage may follow
+                        blocks.append(b)
+            except DamagedPage as exc:  # what came before the damaged page is kept, and said
+                self.warnings.append(f"reading stopped at damage in the bag ({exc})")
+                self.recovered = {**(self.recovered or {}), "stopped_at": str(exc),
+                                  "messages_read": (self.recovered or {}).get("messages_read", 0)
+                                  + sum(len(t) for t, _ in blocks)}
+            except Exception:  # noqa: BLE001 - any other surprise in the file: rosbags reads this topic instead
                 continue
             for t, values in blocks:
                 add_columns(collector, wanted[topic], t - self.origin, values)
@@ -197,6 +247,11 @@ class BagLog:
         if velocity_topic is not None and velocity_topic not in left:
             frame = self._fast_frame(velocity_topic)
         try:
+            if self._damaged:
+                if left:
+                    self.warnings.append("not read from the damaged bag (their types need rosbags): "
+                                         + ", ".join(sorted(left)))
+                raise _NothingLeft
             if not left and (frame is not None or velocity_topic is None):
                 raise _NothingLeft
             with AnyReader([self.path], default_typestore=_typestore()) as reader:
@@ -237,22 +292,45 @@ class BagLog:
 SQL_BATCH = 100_000  # rows decoded at a time: memory stays bounded on long bags
 
 
+class DamagedPage(Exception):
+    """SQLite found a damaged page part-way: the rows before it were read."""
+
+
 def _sqlite_rows(db: Path, topic: str, msgtype: str, columns: list[str]):
-    """(log times, columns) of one topic's rows, a batch at a time, read-only."""
+    """(log times, columns) of one topic's rows, a batch at a time, read-only. At a
+    damaged page the batch it falls in is read again row by row up to it, those rows
+    yielded, and DamagedPage raised."""
     import sqlite3
 
     from . import layouts
 
+    def block(rows: list) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        times = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
+        return times, layouts.decode_payloads(msgtype, [r[1] for r in rows], columns)
+
+    query = "SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY timestamp"
     con = sqlite3.connect(f"file:{db}?mode=ro&immutable=1", uri=True)
     try:
         ids = [r[0] for r in con.execute("SELECT id FROM topics WHERE name = ? AND serialization_format = 'cdr'",
                                          (topic,))]
         for topic_id in ids:
-            cur = con.execute("SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY timestamp",
-                              (topic_id,))
-            while rows := cur.fetchmany(SQL_BATCH):
-                times = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
-                yield times, layouts.decode_payloads(msgtype, [r[1] for r in rows], columns)
+            read = 0
+            try:
+                cur = con.execute(query, (topic_id,))
+                while rows := cur.fetchmany(SQL_BATCH):
+                    yield block(rows)
+                    read += len(rows)
+            except sqlite3.DatabaseError as exc:
+                rows = []
+                try:
+                    for i, row in enumerate(con.execute(query, (topic_id,))):
+                        if i >= read:
+                            rows.append(row)
+                except sqlite3.DatabaseError:
+                    pass
+                if rows:
+                    yield block(rows)
+                raise DamagedPage(f"{db.name}: {exc}, after {read + len(rows)} rows of {topic}") from None
     finally:
         con.close()
 

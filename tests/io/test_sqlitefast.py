@@ -84,3 +84,24 @@ def test_header_time_takes_the_library_path(tmp_path, monkeypatch):
     flight = read_flight(reader, choose_signals(reader, {}))
     t = flight.signals["force"].t_ns
     assert np.all(np.diff(t) == 1_000_000) and t[0] == 0
+
+
+def test_a_damaged_page_is_read_row_by_row_up_to_it(tmp_path, monkeypatch, cli):
+    bag = tmp_path / "bag"
+    _write_bag(bag, n=5000)
+    whole = _read(bag, {})
+    db = next(bag.glob("*.db3"))
+    data = bytearray(db.read_bytes())
+    mid = (len(data) // 4096 // 2) * 4096
+    data[mid : mid + 4096] = b"\xa5" * 4096  # one page of garbage
+    db.write_bytes(bytes(data))
+    monkeypatch.setattr(baglog, "SQL_BATCH", 1000)  # the damage falls inside a batch
+    flight = _read(bag, {})
+    force = flight.signals["force"]
+    assert 0 < len(force) < len(whole.signals["force"])
+    np.testing.assert_array_equal(force.values, whole.signals["force"].values[: len(force)])  # up to it, exactly
+    assert len(force) % 1000 != 0  # the batch with the damage was read row by row
+    assert "malformed" in flight.source.recovered["stopped_at"]
+    assert any("stopped at damage" in w for w in flight.source.warnings)
+    result = cli("info", str(bag))
+    assert result.returncode == 0 and "Traceback" not in result.stderr
