@@ -56,7 +56,7 @@ class BagLog:
                 self._start, self._end = reader.start_time, reader.end_time
         except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds; all mean "cannot open"
             why = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}" if str(exc) else type(exc).__name__
-            if not self._open_damaged_sqlite(why):
+            if not (path.is_file() and self._open_damaged_sqlite(why)):  # a directory: its files, by open_bag
                 raise UnreadableLog(f"{path}: not a readable bag ({why})") from None
         if self.format == "ROS 2 bag" and path.is_dir():
             self.format = "ROS 2 bag directory"
