@@ -80,6 +80,7 @@ class SourceInfo:
     topics: list[TopicInfo] = field(default_factory=list)
     recovered: dict | None = None
     warnings: list[str] = field(default_factory=list)
+    clock_offsets: dict[str, float] = field(default_factory=dict)  # topic → median log − header stamp, s
 
 
 @dataclass

@@ -21,6 +21,7 @@ def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | N
     lasts = [t.last_ns for t in topics if t.last_ns is not None]
     origin = min(firsts) if firsts else None
     signals: dict[str, Any] = {}
+    lags: dict[str, float] = {}
     for role in ROLES:
         rep = reports[role]
         signals[role] = {
@@ -48,6 +49,7 @@ def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | N
                         signals[role]["selector"] = sel.replace("{axis}", axis)
                 signals["force"]["reason"] += f"; axis {axis}: the force's largest excursion"
             warnings += [w for w in flight.source.warnings if w not in warnings]
+            lags = flight.source.clock_offsets
         except MissingSignal as exc:
             warnings.append(str(exc))
             signals["force"]["selector"] = None
@@ -71,6 +73,7 @@ def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | N
                     "t_last": (t.last_ns - origin) * 1e-9 if t.last_ns is not None and origin is not None else None}
                    for t in topics],
         "signals": signals,
+        "header_lag_s": lags,
         "vehicle": vehicle,
         "warnings": warnings,
     }
@@ -92,9 +95,11 @@ def render_text(summary: dict[str, Any]) -> str:
     lines += ["", "  used for"]
     for role, s in summary["signals"].items():
         chosen = s["selector"] or "-"
-        lines.append(f"    {role:<9} {chosen:<{width}}  ({s['reason']})")
+        lines.append(f"    {role:<11} {chosen:<{width}}  ({s['reason']})")
         if s["selector"] is None and s["candidates"]:
             lines.append("              candidates: " + ", ".join(c["selector"] for c in s["candidates"]))
+    for topic, lag in summary.get("header_lag_s", {}).items():
+        lines.append(f"    clock     {topic}: log time − header stamp {lag * 1e3:+.3f} ms (median)")
     v = summary["vehicle"]
     lines.append("")
     if v:

@@ -64,6 +64,8 @@ def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from:
                               "duration_s": _num(src.duration_s)}
     if src.recovered is not None:
         source["recovered"] = src.recovered
+    if src.clock_offsets:  # median log (receive) time − header stamp, per topic
+        source["header_lag_s"] = {t: _num(v) for t, v in src.clock_offsets.items()}
     impacts = []
     warnings = list(an.warnings)
     for k, imp in enumerate(an.impacts):

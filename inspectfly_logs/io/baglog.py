@@ -22,7 +22,16 @@ import numpy as np
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
-from .rosbase import Collector, add_columns, candidates, expand, frame_of, header_stamp, split_path
+from .rosbase import (
+    Collector,
+    add_columns,
+    candidates,
+    expand,
+    frame_of,
+    header_stamp,
+    split_path,
+    stamp_columns,
+)
 
 
 def _typestore() -> Any:
@@ -174,7 +183,7 @@ class BagLog:
             return set(wanted)
         done: set[str] = set()
         for topic in sorted(fast):
-            columns = [c for _, fields, _ in wanted[topic] for c in expand(fields)]
+            columns = [c for _, fields, _ in wanted[topic] for c in expand(fields)] + stamp_columns(types[topic])
             blocks = []
             try:
                 for f in files:
@@ -188,7 +197,7 @@ class BagLog:
             except Exception:  # noqa: BLE001 - any other surprise in the file: rosbags reads this topic instead
                 continue
             for t, values in blocks:
-                add_columns(collector, wanted[topic], t - self.origin, values)
+                add_columns(collector, wanted[topic], t - self.origin, values, topic, self.origin)
             done.add(topic)
         return set(wanted) - done
 
@@ -207,7 +216,7 @@ class BagLog:
                 topics = {c.topic for c in conns.values()}
                 # a topic is read fast only if every one of its connections can be
                 topics -= {c.topic for cid, c in index.connections.items() if cid not in conns}
-                cols = {cid: [n for _, f, _ in wanted[c.topic] for n in expand(f)]
+                cols = {cid: [n for _, f, _ in wanted[c.topic] for n in expand(f)] + stamp_columns(c.type)
                         for cid, c in conns.items() if c.topic in topics}
                 decoded = ros1bag.read_connections(fh, index, cols)
         except Exception:  # noqa: BLE001 - any surprise in the file: rosbags reads it instead
@@ -215,7 +224,8 @@ class BagLog:
         for cid in cols:
             if cid in decoded:
                 t, values = decoded[cid]
-                add_columns(collector, wanted[index.connections[cid].topic], t - self.origin, values)
+                topic = index.connections[cid].topic
+                add_columns(collector, wanted[topic], t - self.origin, values, topic, self.origin)
         return set(wanted) - topics
 
     def topics(self) -> list[TopicInfo]:
@@ -269,7 +279,9 @@ class BagLog:
                     except Exception:  # noqa: BLE001 - one bad message is skipped, and counted
                         undecodable += 1
                         continue
-                    stamp = (header_stamp(msg) or timestamp) if self.time == "header" else timestamp
+                    header = header_stamp(msg)
+                    collector.note_offset(conn.topic, timestamp, header)
+                    stamp = (header or timestamp) if self.time == "header" else timestamp
                     if frame is None and conn.topic == velocity_topic:
                         frame = frame_of(msg) or ""
                     collector.add(conn.topic, msg, stamp - self.origin)
@@ -285,7 +297,7 @@ class BagLog:
             self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
         signals = collector.signals(self.warnings, (frame, velocity_topic) if velocity_topic is not None else None)
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self._start) * 1e-9,
-                            self.topics(), self.recovered, list(self.warnings))
+                            self.topics(), self.recovered, list(self.warnings), collector.clock_offsets)
         return Flight(source, signals)
 
 
@@ -403,6 +415,7 @@ class SplitLog:
 
         pieces: dict[str, list[Signal]] = {}
         warnings = list(self.warnings)
+        offsets: dict[str, float] = {}
         for part in self.parts:
             have = {t.name for t in part.topics()}
             mine = {r: c for r, c in choices.items() if any(c.selector.path.startswith(h) for h in have)}
@@ -413,6 +426,7 @@ class SplitLog:
             for role, sig in flight.signals.items():
                 pieces.setdefault(role, []).append(Signal(sig.t_ns + shift, sig.values, sig.unit, sig.selector))
             warnings += flight.source.warnings
+            offsets.update(flight.source.clock_offsets)
         signals = {}
         for role, sigs in pieces.items():
             t = np.concatenate([s.t_ns for s in sigs])
@@ -421,5 +435,5 @@ class SplitLog:
             signals[role] = Signal(t[order], v[order], sigs[0].unit, sigs[0].selector)
         end = max(t.last_ns for t in self.topics() if t.last_ns is not None)
         source = SourceInfo(str(self.path), self.format, self.origin, (end - self.origin) * 1e-9, self.topics(),
-                            None, warnings)
+                            None, warnings, offsets)
         return Flight(source, signals)

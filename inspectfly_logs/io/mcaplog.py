@@ -17,7 +17,16 @@ import numpy as np
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import STATE_NAMES, Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
-from .rosbase import Collector, add_columns, candidates, expand, frame_of, header_stamp, split_path
+from .rosbase import (
+    Collector,
+    add_columns,
+    candidates,
+    expand,
+    frame_of,
+    header_stamp,
+    split_path,
+    stamp_columns,
+)
 from .rosmsg import DEFINITIONS
 
 
@@ -182,7 +191,7 @@ class McapLog:
         signals = collector.signals(self.warnings, frame)
         span = self._span
         source = SourceInfo(str(self.path), "mcap", self.origin, (span[1] - span[0]) * 1e-9, self.topics(),
-                            self.recovered, list(self.warnings))
+                            self.recovered, list(self.warnings), collector.clock_offsets)
         return Flight(source, signals)
 
     def _decode_fast(self, collector: Collector) -> set[str]:
@@ -201,7 +210,8 @@ class McapLog:
                 fast[ids[0]] = topic
         if not fast:
             return set(wanted)
-        columns = {cid: [c for _, fields, _ in wanted[topic] for c in expand(fields)] for cid, topic in fast.items()}
+        columns = {cid: [c for _, fields, _ in wanted[topic] for c in expand(fields)]
+                   + stamp_columns(self.channels[cid][1]) for cid, topic in fast.items()}
         bad: list[str] = []
         try:
             with self.path.open("rb") as fh:
@@ -213,7 +223,7 @@ class McapLog:
         for cid, topic in fast.items():
             if cid in decoded:
                 times, values = decoded[cid]
-                add_columns(collector, wanted[topic], times - self.origin, values)
+                add_columns(collector, wanted[topic], times - self.origin, values, topic, self.origin)
         self.decoded_fast = set(fast.values())
         return set(wanted) - set(fast.values())
 
@@ -234,9 +244,10 @@ class McapLog:
                 if msg is None:
                     counted["undecodable"] += 1
                     continue
-                stamp = message.log_time
+                stamp, header = message.log_time, header_stamp(msg)
+                collector.note_offset(channel.topic, stamp, header)
                 if self.time == "header":
-                    stamp = header_stamp(msg) or stamp
+                    stamp = header or stamp
                 collector.add(channel.topic, msg, stamp - self.origin)
 
         try:

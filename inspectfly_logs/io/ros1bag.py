@@ -24,8 +24,7 @@ import numpy as np
 from ..flight import Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
 from .layouts import decode_in_buffer, decode_payloads
-from .rosbase import Collector, add_columns, candidates, expand, header_stamp, split_path
-from .rosmsg import short_type
+from .rosbase import Collector, add_columns, candidates, expand, header_stamp, split_path, stamp_columns
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAG, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONN = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
@@ -380,14 +379,13 @@ class ScannedBag:
             t = np.asarray(times, dtype=np.int64)
             items = wanted[conn.topic]
             if all(supports(conn.type, "ros1", f) for _, f, _ in items):
-                names = [n for _, f, _ in items for n in expand(f)]
-                if self.time == "header" and short_type(conn.type) != "Float64":
-                    names += ["sec", "nanosec"]
+                names = [n for _, f, _ in items for n in expand(f)] + stamp_columns(conn.type)
                 try:
                     cols = decode_payloads(conn.type, payloads, names, "ros1")
                 except (ValueError, KeyError):
                     cols = None
                 if cols is not None:
+                    collector.note_offsets(conn.topic, t, cols)
                     if self.time == "header" and "sec" in cols:
                         t = cols["sec"].astype(np.int64) * 1_000_000_000 + cols["nanosec"].astype(np.int64)
                     add_columns(collector, items, t - self.origin, cols)
@@ -399,12 +397,14 @@ class ScannedBag:
                     msg = store.deserialize_ros1(data, msgtype)
                 except Exception:  # noqa: BLE001 - one bad message is skipped
                     continue
-                when = (header_stamp(msg) or stamp) if self.time == "header" else stamp
+                header = header_stamp(msg)
+                collector.note_offset(conn.topic, stamp, header)
+                when = (header or stamp) if self.time == "header" else stamp
                 collector.add(conn.topic, msg, when - self.origin)
         warnings = list(self.warnings)
         signals = collector.signals(warnings)
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self.origin) * 1e-9,
-                            self.topics(), self.recovered, warnings)
+                            self.topics(), self.recovered, warnings, collector.clock_offsets)
         return Flight(source, signals)
 
 

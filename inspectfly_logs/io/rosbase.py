@@ -15,6 +15,8 @@ from .rosmsg import COMMAND_WORDS, ROLE_TYPES, SENSOR_WORDS, STATE_WORDS, short_
 UNITS = {"force": "N", "velocity": "m/s", "position": "m", "x": "m", "z": "m", "state": "", "command": "N",
          "orientation": "", "imu": "m/s^2"}
 AXES = ("x", "y", "z")
+OFFSET_SAMPLES = 100_000  # messages a topic whose stamps are compared with the log time
+LARGE_OFFSET_S = 0.05  # a header stamp this far from the receive time is said
 #: a field path's placeholder → the fields it stands for (a vector, a quaternion)
 PLACEHOLDERS = {"{axis}": AXES, "{quat}": ("x", "y", "z", "w")}
 
@@ -33,8 +35,20 @@ def expand(fields: list[str | int]) -> list[str]:
     return [path.replace(ph[0], a) for a in ph[1]] if ph else [path]
 
 
-def add_columns(collector: Collector, items: list, times: np.ndarray, values: dict[str, np.ndarray]) -> None:
-    """Bulk-decoded columns (dotted paths → arrays) into the collector, role by role."""
+def stamp_columns(type_name: str) -> list[str]:
+    """The header stamp's columns of a fixed layout with a header (none without one)."""
+    from .layouts import LAYOUTS
+
+    layout = LAYOUTS.get(short_type(type_name))
+    return ["sec", "nanosec"] if layout is not None and layout[0] else []
+
+
+def add_columns(collector: Collector, items: list, times: np.ndarray, values: dict[str, np.ndarray],
+                topic: str | None = None, origin: int = 0) -> None:
+    """Bulk-decoded columns (dotted paths → arrays) into the collector, role by role;
+    with `topic`, their header stamps against the log times (`times + origin`)."""
+    if topic is not None:
+        collector.note_offsets(topic, times + origin, values)
     for role, fields, _ in items:
         path = ".".join(str(f) for f in fields)
         ph = placeholder(fields)
@@ -120,6 +134,35 @@ class Collector:
                 ph = placeholder(fields)
                 self.acc[role] = ([], {a: [] for a in ph[1]} if ph else [], selector)
                 self.blocks[role] = []
+        self._offsets: dict[str, list[np.ndarray]] = {}  # topic → log − header stamp, ns
+        self._pending: dict[str, list[int]] = {}
+        self.clock_offsets: dict[str, float] = {}  # topic → median log − header, s (signals() fills it)
+
+    def note_offset(self, topic: str, log_ns: int, header_ns: int | None) -> None:
+        """One message's receive time against its header stamp (the slow path)."""
+        if header_ns:
+            pending = self._pending.setdefault(topic, [])
+            if len(pending) < OFFSET_SAMPLES:
+                pending.append(log_ns - header_ns)
+
+    def note_offsets(self, topic: str, log_ns: np.ndarray, columns: dict[str, np.ndarray]) -> None:
+        """Bulk-decoded messages' receive times against their header stamps (`sec`, `nanosec`)."""
+        if "sec" in columns and "nanosec" in columns and log_ns.size:
+            header = columns["sec"].astype(np.int64) * 1_000_000_000 + columns["nanosec"].astype(np.int64)
+            self._offsets.setdefault(topic, []).append((log_ns - header)[header > 0][:OFFSET_SAMPLES])
+
+    def _clock_offsets(self, warnings: list[str]) -> None:
+        for topic in set(self._offsets) | set(self._pending):
+            parts = self._offsets.get(topic, []) + [np.asarray(self._pending.get(topic, []), dtype=np.int64)]
+            diffs = np.concatenate(parts) if parts else np.empty(0, np.int64)
+            if diffs.size == 0:
+                continue
+            lag = float(np.median(diffs)) * 1e-9
+            self.clock_offsets[topic] = lag
+            if abs(lag) > LARGE_OFFSET_S:
+                warnings.append(f"{topic}: header stamps differ from the log (receive) time by {lag * 1e3:+.1f} ms "
+                                f"(median log − header over {diffs.size} messages); --time header would use the "
+                                "stamps")
 
     def reset(self, topics: set[str]) -> None:
         """Forget what was gathered for these topics (to read them again another way)."""
@@ -171,6 +214,7 @@ class Collector:
         rotated into the body frame with the logged orientation (contract.md)."""
         out: dict[str, Signal] = {}
         axis = None
+        self._clock_offsets(warnings)
         arrays = {role: self._arrays(role) for role in self.acc}
         force = arrays.get("force")
         if force is not None and isinstance(force[1], dict):

@@ -25,7 +25,7 @@ def _yaw_quat(yaw):
     return {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)}
 
 
-def _write(path, frame="map", poses=("/state_estimator/pose",), n=400):
+def _write(path, frame="map", poses=("/state_estimator/pose",), n=400, lag_ns=0):
     """Body velocity (0, v_b, 0) with v_b a ramp; logged in `frame` as R(yaw)·v_body, the
     yaw turning slowly; a force pulse along body y; an IMU."""
     with path.open("wb") as fh:
@@ -36,7 +36,7 @@ def _write(path, frame="map", poses=("/state_estimator/pose",), n=400):
         si = w.register_msgdef("sensor_msgs/msg/Imu", IMU_DEF)
         for i in range(n):
             t = T0 + i * 5_000_000
-            stamp = {"sec": t // 10**9, "nanosec": t % 10**9}
+            stamp = {"sec": (t - lag_ns) // 10**9, "nanosec": (t - lag_ns) % 10**9}
             yaw = 0.3 + 0.002 * i
             v_b = 0.1 + 0.001 * i
             f = 20.0 if 200 <= i < 205 else 0.01 * math.sin(i)
@@ -135,3 +135,23 @@ def test_quaternion_helpers():
     qs = np.array([[0, 0, 0, 1.0], [0, 0, -math.sin(0.05), -math.cos(0.05)]])
     mid = quaternion_at(qt, qs, np.array([5]))
     assert abs(mid[0, 3]) == pytest.approx(math.cos(0.025), abs=1e-6)
+
+
+@pytest.mark.parametrize("lag_ns,said", [(0, False), (80_000_000, True)])
+def test_header_against_log_time_is_reported(tmp_path, cli, lag_ns, said):
+    import json
+
+    path = tmp_path / "f.mcap"
+    _write(path, lag_ns=lag_ns)
+    flight = _read(path)
+    lag = flight.source.clock_offsets["/ft_sensor/wrench"]
+    assert lag == pytest.approx(lag_ns * 1e-9, abs=1e-9)
+    assert any("header stamps differ" in w for w in flight.source.warnings) == said
+    assert "/state_estimator/twist" in flight.source.clock_offsets
+    rep = cli("analyze", str(path), "--mass", "2.5", "--format", "json")
+    assert rep.returncode == 0, rep.stderr
+    assert json.loads(rep.stdout)["source"]["header_lag_s"]["/ft_sensor/wrench"] == pytest.approx(lag_ns * 1e-9)
+    # The library's path (--time header) measures the same.
+    reader = open_log(path, "header")
+    flight = read_flight(reader, choose_signals(reader, {}))
+    assert flight.source.clock_offsets["/ft_sensor/wrench"] == pytest.approx(lag_ns * 1e-9, abs=1e-9)
