@@ -66,6 +66,17 @@ MaterialsOpt = Annotated[Path | None, typer.Option("--materials", help="Material
 RerunOpt = Annotated[Path | None, typer.Option("--rerun", help="Write a Rerun recording of the flight (FILE.rrd).")]
 
 
+def _check_output(log: Path, path: Path | None, option: str) -> None:
+    """Never a write to an input: not the log itself, nor inside a bag directory."""
+    from .errors import UsageError
+
+    if path is None:
+        return
+    target, source = path.resolve(), log.resolve()
+    if target == source or (source.is_dir() and target.is_relative_to(source)):
+        raise UsageError(f"{option} {path} would write into the log {log}: choose another place")
+
+
 def _check_rrd(path: Path | None, option: str) -> None:
     """Before the log is read: a recording is a .rrd file (never the log itself)."""
     from .errors import UsageError
@@ -215,6 +226,8 @@ def analyze(
     from .report import build_report, render_markdown, render_text, to_json, write_report_dir
 
     _check_rrd(rerun, "--rerun")
+    _check_output(log, out, "--out")
+    _check_output(log, rerun, "--rerun")
     opts = AnalyzeOptions(
         _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
                    pose=pose, imu=imu),
@@ -283,6 +296,8 @@ def replay(
     if overrides and not what_if:
         raise typer.BadParameter("--set changes a what-if flight: add --what-if", param_hint="--set")
     _check_rrd(rerun, "--rerun")
+    _check_output(log, out, "--out")
+    _check_output(log, rerun, "--rerun")
     opts = AnalyzeOptions(
         _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
                    pose=pose, imu=imu),
@@ -336,6 +351,7 @@ def view(
     from .report import build_report
 
     _check_rrd(save, "--save")
+    _check_output(log, save, "--save")
     from .viz import recording
 
     if save is None:

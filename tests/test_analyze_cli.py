@@ -146,3 +146,18 @@ def test_user_materials_and_listing(cli, tmp_path):
 def test_bad_option_values_exit_2(cli):
     result = cli("analyze", str(FIXTURES / "wood_bounce.csv"), "--bounce-gap", "-1")
     assert result.returncode == 2
+
+
+def test_outputs_never_write_into_the_log(cli, tmp_path):
+    import shutil
+
+    bag = tmp_path / "bag"
+    shutil.copytree(FIXTURES / "wood_bounce_ros2", bag)
+    before = sorted(p.name for p in bag.iterdir())
+    for args in (["analyze", str(bag), "--out", str(bag)], ["analyze", str(bag), "--out", str(bag / "rep")],
+                 ["analyze", str(bag), "--rerun", str(bag / "x.rrd")], ["view", str(bag), "--save", str(bag / "v.rrd")],
+                 ["replay", str(bag), "--out", str(bag)]):
+        result = cli(*args, "--mass", "2.5")
+        assert result.returncode == 2, (args, result.stderr)
+        assert "into the log" in result.stderr
+    assert sorted(p.name for p in bag.iterdir()) == before

@@ -123,3 +123,16 @@ def frame_id(payload: bytes) -> str | None:
     if len(text) < n:
         return None
     return text.rstrip(b"\0").decode("utf-8", errors="replace")
+
+
+def join_blocks(parts: dict[int, list[tuple[np.ndarray, dict[str, np.ndarray]]]]
+                ) -> dict[int, tuple[np.ndarray, dict[str, np.ndarray]]]:
+    """Per channel, blocks of (times, columns) decoded a chunk at a time, joined in time order."""
+    out = {}
+    for cid, blocks in parts.items():
+        if not blocks:
+            continue
+        t = np.concatenate([b[0] for b in blocks])
+        order = np.argsort(t, kind="stable")
+        out[cid] = (t[order], {n: np.concatenate([b[1][n] for b in blocks])[order] for n in blocks[0][1]})
+    return out

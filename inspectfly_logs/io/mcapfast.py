@@ -15,7 +15,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from .layouts import LayoutError, decode_in_buffer
+from .layouts import LayoutError, decode_in_buffer, join_blocks
 
 
 class BadChunk(ValueError):
@@ -93,11 +93,4 @@ def read_channels(fh: BinaryIO, summary: Any, channels: dict[int, tuple[str, str
             type_name, encoding = channels[cid]
             cols = decode_in_buffer(type_name, records, starts, lens - 22, (fields or {}).get(cid), encoding)
             parts[cid].append((times, cols))
-    out = {}
-    for cid, blocks in parts.items():
-        if not blocks:
-            continue
-        t = np.concatenate([b[0] for b in blocks])
-        order = np.argsort(t, kind="stable")
-        out[cid] = (t[order], {n: np.concatenate([b[1][n] for b in blocks])[order] for n in blocks[0][1]})
-    return out
+    return join_blocks(parts)

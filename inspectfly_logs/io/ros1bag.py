@@ -23,7 +23,7 @@ import numpy as np
 
 from ..flight import Flight, SourceInfo, TopicInfo
 from .base import Choice, Selector
-from .layouts import decode_in_buffer, decode_payloads
+from .layouts import decode_in_buffer, decode_payloads, join_blocks
 from .rosbase import Collector, add_columns, candidates, expand, header_stamp, split_path, stamp_columns
 
 MAGIC = b"#ROSBAG V2.0\n"
@@ -230,25 +230,13 @@ def read_connections(fh: BinaryIO, index: BagIndex, wanted: dict[int, list[str]]
                 raise BagFormatError("a message runs past its chunk")
             conn = index.connections[cid]
             parts[cid].append((times, decode_in_buffer(conn.type, buf, starts, dlen, wanted[cid], "ros1")))
-    return _joined(parts)
+    return join_blocks(parts)
 
 
 def _u32_at(buf: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     if offsets.size and int(offsets.max()) + 4 > buf.size:
         raise BagFormatError("an index offset past its chunk")
     return buf[offsets[:, None] + np.arange(4)].copy().view("<u4").ravel().astype(np.int64)
-
-
-def _joined(parts: dict[int, list[tuple[np.ndarray, dict[str, np.ndarray]]]]
-            ) -> dict[int, tuple[np.ndarray, dict[str, np.ndarray]]]:
-    out = {}
-    for cid, blocks in parts.items():
-        if not blocks:
-            continue
-        t = np.concatenate([b[0] for b in blocks])
-        order = np.argsort(t, kind="stable")
-        out[cid] = (t[order], {n: np.concatenate([b[1][n] for b in blocks])[order] for n in blocks[0][1]})
-    return out
 
 
 @dataclass
