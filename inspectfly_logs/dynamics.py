@@ -92,9 +92,11 @@ class Trajectory:
         self._phi_cache: dict[tuple[int, int], np.ndarray] = {}
 
     def _phi(self, mode: int, tau: np.ndarray) -> np.ndarray:
-        """Transition matrices; offsets (rounded to 1 ps) recur, so small batches are cached."""
+        """Transition matrices; offsets (rounded to 1 ps) recur, so small batches are cached,
+        and a large batch computes each distinct offset once (sample grids repeat them)."""
         if tau.size > 8:
-            return expm(self.matrices[mode][None] * tau[:, None, None])
+            distinct, where = np.unique(tau, return_inverse=True)
+            return expm(self.matrices[mode][None] * distinct[:, None, None])[where.ravel()]
         out = np.empty((tau.size, N_STATE, N_STATE))
         for i, ps in enumerate(np.rint(tau * 1e12).astype(np.int64)):
             key = (mode, int(ps))
