@@ -2,11 +2,12 @@
 
 Every time series goes in with `send_columns`, a slice of `CHUNK_ROWS` samples at a
 time, each flushed to the sink, so a long 1 kHz log is written in bulk and streamed
-to the file rather than held by the SDK (its memory stays near 90 MB from a
-10-second log to an hour's; see benchmarks/recording.py). Two timelines: `timestamp`
-(the log's own time, when the log has an epoch — a CSV has none) and `flight_time` (seconds from the log's origin, the
-report's times). Along the normal, positive points toward the surface and the force
-is compression-positive (physics.md §1).
+to the file rather than held by the SDK (the memory a recording adds stays near
+150 MB for a 5- or a 30-minute log; see benchmarks/recording.py). Two timelines:
+`timestamp` (the log's own time, when the log has an epoch — a CSV has none) and
+`flight_time` (seconds from the log's origin, the report's times). Along the normal,
+positive points toward the surface and the force is compression-positive
+(physics.md §1).
 
 Entities:
 
@@ -14,7 +15,8 @@ Entities:
   model), `/force/{onset,separation,peak}` (markers); `/velocity/normal`;
   `/position/{normal,off_axis,altitude}`; `/acceleration/normal` (an IMU, when given);
 - `/phases` (the analysis' phases, a state series), `/phases/controller` (the logged
-  controller state); `/events/phases`, `/events/impacts` (text logs); `/surface`;
+  controller state); `/events/{phases,impacts,surface}` (text logs); `/surface` (the
+  verdict as a document);
 - `/world/{path,surface,impacts,vehicle}`: the 3-D path coloured by phase, the surface
   where it was found, the touch points and the vehicle at the time cursor;
 - with a replay: `/force/replay_command`, `/phases/replay`; with a what-if:
@@ -55,7 +57,7 @@ class _Writer:
 
     def indexes(self, t_ns: np.ndarray) -> list[rr.TimeColumn]:
         t_ns = np.asarray(t_ns, dtype=np.int64)
-        cols = [rr.TimeColumn("flight_time", duration=t_ns.astype(np.float64) * 1e-9)]
+        cols = [rr.TimeColumn("flight_time", duration=t_ns.astype("timedelta64[ns]"))]
         if self.origin_ns is not None:
             cols.append(rr.TimeColumn("timestamp", timestamp=(t_ns + self.origin_ns).astype("datetime64[ns]")))
         return cols
