@@ -58,6 +58,8 @@ class BagLog:
         self._damaged = False  # rosbags could not open it: the fast path only
         if path.is_file() and self._open_ros1_index():
             return
+        if path.is_dir() and self._open_sqlite_metadata():
+            return
         try:
             with AnyReader([path], default_typestore=_typestore()) as reader:
                 self.format = "ROS 1 bag" if reader.is2 is False else "ROS 2 bag"
@@ -69,6 +71,29 @@ class BagLog:
                 raise UnreadableLog(f"{path}: not a readable bag ({why})") from None
         if self.format == "ROS 2 bag" and path.is_dir():
             self.format = "ROS 2 bag directory"
+
+    def _open_sqlite_metadata(self) -> bool:
+        """A ROS 2 SQLite3 bag directory's topics, counts and span from its metadata.yaml
+        (rosbags counts every message with a join to open one, a second at 30 minutes);
+        False: anything else (compressed, another storage, unreadable), for rosbags."""
+        import yaml
+
+        try:
+            info = yaml.safe_load((self.path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+            files = [self.path / f for f in info["relative_file_paths"]]
+            if (info.get("storage_identifier") != "sqlite3" or info.get("compression_format")
+                    or not files or not all(f.suffix == ".db3" and f.is_file() for f in files)):
+                return False
+            start = int(info["starting_time"]["nanoseconds_since_epoch"])
+            end = start + int(info["duration"]["nanoseconds"]) + 1  # exclusive, as rosbags reads it
+            connections = [(t["topic_metadata"]["name"], t["topic_metadata"]["type"], int(t["message_count"]))
+                           for t in info["topics_with_message_count"]]
+        except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError):
+            return False
+        self.format = "ROS 2 bag directory"
+        self._connections = connections
+        self._start, self._end = start, end
+        return True
 
     def _open_damaged_sqlite(self, why: str) -> bool:
         """SQLite3 storage rosbags will not open (a damaged page): its topics from the
@@ -196,8 +221,11 @@ class BagLog:
                                   + sum(len(t) for t, _ in blocks)}
             except Exception:  # noqa: BLE001 - any other surprise in the file: rosbags reads this topic instead
                 continue
-            for t, values in blocks:
-                add_columns(collector, wanted[topic], t - self.origin, values, topic, self.origin)
+            if blocks:  # in time order, as rosbags gives them (a stable sort: ties stay in table order)
+                t = np.concatenate([b[0] for b in blocks])
+                order = np.argsort(t, kind="stable")
+                values = {n: np.concatenate([b[1][n] for b in blocks])[order] for n in blocks[0][1]}
+                add_columns(collector, wanted[topic], t[order] - self.origin, values, topic, self.origin)
             done.add(topic)
         return set(wanted) - done
 
@@ -320,7 +348,7 @@ def _sqlite_rows(db: Path, topic: str, msgtype: str, columns: list[str]):
         times = np.fromiter((r[0] for r in rows), dtype=np.int64, count=len(rows))
         return times, layouts.decode_payloads(msgtype, [r[1] for r in rows], columns)
 
-    query = "SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY timestamp"
+    query = "SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY id"  # table order: no sort in SQL
     con = sqlite3.connect(f"file:{db}?mode=ro&immutable=1", uri=True)
     try:
         ids = [r[0] for r in con.execute("SELECT id FROM topics WHERE name = ? AND serialization_format = 'cdr'",

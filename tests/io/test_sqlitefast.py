@@ -105,3 +105,14 @@ def test_a_damaged_page_is_read_row_by_row_up_to_it(tmp_path, monkeypatch, cli):
     assert any("stopped at damage" in w for w in flight.source.warnings)
     result = cli("info", str(bag))
     assert result.returncode == 0 and "Traceback" not in result.stderr
+
+
+def test_opened_from_metadata_like_rosbags(tmp_path, monkeypatch):
+    bag = tmp_path / "bag"
+    _write_bag(bag, n=300)
+    ours = open_log(bag)
+    monkeypatch.setattr(baglog.BagLog, "_open_sqlite_metadata", lambda self: False)
+    theirs = open_log(bag)
+    assert ours.format == theirs.format == "ROS 2 bag directory"
+    assert ours.topics() == theirs.topics()
+    assert (ours.origin, ours._end) == (theirs.origin, theirs._end)
