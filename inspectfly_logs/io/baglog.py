@@ -223,9 +223,12 @@ class BagLog:
                 continue
             if blocks:  # in time order, as rosbags gives them (a stable sort: ties stay in table order)
                 t = np.concatenate([b[0] for b in blocks])
-                order = np.argsort(t, kind="stable")
-                values = {n: np.concatenate([b[1][n] for b in blocks])[order] for n in blocks[0][1]}
-                add_columns(collector, wanted[topic], t[order] - self.origin, values, topic, self.origin)
+                values = {n: np.concatenate([b[1][n] for b in blocks]) for n in blocks[0][1]}
+                blocks.clear()  # one copy at a time: memory
+                if np.any(np.diff(t) < 0):
+                    order = np.argsort(t, kind="stable")
+                    t, values = t[order], {n: v[order] for n, v in values.items()}
+                add_columns(collector, wanted[topic], t - self.origin, values, topic, self.origin)
             done.add(topic)
         return set(wanted) - done
 

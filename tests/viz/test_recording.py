@@ -233,3 +233,13 @@ def test_a_flight_without_impacts_still_records(cli, tmp_path):
     assert "/world/surface" not in data and "/world/path" in data
     assert [s[0] for s in data["/phases"]["columns"]["StateChange:state"]] == [p["phase"] for p in report["phases"]]
     assert "no surface estimate" in data["/events/surface"]["columns"]["TextLog:text"][0][0]
+
+
+def test_view_with_the_replay(cli, tmp_path):
+    rrd = tmp_path / "view.rrd"
+    result = cli("view", str(FIXTURES / "wood_bounce.mcap"), "--save", str(rrd), "--replay")
+    assert result.returncode == 0, result.stderr
+    data = read_rrd(rrd)
+    assert data["/force/replay_command"]["columns"]["flight_time"]
+    assert data["/phases/replay"]["columns"]["StateChange:state"]
+    assert "/force/what_if" not in data
