@@ -390,7 +390,15 @@ class ScannedBag:
                 when = (header or stamp) if self.time == "header" else stamp
                 collector.add(conn.topic, msg, when - self.origin)
         warnings = list(self.warnings)
-        signals = collector.signals(warnings)
+        frame = None
+        if "velocity" in choices:
+            from .layouts import frame_id
+
+            topic = split_path(choices["velocity"].selector.path, topics, str(self.path))[0]
+            first = next((self._scan.messages[cid][1][0] for cid, c in sorted(self._scan.connections.items())
+                          if c.topic == topic and self._scan.messages.get(cid, ([], []))[1]), None)
+            frame = (frame_id(first) if first else None, topic)
+        signals = collector.signals(warnings, frame)
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self.origin) * 1e-9,
                             self.topics(), self.recovered, warnings, collector.clock_offsets)
         return Flight(source, signals)

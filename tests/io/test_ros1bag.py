@@ -97,6 +97,9 @@ def test_a_bag_without_its_index_is_scanned(tmp_path):
     assert scanned.source.format.startswith("ROS 1 bag (no index")
     assert scanned.source.recovered["messages_read"] == 900 + 2 * 180
     assert any("scanning" in w for w in scanned.source.warnings)
+    # The velocity's frame is still checked (its first payload's frame_id: "" here, so a warning).
+    assert [w for w in scanned.source.warnings if "velocity on" in w] == \
+        [w for w in whole.source.warnings if "velocity on" in w]
 
 
 def test_a_cut_unindexed_bag_gives_what_it_holds(tmp_path, cli):
