@@ -243,3 +243,23 @@ def test_view_with_the_replay(cli, tmp_path):
     assert data["/force/replay_command"]["columns"]["flight_time"]
     assert data["/phases/replay"]["columns"]["StateChange:state"]
     assert "/force/what_if" not in data
+
+
+def test_open_viewer_streams_the_same_recording(tmp_path, monkeypatch):
+    """`view` without --save: the viewer is spawned and the recording streamed to it.
+    There is no screen here, so the spawn is redirected to a file and read back."""
+    import rerun as rr
+
+    from inspectfly_logs.pipeline import AnalyzeOptions, analyze_log
+    from inspectfly_logs.report import build_report
+    from inspectfly_logs.viz import recording
+
+    target = tmp_path / "spawned.rrd"
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr(rr.RecordingStream, "spawn",
+                        lambda self, **kw: self.save(target, default_blueprint=kw.get("default_blueprint")))
+    an, signals, vehicle_from = analyze_log(FIXTURES / "wood_bounce.mcap", AnalyzeOptions({}))
+    recording.open_viewer(an, build_report(an, signals, vehicle_from))
+    data = read_rrd(target)
+    assert len(data["/force/raw"]["columns"]["Scalars:scalars"]) == len(an.flight.signals["force"])
+    assert "/events/impacts" in data and "/world/path" in data
