@@ -207,6 +207,7 @@ class BagLog:
         if not files or self.time == "header" or not fast:
             return set(wanted)
         done: set[str] = set()
+        damage: list[str] = []
         for topic in sorted(fast):
             columns = [c for _, fields, _ in wanted[topic] for c in expand(fields)] + stamp_columns(types[topic])
             blocks = []
@@ -214,11 +215,8 @@ class BagLog:
                 for f in files:
                     for b in _sqlite_rows(f, topic, types[topic], columns):  # kept as they come: damage may follow
                         blocks.append(b)
-            except DamagedPage as exc:  # what came before the damaged page is kept, and said
-                self.warnings.append(f"reading stopped at damage in the bag ({exc})")
-                self.recovered = {**(self.recovered or {}), "stopped_at": str(exc),
-                                  "messages_read": (self.recovered or {}).get("messages_read", 0)
-                                  + sum(len(t) for t, _ in blocks)}
+            except DamagedPage as exc:  # what came before the damaged page is kept, and said below
+                damage.append(str(exc))
             except Exception:  # noqa: BLE001 - any other surprise in the file: rosbags reads this topic instead
                 continue
             if blocks:  # in time order, as rosbags gives them (a stable sort: ties stay in table order)
@@ -230,7 +228,15 @@ class BagLog:
                     t, values = t[order], {n: v[order] for n, v in values.items()}
                 add_columns(collector, wanted[topic], t - self.origin, values, topic, self.origin)
             done.add(topic)
+        if damage:
+            self._stopped(f"a damaged page ({'; '.join(damage)})")
         return set(wanted) - done
+
+    def _stopped(self, where: str) -> None:
+        """Reading stopped at damage: said once a cause, and kept in `recovered`."""
+        self.warnings.append(f"reading stopped at damage in the bag: {where}")
+        before = (self.recovered or {}).get("stopped_at")
+        self.recovered = {**(self.recovered or {}), "stopped_at": f"{before}; then {where}" if before else where}
 
     def _read_fast_ros1(self, collector: Collector) -> set[str]:
         from . import ros1bag
@@ -321,9 +327,9 @@ class BagLog:
         except _NothingLeft:
             pass
         except Exception as exc:  # noqa: BLE001 - damage: keep what was read, and say so
-            stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
-            self.warnings.append(f"reading stopped at damage in the bag ({stop})")
-            self.recovered = {"messages_read": collector.count(), "stopped_at": stop}
+            self._stopped(f"{type(exc).__name__}: {exc}".splitlines()[0][:200])
+        if self.recovered is not None:
+            self.recovered["messages_read"] = collector.count()
         if undecodable:
             self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
         signals = collector.signals(self.warnings, (frame, velocity_topic) if velocity_topic is not None else None)

@@ -102,7 +102,8 @@ def test_a_damaged_page_is_read_row_by_row_up_to_it(tmp_path, monkeypatch, cli):
     np.testing.assert_array_equal(force.values, whole.signals["force"].values[: len(force)])  # up to it, exactly
     assert len(force) % 1000 != 0  # the batch with the damage was read row by row
     assert "malformed" in flight.source.recovered["stopped_at"]
-    assert any("stopped at damage" in w for w in flight.source.warnings)
+    assert sum("stopped at damage" in w for w in flight.source.warnings) == 1  # one line for all its topics
+    assert flight.source.recovered["messages_read"] > len(force)  # every topic's, not the last one's
     result = cli("info", str(bag))
     assert result.returncode == 0 and "Traceback" not in result.stderr
 
