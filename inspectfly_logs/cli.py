@@ -79,10 +79,10 @@ def _check_output(log: Path, path: Path | None, option: str) -> None:
 
 def _check_rrd(path: Path | None, option: str) -> None:
     """Before the log is read: a recording is a .rrd file (never the log itself)."""
-    from .errors import UsageError
+    from .viz import check_rrd_target
 
-    if path is not None and (path.suffix != ".rrd" or path.is_dir()):
-        raise UsageError(f"{option} takes a .rrd file, not '{path}'")
+    if path is not None:
+        check_rrd_target(path, option)
 
 
 def _selectors(**given: str | None) -> dict[str, str | None]:

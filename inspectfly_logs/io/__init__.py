@@ -97,16 +97,16 @@ def choose_signals(reader: LogReader, selectors: dict[str, str | None]) -> dict[
     """Signals for each role: the user's selector, else the reader's single candidate
     (the orientation from the position's topic when there are several)."""
     selectors = dict(selectors)
+    given_by = {role: "given by --" + role for role, sel in selectors.items() if sel}
     if selectors.get("pose"):
         for role, path in _pose_selectors(reader, selectors["pose"]).items():
-            selectors[role] = selectors.get(role) or path
+            if not selectors.get(role):
+                selectors[role], given_by[role] = path, "given by --pose"
     reports: dict[str, RoleReport] = {}
     for role in ROLES:
         given = selectors.get(role)
         if given:
-            how = "given by --pose" if selectors.get("pose") and role in ("position", "orientation") \
-                and given.startswith(selectors["pose"].rstrip(".") + ".") else "given by --" + role
-            choice = Choice(role, Selector.parse(given), how)
+            choice = Choice(role, Selector.parse(given), given_by[role])
             reports[role] = RoleReport(role, choice, [choice])
             continue
         candidates = reader.candidates(role)

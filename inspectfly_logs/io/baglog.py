@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import Flight, SourceInfo, TopicInfo
-from .base import Choice, Selector
+from .base import Choice
 from .rosbase import (
     Collector,
     add_columns,
@@ -29,7 +29,6 @@ from .rosbase import (
     expand,
     frame_of,
     header_stamp,
-    split_path,
     stamp_columns,
 )
 
@@ -38,10 +37,6 @@ def _typestore() -> Any:
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_HUMBLE)
-
-
-class _NothingLeft(Exception):
-    """Every wanted topic was read fast: the library's pass is skipped."""
 
 
 class BagLog:
@@ -138,7 +133,7 @@ class BagLog:
     def _open_ros1_index(self) -> bool:
         """A ROS 1 bag's topics and span from its own index (rosbags reads every index
         entry, message by message, to open one); False: not one, or its index is unusable."""
-        from .ros1bag import MAGIC, BagFormatError, _ros2_name, read_index
+        from .ros1bag import MAGIC, BagFormatError, read_index, ros2_type_name
 
         try:
             with self.path.open("rb") as fh:
@@ -150,7 +145,7 @@ class BagLog:
         counts = index.counts()
         self.format = "ROS 1 bag"
         self._ros1_index = index
-        self._connections = [(c.topic, _ros2_name(c.type), counts.get(cid, 0))
+        self._connections = [(c.topic, ros2_type_name(c.type), counts.get(cid, 0))
                              for cid, c in sorted(index.connections.items())]
         self._start, self._end = index.start_ns, index.end_ns
         return True
@@ -278,29 +273,38 @@ class BagLog:
         return candidates({(t, ty) for t, ty, _ in self._connections}, role)
 
     def read(self, choices: dict[str, Choice]) -> Flight:
-        from rosbags.highlevel import AnyReader
 
         topics = {t for t, _, _ in self._connections}
-        wanted: dict[str, list[tuple[str, list[str | int], Selector]]] = {}
-        for role, choice in choices.items():
-            topic, fields = split_path(choice.selector.path, topics, str(self.path))
-            wanted.setdefault(topic, []).append((role, fields, choice.selector))
-        collector = Collector(wanted, str(self.path))
-        velocity_topic = (split_path(choices["velocity"].selector.path, topics, str(self.path))[0]
-                          if "velocity" in choices else None)
+        collector = Collector.for_choices(choices, topics, str(self.path))
+        velocity_topic = collector.topic_of("velocity")
         frame: str | None = None
         undecodable = 0
         left = self._read_fast(collector)
         if velocity_topic is not None and velocity_topic not in left:
             frame = self._fast_frame(velocity_topic)
+        if self._damaged and left:
+            self.warnings.append("not read from the damaged bag (their types need rosbags): " + ", ".join(sorted(left)))
+        elif not self._damaged and (left or (velocity_topic is not None and frame is None)):
+            frame, undecodable = self._read_library(collector, left, velocity_topic, frame)
+        if self.recovered is not None:
+            self.recovered["messages_read"] = collector.count()
+        if undecodable:
+            self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
+        signals = collector.signals(self.warnings, (frame, velocity_topic) if velocity_topic is not None else None)
+        source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self._start) * 1e-9,
+                            self.topics(), self.recovered, list(self.warnings), collector.clock_offsets)
+        return Flight(source, signals)
+
+
+    def _read_library(self, collector: Collector, left: set[str], velocity_topic: str | None,
+                      frame: str | None) -> tuple[str | None, int]:
+        """The topics the fast paths left, message by message through rosbags (and the
+        velocity's first message, for its frame, if not known yet). Returns (frame,
+        messages that could not be decoded); damage stops it and is said."""
+        from rosbags.highlevel import AnyReader
+
+        undecodable = 0
         try:
-            if self._damaged:
-                if left:
-                    self.warnings.append("not read from the damaged bag (their types need rosbags): "
-                                         + ", ".join(sorted(left)))
-                raise _NothingLeft
-            if not left and (frame is not None or velocity_topic is None):
-                raise _NothingLeft
             with AnyReader([self.path], default_typestore=_typestore()) as reader:
                 conns = [c for c in reader.connections if c.topic in left or
                          (c.topic == velocity_topic and frame is None)]
@@ -324,18 +328,9 @@ class BagLog:
                     collector.add(conn.topic, msg, stamp - self.origin)
         except MissingSignal:
             raise
-        except _NothingLeft:
-            pass
         except Exception as exc:  # noqa: BLE001 - damage: keep what was read, and say so
             self._stopped(f"{type(exc).__name__}: {exc}".splitlines()[0][:200])
-        if self.recovered is not None:
-            self.recovered["messages_read"] = collector.count()
-        if undecodable:
-            self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
-        signals = collector.signals(self.warnings, (frame, velocity_topic) if velocity_topic is not None else None)
-        source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self._start) * 1e-9,
-                            self.topics(), self.recovered, list(self.warnings), collector.clock_offsets)
-        return Flight(source, signals)
+        return frame, undecodable
 
 
 SQL_BATCH = 100_000  # rows decoded at a time: memory stays bounded on long bags

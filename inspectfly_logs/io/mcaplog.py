@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import STATE_NAMES, Flight, SourceInfo, TopicInfo
-from .base import Choice, Selector
+from .base import Choice
 from .rosbase import (
     Collector,
     add_columns,
@@ -24,7 +24,6 @@ from .rosbase import (
     expand,
     frame_of,
     header_stamp,
-    split_path,
     stamp_columns,
 )
 from .rosmsg import DEFINITIONS
@@ -171,11 +170,7 @@ class McapLog:
     # -- reading ----------------------------------------------------------------
     def read(self, choices: dict[str, Choice]) -> Flight:
         topics = {v[0] for v in self.channels.values()}
-        wanted: dict[str, list[tuple[str, list[str | int], Selector]]] = {}
-        for role, choice in choices.items():
-            topic, fields = split_path(choice.selector.path, topics, str(self.path))
-            wanted.setdefault(topic, []).append((role, fields, choice.selector))
-        collector = Collector(wanted, str(self.path))
+        collector = Collector.for_choices(choices, topics, str(self.path))
         slow = self._decode_fast(collector)
         if slow:
             self._decode(collector, slow)
@@ -185,8 +180,7 @@ class McapLog:
             self.recovered = {**(self.recovered or {}), "chunks_skipped": len(self.bad_chunks),
                               "skipped": self.bad_chunks[:20]}
         frame = None
-        if "velocity" in choices:
-            topic = split_path(choices["velocity"].selector.path, topics, str(self.path))[0]
+        if (topic := collector.topic_of("velocity")) is not None:
             frame = (self._first_frame(topic), topic)
         signals = collector.signals(self.warnings, frame)
         span = self._span

@@ -22,9 +22,9 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from ..flight import Flight, SourceInfo, TopicInfo
-from .base import Choice, Selector
+from .base import Choice
 from .layouts import decode_in_buffer, decode_payloads, join_blocks
-from .rosbase import Collector, add_columns, candidates, expand, header_stamp, split_path, stamp_columns
+from .rosbase import Collector, add_columns, candidates, expand, header_stamp, stamp_columns
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAG, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONN = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
@@ -305,7 +305,7 @@ def _take(header: dict[str, bytes], data: bytes, out: Scan) -> None:
         payloads.append(data)
 
 
-def _ros2_name(type_name: str) -> str:
+def ros2_type_name(type_name: str) -> str:
     pkg, _, name = type_name.partition("/")
     return f"{pkg}/msg/{name}" if "/msg/" not in type_name else type_name
 
@@ -354,11 +354,8 @@ class ScannedBag:
         from .layouts import supports
 
         topics = {c.topic for c in self._scan.connections.values()}
-        wanted: dict[str, list[tuple[str, list[str | int], Selector]]] = {}
-        for role, choice in choices.items():
-            topic, fields = split_path(choice.selector.path, topics, str(self.path))
-            wanted.setdefault(topic, []).append((role, fields, choice.selector))
-        collector = Collector(wanted, str(self.path))
+        collector = Collector.for_choices(choices, topics, str(self.path))
+        wanted = collector.wanted
         store = None
         for cid, conn in sorted(self._scan.connections.items()):
             if conn.topic not in wanted or cid not in self._scan.messages:
@@ -379,7 +376,7 @@ class ScannedBag:
                     add_columns(collector, items, t - self.origin, cols)
                     continue
             store = store or _typestore_for(self._scan.connections.values())
-            msgtype = _ros2_name(conn.type)
+            msgtype = ros2_type_name(conn.type)
             for stamp, data in zip(times, payloads):
                 try:
                     msg = store.deserialize_ros1(data, msgtype)
@@ -391,10 +388,9 @@ class ScannedBag:
                 collector.add(conn.topic, msg, when - self.origin)
         warnings = list(self.warnings)
         frame = None
-        if "velocity" in choices:
+        if (topic := collector.topic_of("velocity")) is not None:
             from .layouts import frame_id
 
-            topic = split_path(choices["velocity"].selector.path, topics, str(self.path))[0]
             first = next((self._scan.messages[cid][1][0] for cid, c in sorted(self._scan.connections.items())
                           if c.topic == topic and self._scan.messages.get(cid, ([], []))[1]), None)
             frame = (frame_id(first) if first else None, topic)
@@ -412,7 +408,7 @@ def _typestore_for(connections) -> Any:
     for conn in connections:
         if conn.definition:
             try:
-                store.register(get_types_from_msg(conn.definition, _ros2_name(conn.type)))
+                store.register(get_types_from_msg(conn.definition, ros2_type_name(conn.type)))
             except Exception:  # noqa: BLE001 - a definition rosbags cannot parse: its messages are skipped
                 continue
     return store

@@ -126,43 +126,26 @@ class Collector:
     def __init__(self, wanted: dict[str, list[tuple[str, list[str | int], Selector]]], where: str) -> None:
         self.wanted = wanted
         self.where = where
-        # role → (times, values (a list, or a dict by axis), selector, bulk blocks of (times, values))
+        # role → (times, values (a list, or a dict by axis), selector), and bulk blocks of (times, values)
         self.acc: dict[str, tuple[list[int], Any, Selector]] = {}
         self.blocks: dict[str, list[tuple[np.ndarray, Any]]] = {}
-        for items in wanted.values():
-            for role, fields, selector in items:
-                ph = placeholder(fields)
-                self.acc[role] = ([], {a: [] for a in ph[1]} if ph else [], selector)
-                self.blocks[role] = []
-        self._offsets: dict[str, list[np.ndarray]] = {}  # topic → log − header stamp, ns
-        self._pending: dict[str, list[int]] = {}
+        # topic → log − header stamp (ns): message by message, and in bulk; at most OFFSET_SAMPLES a topic
+        self._lags: dict[str, list[int]] = {}
+        self._lag_blocks: dict[str, list[np.ndarray]] = {}
         self.clock_offsets: dict[str, float] = {}  # topic → median log − header, s (signals() fills it)
+        self.reset(set(wanted))
 
-    def note_offset(self, topic: str, log_ns: int, header_ns: int | None) -> None:
-        """One message's receive time against its header stamp (the slow path)."""
-        if header_ns:
-            pending = self._pending.setdefault(topic, [])
-            if len(pending) < OFFSET_SAMPLES:
-                pending.append(log_ns - header_ns)
+    @classmethod
+    def for_choices(cls, choices: dict[str, Choice], topics: set[str], where: str) -> Collector:
+        """A collector for the chosen signals, grouped by the topic each path names."""
+        wanted: dict[str, list[tuple[str, list[str | int], Selector]]] = {}
+        for role, choice in choices.items():
+            topic, fields = split_path(choice.selector.path, topics, where)
+            wanted.setdefault(topic, []).append((role, fields, choice.selector))
+        return cls(wanted, where)
 
-    def note_offsets(self, topic: str, log_ns: np.ndarray, columns: dict[str, np.ndarray]) -> None:
-        """Bulk-decoded messages' receive times against their header stamps (`sec`, `nanosec`)."""
-        if "sec" in columns and "nanosec" in columns and log_ns.size:
-            header = columns["sec"].astype(np.int64) * 1_000_000_000 + columns["nanosec"].astype(np.int64)
-            self._offsets.setdefault(topic, []).append((log_ns - header)[header > 0][:OFFSET_SAMPLES])
-
-    def _clock_offsets(self, warnings: list[str]) -> None:
-        for topic in set(self._offsets) | set(self._pending):
-            parts = self._offsets.get(topic, []) + [np.asarray(self._pending.get(topic, []), dtype=np.int64)]
-            diffs = np.concatenate(parts) if parts else np.empty(0, np.int64)
-            if diffs.size == 0:
-                continue
-            lag = float(np.median(diffs)) * 1e-9
-            self.clock_offsets[topic] = lag
-            if abs(lag) > LARGE_OFFSET_S:
-                warnings.append(f"{topic}: header stamps differ from the log (receive) time by {lag * 1e3:+.1f} ms "
-                                f"(median log − header over {diffs.size} messages); --time header would use the "
-                                "stamps")
+    def topic_of(self, role: str) -> str | None:
+        return next((t for t, items in self.wanted.items() if any(r == role for r, _, _ in items)), None)
 
     def reset(self, topics: set[str]) -> None:
         """Forget what was gathered for these topics (to read them again another way)."""
@@ -171,6 +154,34 @@ class Collector:
                 ph = placeholder(fields)
                 self.acc[role] = ([], {a: [] for a in ph[1]} if ph else [], selector)
                 self.blocks[role] = []
+            self._lags[topic], self._lag_blocks[topic] = [], []
+
+    def _lag_room(self, topic: str) -> int:
+        return OFFSET_SAMPLES - len(self._lags[topic]) - sum(b.size for b in self._lag_blocks[topic])
+
+    def note_offset(self, topic: str, log_ns: int, header_ns: int | None) -> None:
+        """One message's receive time against its header stamp (the slow path)."""
+        if header_ns and len(self._lags[topic]) < OFFSET_SAMPLES:
+            self._lags[topic].append(log_ns - header_ns)
+
+    def note_offsets(self, topic: str, log_ns: np.ndarray, columns: dict[str, np.ndarray]) -> None:
+        """Bulk-decoded messages' receive times against their header stamps (`sec`, `nanosec`)."""
+        room = self._lag_room(topic)
+        if "sec" in columns and "nanosec" in columns and room > 0:
+            header = columns["sec"].astype(np.int64) * 1_000_000_000 + columns["nanosec"].astype(np.int64)
+            self._lag_blocks[topic].append((log_ns - header)[header > 0][:room])
+
+    def _clock_offsets(self, warnings: list[str]) -> None:
+        for topic in self.wanted:
+            diffs = np.concatenate([np.asarray(self._lags[topic], dtype=np.int64), *self._lag_blocks[topic]])
+            if diffs.size == 0:
+                continue
+            lag = float(np.median(diffs)) * 1e-9
+            self.clock_offsets[topic] = lag
+            if abs(lag) > LARGE_OFFSET_S:
+                warnings.append(f"{topic}: header stamps differ from the log (receive) time by {lag * 1e3:+.1f} ms "
+                                f"(median log − header over {diffs.size} messages); --time header would use the "
+                                "stamps")
 
     def add(self, topic: str, msg: Any, stamp: int) -> None:
         for role, fields, _ in self.wanted[topic]:

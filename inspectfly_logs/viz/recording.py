@@ -39,6 +39,7 @@ from ..errors import UsageError
 from ..estimate import fitted_force
 from ..flight import STATE_NAMES, Signal
 from ..report import pulse_summary, verdict_text
+from . import check_rrd_target
 
 APPLICATION_ID = "inspectfly"
 CHUNK_ROWS = 100_000
@@ -310,13 +311,21 @@ def _new_stream() -> rr.RecordingStream:
     return rec
 
 
+def _send(rec: rr.RecordingStream, an: Analysis, report: dict[str, Any], replay: Any,
+          what_if: dict[str, Any] | None) -> None:
+    """Everything, to whichever sink the stream has (a file, or the viewer)."""
+    rec.send_recording_name(Path(an.flight.source.path).name)
+    if an.flight.source.start_time_ns is not None:
+        rec.send_recording_start_time_nanos(int(an.flight.source.start_time_ns))
+    log_analysis(rec, an, report)
+    log_replay(rec, an, replay, what_if)
+    rec.flush()
+
+
 def write_recording(path: Path, an: Analysis, report: dict[str, Any], replay: Any = None,
                     what_if: dict[str, Any] | None = None) -> Path:
     """The recording written to `path` whole, or not at all (a temporary file beside it, renamed)."""
-    if path.suffix != ".rrd":
-        raise UsageError(f"a Rerun recording is a .rrd file, not '{path.name}'")
-    if path.is_dir():
-        raise UsageError(f"'{path}' is a directory: give a .rrd file")
+    check_rrd_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:  # an unwritable place fails here, before any work
@@ -326,12 +335,7 @@ def write_recording(path: Path, an: Analysis, report: dict[str, Any], replay: An
     rec = _new_stream()
     try:
         rec.save(tmp, default_blueprint=blueprint(an.flight.get("imu") is not None))
-        rec.send_recording_name(Path(an.flight.source.path).name)
-        if an.flight.source.start_time_ns is not None:
-            rec.send_recording_start_time_nanos(int(an.flight.source.start_time_ns))
-        log_analysis(rec, an, report)
-        log_replay(rec, an, replay, what_if)
-        rec.flush()
+        _send(rec, an, report, replay, what_if)
         rec.disconnect()
         os.replace(tmp, path)
     finally:
@@ -353,8 +357,5 @@ def open_viewer(an: Analysis, report: dict[str, Any], replay: Any = None,
     check_display()
     rec = _new_stream()
     rec.spawn(default_blueprint=blueprint(an.flight.get("imu") is not None))
-    rec.send_recording_name(Path(an.flight.source.path).name)
-    log_analysis(rec, an, report)
-    log_replay(rec, an, replay, what_if)
-    rec.flush()
+    _send(rec, an, report, replay, what_if)
 
