@@ -69,11 +69,9 @@ RerunOpt = Annotated[Path | None, typer.Option("--rerun", help="Write a Rerun re
 def _check_output(log: Path, path: Path | None, option: str) -> None:
     """Never a write to an input: not the log itself, nor inside a bag directory."""
     from .errors import UsageError
+    from .io.atomic import writes_into
 
-    if path is None:
-        return
-    target, source = path.resolve(), log.resolve()
-    if target == source or (source.is_dir() and target.is_relative_to(source)):
+    if path is not None and writes_into(path, log):
         raise UsageError(f"{option} {path} would write into the log {log}: choose another place")
 
 
@@ -374,6 +372,196 @@ def view(
     else:
         recording.open_viewer(analysis, report, rp)
         typer.echo(f"sent {log} to the Rerun viewer ({impacts})")
+
+
+# -- batch and calibrate ----------------------------------------------------------
+PathsArg = Annotated[list[str], typer.Argument(
+    help="Logs, directories (searched recursively for .mcap, .bag, .db3, .csv and ROS 2 bag directories) and globs.",
+    show_default=False)]
+JobsOpt = Annotated[int | None, typer.Option("--jobs", help="Logs analysed at once (default: one a core).")]
+TimeoutOpt = Annotated[float | None, typer.Option("--timeout", help="Give up on a log after this many seconds.")]
+LogOptionsOpt = Annotated[Path | None, typer.Option(
+    "--log-options", help="CSV with a 'log' column and any of mass, tool_stiffness, vehicle, force, velocity, "
+                          "position, pose, state, command, imu: per-log values that win over the flags.")]
+
+
+def _batch_options(out: Path | None, jobs: int | None, timeout: float | None, log_options: Path | None,
+                   analyze: Any, **rest: Any):
+    import os
+
+    from .batch.run import BatchOptions
+    from .errors import UsageError
+
+    if jobs is not None and jobs < 1:
+        raise UsageError("--jobs must be at least 1")
+    if timeout is not None and not timeout > 0:
+        raise UsageError("--timeout must be positive")
+    if out is not None and out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file: give a folder")
+    return BatchOptions(analyze, out=out, jobs=jobs or os.cpu_count() or 1, timeout_s=timeout,
+                        log_options=log_options, **rest)
+
+
+@app.command()
+def batch(
+    paths: PathsArg,
+    out: Annotated[Path | None, typer.Option(
+        "--out", help="A folder per log (report.json, report.md, impacts.csv), and summary.csv, summary.json, "
+                      "summary.md, surfaces.png and, with labels, confusion.png.")] = None,
+    format: Annotated[TextOrJson, typer.Option("--format", help="The summary on stdout: text or json.")]
+    = TextOrJson.text,
+    jobs: JobsOpt = None,
+    timeout: TimeoutOpt = None,
+    resume: Annotated[bool, typer.Option(
+        "--resume", help="Skip logs whose report in --out is newer than the log.")] = False,
+    labels: Annotated[Path | None, typer.Option(
+        "--labels", help="CSV with columns log,material: accuracy, confusion matrix, disagreements.")] = None,
+    log_options: LogOptionsOpt = None,
+    scheduler: Annotated[str | None, typer.Option(
+        "--scheduler", help="Run on Dask: 'local' (a LocalCluster) or tcp://HOST:PORT (needs inspectfly[dask]).")]
+    = None,
+    rerun: Annotated[Path | None, typer.Option(
+        "--rerun", help="One .rrd with a recording per flight and a summary recording.")] = None,
+    figures: Annotated[bool, typer.Option("--figures/--no-figures", help="With --out: surfaces.png, confusion.png.")]
+    = True,
+    progress: Annotated[bool | None, typer.Option(
+        "--progress/--no-progress", help="A progress bar on stderr (default: when stderr is a terminal).")] = None,
+    force: ForceOpt = None,
+    velocity: VelocityOpt = None,
+    position: PositionOpt = None,
+    state: StateOpt = None,
+    command: CommandOpt = None,
+    pose: PoseOpt = None,
+    imu: ImuOpt = None,
+    vehicle: Annotated[Path | None, typer.Option(
+        "--vehicle", help="Vehicle file for the logs without one of their own beside them.")] = None,
+    mass: MassOpt = None,
+    tool_stiffness: ToolOpt = None,
+    materials: MaterialsOpt = None,
+    bounce_gap: Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
+    = 0.05,
+    time: TimeOpt = "log",
+) -> None:
+    """Analyse many logs in parallel: a report per log, one summary, a confusion matrix with labels."""
+    from .batch.run import run_batch
+    from .batch.summary import render, summary_json
+    from .materials import load_library
+    from .pipeline import AnalyzeOptions, check_options
+
+    _check_rrd(rerun, "--rerun")
+    analyze = AnalyzeOptions(
+        _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
+                   pose=pose, imu=imu),
+        vehicle, mass, tool_stiffness, materials, bounce_gap, time)
+    check_options(analyze)
+    library = load_library(materials)
+    opts = _batch_options(out, jobs, timeout, log_options, analyze, resume=resume, labels=labels,
+                          scheduler=scheduler, rerun=rerun, figures=figures,
+                          progress=sys.stderr.isatty() if progress is None else progress)
+    result = run_batch(paths, opts, library)
+    if format is TextOrJson.json:
+        typer.echo(summary_json(result.summary), nl=False)
+    else:
+        typer.echo(render(result.summary), nl=False)
+        if result.written:
+            typer.echo("\nwrote " + ", ".join(str(p) for p in result.written))
+    if result.interrupted:
+        _echo_err("interrupted: the finished logs' reports and their summary are kept")
+    raise typer.Exit(result.exit_code)
+
+
+@app.command()
+def calibrate(
+    paths: PathsArg,
+    labels: Annotated[Path, typer.Option("--labels", help="CSV with columns log,material.")],
+    out: Annotated[Path, typer.Option("--out", help="The material library to write (TOML, the --materials layout).")],
+    test_fraction: Annotated[float, typer.Option(
+        "--test-fraction", help="Hold out this share of each material's flights and classify them.")] = 0.0,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the held-out draw.")] = 0,
+    reports: Annotated[Path | None, typer.Option(
+        "--reports", help="Keep the flights' reports and the batch summary in this folder.")] = None,
+    format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
+    jobs: JobsOpt = None,
+    timeout: TimeoutOpt = None,
+    log_options: LogOptionsOpt = None,
+    force: ForceOpt = None,
+    velocity: VelocityOpt = None,
+    position: PositionOpt = None,
+    state: StateOpt = None,
+    command: CommandOpt = None,
+    pose: PoseOpt = None,
+    imu: ImuOpt = None,
+    vehicle: Annotated[Path | None, typer.Option(
+        "--vehicle", help="Vehicle file for the logs without one of their own beside them.")] = None,
+    mass: MassOpt = None,
+    tool_stiffness: ToolOpt = None,
+    materials: Annotated[Path | None, typer.Option(
+        "--materials", help="The library the flights are analysed with (the held-out flights are also "
+                            "classified with it, for comparison).")] = None,
+    bounce_gap: Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
+    = 0.05,
+    time: TimeOpt = "log",
+) -> None:
+    """Build a material library from labelled flights, and test it on held-out ones."""
+    from .batch.calibrate import calibrate as make_library
+    from .batch.calibrate import evaluation, library_toml, split
+    from .batch.run import run_batch
+    from .errors import UsageError
+    from .io.atomic import atomic_write_text
+    from .materials import load_library
+    from .pipeline import AnalyzeOptions, check_options
+
+    if not 0.0 <= test_fraction < 1.0:
+        raise UsageError("--test-fraction takes a share from 0 up to (not including) 1")
+    if out.suffix != ".toml" or out.is_dir():
+        raise UsageError(f"--out takes a .toml file, not '{out}'")
+    analyze = AnalyzeOptions(
+        _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
+                   pose=pose, imu=imu),
+        vehicle, mass, tool_stiffness, materials, bounce_gap, time)
+    check_options(analyze)
+    library = load_library(materials)
+    opts = _batch_options(reports, jobs, timeout, log_options, analyze, labels=labels,
+                          progress=sys.stderr.isatty())
+    result = run_batch(paths, opts, library)
+    if result.interrupted:
+        raise KeyboardInterrupt
+    train, test = split(result.rows, test_fraction, seed)
+    calibrated, notes = make_library(train, library)
+    if not calibrated:
+        raise UsageError("no labelled flight gave a surface estimate: nothing to calibrate "
+                         f"({sum(r['status'] != 'ok' for r in result.rows)} of {len(result.rows)} logs failed)")
+    n_train = sum(1 for r in train if r["label"] and r["status"] == "ok")
+    header = [f"inspectfly calibrate: a material library from {n_train} labelled flights ({labels})",
+              "Each region: the mean ± 2 spreads of the flights' estimates (the spread never below their own",
+              "uncertainty), widened to hold every flight. Review it, edit it, pass it back with --materials.",
+              "It holds for vehicles and tools like the flights' own (a CoR belongs to the vehicle and surface)."]
+    atomic_write_text(out, library_toml(calibrated, header))
+    new_library = {name: c.material for name, c in calibrated.items()}
+    held_out = evaluation(test, {"calibrated": new_library, "analysis": library}) if test else None
+    failed = [r for r in result.rows if r["status"] != "ok"]
+    payload = {"library": str(out), "flights": len(result.rows), "failed": len(failed), "trained_on": n_train,
+               "held_out": len([r for r in test if r["status"] == "ok"]),
+               "materials": {n: {"surface_stiffness_n_per_m": list(c.material.stiffness_range),
+                                 "cor_surface": list(c.material.cor_range), "flights": c.flights,
+                                 "source": c.material.source} for n, c in calibrated.items()},
+               "evaluation": held_out, "notes": notes + [f"{r['name']}: {r['reason']}" for r in failed]}
+    if format is TextOrJson.json:
+        typer.echo(json.dumps(payload, indent=2, ensure_ascii=False))
+        return
+    typer.echo(f"calibrated {len(calibrated)} materials from {n_train} flights ({len(failed)} failed): wrote {out}")
+    typer.echo(f"{'material':<12} {'flights':>7}  {'K_e N/m':<22} {'e_s':<14}")
+    for name, c in calibrated.items():
+        k = f"{c.material.stiffness_range[0]:.3g} – {c.material.stiffness_range[1]:.3g}"
+        e = f"{c.material.cor_range[0]:.3f} – {c.material.cor_range[1]:.3f}"
+        typer.echo(f"{name:<12} {c.flights:>7}  {k:<22} {e:<14}")
+    if held_out:
+        for what, ev in held_out.items():
+            cm = ev["confusion"]
+            acc = "-" if cm["accuracy"] is None else f"{cm['accuracy']:.1%}"
+            typer.echo(f"held out, {what} library: {acc} right ({cm['correct']} of {cm['logs']})")
+    for note in payload["notes"]:
+        typer.echo(f"  - {note}")
 
 
 @app.command("materials")

@@ -39,8 +39,8 @@ def signals_section(reports: dict[str, RoleReport], flight) -> dict[str, dict[st
     return out
 
 
-def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, dict[str, Any]], str]:
-    """The analysis, the report's `signals` section and where the vehicle came from."""
+def check_options(opts: AnalyzeOptions) -> None:
+    """The arguments' own checks, before any log is read (a batch checks them once)."""
     if opts.bounce_gap_s <= 0:
         raise UsageError("--bounce-gap must be positive")
     if opts.time not in ("log", "header"):
@@ -48,6 +48,11 @@ def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, di
     for name, value in (("--mass", opts.mass_kg), ("--tool-stiffness", opts.tool_stiffness)):
         if value is not None and not value > 0:
             raise UsageError(f"{name} must be positive")
+
+
+def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, dict[str, Any]], str]:
+    """The analysis, the report's `signals` section and where the vehicle came from."""
+    check_options(opts)
     library = load_library(opts.materials)
     reader = open_log(log, opts.time)
     reports = choose_signals(reader, opts.selectors)

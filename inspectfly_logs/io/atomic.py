@@ -31,3 +31,9 @@ def _umask() -> int:
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda handle: handle.write(text))
+
+
+def writes_into(target: Path, log: Path) -> bool:
+    """Never a write to an input: `target` is the log itself, or inside a bag directory."""
+    t, source = Path(target).resolve(), Path(log).resolve()
+    return t == source or (source.is_dir() and t.is_relative_to(source))

@@ -359,3 +359,29 @@ def open_viewer(an: Analysis, report: dict[str, Any], replay: Any = None,
     rec.spawn(default_blueprint=blueprint(an.flight.get("imu") is not None))
     _send(rec, an, report, replay, what_if)
 
+
+
+def write_batch_recording(path: Path, parts: list[Path | str], summary_markdown: str) -> Path:
+    """One file with every flight's recording (each its own recording id and default
+    blueprint, as written by `write_recording`) and a summary recording with the batch's
+    table, merged by Rerun's own `rrd merge`; written whole or not at all."""
+    import subprocess
+    import tempfile
+
+    check_rrd_target(path)
+    with tempfile.TemporaryDirectory(prefix=f".{path.name}.", dir=path.parent) as tmp:
+        summary = Path(tmp) / "summary.rrd"
+        rec = _new_stream()
+        rec.save(summary, default_blueprint=rrb.Blueprint(rrb.TextDocumentView(origin="/summary", name="batch")))
+        rec.send_recording_name("inspectfly batch")
+        rec.log("/summary", rr.TextDocument(summary_markdown, media_type=rr.MediaType.MARKDOWN), static=True)
+        rec.flush()
+        rec.disconnect()
+        merged = Path(tmp) / "merged.rrd"
+        cmd = [sys.executable, "-m", "rerun_cli", "rrd", "merge", str(summary), *map(str, parts), "-o", str(merged)]
+        done = subprocess.run(cmd, capture_output=True, text=True, stdin=subprocess.DEVNULL)
+        if done.returncode != 0 or not merged.is_file():
+            last = (done.stderr.strip().splitlines() or ["no message"])[-1]
+            raise OSError(f"rerun could not merge the recordings: {last}")
+        os.replace(merged, path)
+    return path
