@@ -533,8 +533,9 @@ def calibrate(
                          f"({sum(r['status'] != 'ok' for r in result.rows)} of {len(result.rows)} logs failed)")
     n_train = sum(1 for r in train if r["label"] and r["status"] == "ok")
     header = [f"inspectfly calibrate: a material library from {n_train} labelled flights ({labels})",
-              "Each region: the mean ± 2 spreads of the flights' estimates (the spread never below their own",
-              "uncertainty), widened to hold every flight. Review it, edit it, pass it back with --materials.",
+              "Each region: the range of the flights' e_s and log K_e estimates, widened to the unbiased",
+              "estimate of the box they were drawn from and never by less than their own 95% intervals.",
+              "Review it, edit it, and pass it back with --materials.",
               "It holds for vehicles and tools like the flights' own (a CoR belongs to the vehicle and surface)."]
     atomic_write_text(out, library_toml(calibrated, header))
     new_library = {name: c.material for name, c in calibrated.items()}

@@ -161,3 +161,37 @@ def test_outputs_never_write_into_the_log(cli, tmp_path):
         assert result.returncode == 2, (args, result.stderr)
         assert "into the log" in result.stderr
     assert sorted(p.name for p in bag.iterdir()) == before
+
+
+@pytest.fixture(scope="module")
+def reversed_flight(tmp_path_factory):
+    """One bouncing flight whose sensor is mounted reversed, in every format we read."""
+    from inspectfly_logs.sim import scenario_from_dict, simulate
+    from inspectfly_logs.sim.output import write_simulation
+
+    root = tmp_path_factory.mktemp("reversed")
+    result = simulate(scenario_from_dict({"surface": {"material": "wood"}, "sensors": {"force_sign": -1.0},
+                                          "flight": {"seed": 8}}))
+    paths = {}
+    for name, fmt in (("flight.csv", "force_n"), ("flight.mcap", "/ft_sensor/wrench.wrench.force.y"),
+                      ("flight.bag", "/ft_sensor/wrench.wrench.force.y"),
+                      ("flight_ros2", "/ft_sensor/wrench.wrench.force.y")):
+        write_simulation(result, root / name)
+        paths[name] = fmt
+    return root, paths, result.truth
+
+
+@pytest.mark.parametrize("name", ["flight.csv", "flight.mcap", "flight.bag", "flight_ros2"])
+def test_a_negated_selector_is_negated_once(cli, reversed_flight, name):
+    """`--force=-PATH` (the contract's own example) on a reversed sensor: the reader's
+    negation makes compression positive, and nothing negates it again."""
+    root, paths, truth = reversed_flight
+    given = _json(cli, str(root / name), f"--force=-{paths[name]}")
+    assert given["force"]["sign"] == 1.0
+    assert given["signals"]["force"]["selector"] == f"-{paths[name]}"
+    assert len(given["impacts"]) == len(truth["impacts"]) == 1
+    assert given["impacts"][0]["t_onset"] == pytest.approx(truth["impacts"][0]["t_onset"], abs=0.005)
+    auto = _json(cli, str(root / name))  # auto-detection reverses the sign itself
+    assert auto["force"]["sign"] == -1.0
+    assert given["impacts"][0]["cor"] == pytest.approx(auto["impacts"][0]["cor"], abs=1e-6)
+    assert given["surface"]["material"] == auto["surface"]["material"] == "wood"

@@ -1,9 +1,11 @@
 """A material library from labelled flights (`inspectfly calibrate`).
 
-Each material's region comes from the distribution of its flights' surface estimates:
-in `e_s`, and in log `K_e`, the mean ± `SPREADS` spreads, where the spread is the
-scatter of the flights' estimates but never less than their own uncertainty (one
-flight gives its own interval), and the region is widened to hold every flight. Where
+Each material's region comes from the distribution of its flights' surface estimates,
+in `e_s` and in log `K_e`. The library's model of a material is a box (classify.py), a
+range of surfaces, so a region is the box those estimates were drawn from: the
+unbiased estimate of a uniform's ends, `[min − R/(n−1), max + R/(n−1)]` with `R` the
+estimates' range, and never less than `min − 1.96·σ`, `max + 1.96·σ` with `σ` their
+own uncertainty (so that one flight gives its own 95% interval). Where
 the tool spring hid `K_e` (only a lower bound measured), the region starts below the
 lowest bound and is open above. The library is written as TOML in the `--materials`
 layout, with what it was made from in comments, for a person to review and edit.
@@ -22,7 +24,7 @@ from ..estimate import Estimate, SurfaceEstimate
 from ..materials import Material
 from . import summary as sm
 
-SPREADS = 2.0  # a region holds a material's flights about 95% of the time
+Z95 = 1.959963984540054
 OPEN_DECADES = 3.0  # the upper end of a region known only from below: 10³ above the highest bound
 
 
@@ -40,15 +42,15 @@ def _sigma(row: dict[str, Any], key: str, log: bool) -> float | None:
     lo, hi = row[f"{key}_ci_low"], row[f"{key}_ci_high"]
     if lo is None or hi is None or (log and (lo <= 0 or hi <= 0)):
         return None
-    return ((math.log(hi) - math.log(lo)) if log else (hi - lo)) / (2 * 1.959963984540054)
+    return ((math.log(hi) - math.log(lo)) if log else (hi - lo)) / (2 * Z95)
 
 
 def _region(values: list[float], sigmas: list[float], floor: float) -> tuple[float, float]:
-    mean = statistics.fmean(values)
-    scatter = statistics.stdev(values) if len(values) > 1 else 0.0
+    """The box the values were drawn from, widened by their own uncertainty."""
+    n, lo, hi = len(values), min(values), max(values)
     own = math.sqrt(statistics.fmean([s * s for s in sigmas])) if sigmas else 0.0
-    spread = max(scatter, own, floor)
-    return min(mean - SPREADS * spread, min(values)), max(mean + SPREADS * spread, max(values))
+    margin = max(Z95 * max(own, floor), (hi - lo) / (n - 1) if n > 1 else 0.0)
+    return lo - margin, hi + margin
 
 
 def calibrate_material(name: str, rows: list[dict[str, Any]], base: Material | None) -> Calibrated | None:
@@ -71,7 +73,7 @@ def calibrate_material(name: str, rows: list[dict[str, Any]], base: Material | N
             khi = max(khi, math.log(max(bounds)))
         k_range, k_note = (math.exp(klo), math.exp(khi)), f"K_e from {len(ks)} flights"
     elif bounds:
-        low = math.log(min(bounds)) - SPREADS * LOG_K_SIGMA_FLOOR
+        low = math.log(min(bounds)) - Z95 * LOG_K_SIGMA_FLOOR
         k_range = (math.exp(low), max(bounds) * 10 ** OPEN_DECADES)
         k_note = f"K_e only bounded below ({len(bounds)} flights: K_t near the tool spring), open above"
     elif base is not None:

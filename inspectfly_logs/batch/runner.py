@@ -121,6 +121,25 @@ class _InterruptGuard:
                 os.close(fd)
 
 
+# What the readers and the fits import when first used: imported once in the parent, a
+# forked child inherits them instead of importing them again for every log (measured:
+# 0.4 s a log, twice the analysis of a short flight).
+PRELOAD = ("scipy.signal", "scipy.optimize", "scipy.stats", "pandas", "mcap.reader", "mcap.stream_reader",
+           "mcap_ros2.decoder", "mcap_ros1.decoder", "rosbags.highlevel", "rosbags.typesys",
+           "inspectfly_logs.io.mcaplog", "inspectfly_logs.io.mcapfast", "inspectfly_logs.io.baglog",
+           "inspectfly_logs.io.ros1bag", "inspectfly_logs.io.layouts")
+
+
+def preload() -> None:
+    import importlib
+
+    for name in PRELOAD:
+        importlib.import_module(name)
+    from ..io.baglog import typestore
+
+    typestore()  # rosbags caches the store it builds
+
+
 def can_fork_children() -> bool:
     """Daemonic processes (a pool's workers, some Dask workers) may not have children."""
     return hasattr(os, "fork") and not mp.current_process().daemon
@@ -134,6 +153,7 @@ def run_jobs(jobs: Iterable[Job], n_jobs: int, timeout_s: float | None,
         for job in jobs:
             on_outcome(analyze_job(job))
         return
+    preload()
     ctx = mp.get_context("fork")
     pending = deque(jobs)
     running: dict[Connection, tuple[Any, Job, float]] = {}

@@ -33,7 +33,7 @@ from .rosbase import (
 )
 
 
-def _typestore() -> Any:
+def typestore() -> Any:
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_HUMBLE)
@@ -56,7 +56,7 @@ class BagLog:
         if path.is_dir() and self._open_sqlite_metadata():
             return
         try:
-            with AnyReader([path], default_typestore=_typestore()) as reader:
+            with AnyReader([path], default_typestore=typestore()) as reader:
                 self.format = "ROS 1 bag" if reader.is2 is False else "ROS 2 bag"
                 self._connections = [(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
                 self._start, self._end = reader.start_time, reader.end_time
@@ -305,7 +305,7 @@ class BagLog:
 
         undecodable = 0
         try:
-            with AnyReader([self.path], default_typestore=_typestore()) as reader:
+            with AnyReader([self.path], default_typestore=typestore()) as reader:
                 conns = [c for c in reader.connections if c.topic in left or
                          (c.topic == velocity_topic and frame is None)]
                 for conn, timestamp, raw in reader.messages(connections=conns):
