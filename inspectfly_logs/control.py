@@ -81,8 +81,9 @@ class _Memory:
 class HybridController:
     """One normal axis of the hybrid force/motion controller; see the module doc."""
 
-    def __init__(self, params: ControllerParams, inertia_normal: float) -> None:
+    def __init__(self, params: ControllerParams, inertia_normal: float, plan: list[float] | None = None) -> None:
         self.p = params
+        self.plan = plan  # leave hover at the first tick after each of these times (s); None: the mission
         self.inertia_normal = inertia_normal
         self.dt = 1.0 / params.rate_hz
         self.alpha = self.dt / (params.derivative_filter_s + self.dt)
@@ -123,8 +124,12 @@ class HybridController:
         p, m = self.p, self._m
         elapsed = t - m.t_enter + _EPS
         if m.state == HOVER:
-            wait = p.hover_time_s if m.hovers_done == 0 else p.hover_between_s
-            if elapsed >= wait and m.approaches_started < p.approaches:
+            if self.plan is not None:
+                go = m.approaches_started < len(self.plan) and t > self.plan[m.approaches_started]
+            else:
+                wait = p.hover_time_s if m.hovers_done == 0 else p.hover_between_s
+                go = elapsed >= wait and m.approaches_started < p.approaches
+            if go:
                 m.approaches_started += 1
                 m.hits = 0
                 m.y_touch = None

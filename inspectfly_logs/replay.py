@@ -1,11 +1,15 @@
 """Offline replay of the hybrid controller, rotor allocation, and what-if flights.
 
 The replay feeds the logged measurements to the controller of control.py — the same
-one the simulator flies — at its rate: the ticks are the logged command's timestamps
-(else the logged state's, else a regular grid from the origin), and at each tick the
-controller reads the newest sample of each sensor whose log time is not after it.
-Where the log has the controller's own state and command, the two are compared;
-disagreement is the finding, not an error.
+one the simulator flies — on its own clock: `rate_hz` from the first logged tick (the
+first command or state sample; a log may record them slower than the controller runs),
+and at each tick the controller reads the newest sample of each sensor whose log time
+is not after it. When to leave hover for an approach, and how many approaches to fly,
+is the operator's plan, not a reaction to the signals: where the log has the state,
+those transitions are taken from it, and every other one is the controller's own and
+checked. The replay is compared with the log at the logged samples' own times (each
+logged state or command against the newest replayed tick not after it); disagreement
+is the finding, not an error.
 
 A what-if flies the flight again in the simulator (sim/) against the surface
 identified from the log, or one named, from the same start, with the same controller
@@ -14,6 +18,7 @@ and the overrides given, and compares the two flights through the same analysis.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,14 +26,15 @@ import numpy as np
 
 from .analysis import Analysis, analyze_flight
 from .contact import surface_stiffness
-from .control import HybridController, allocation_matrix, operational_inertia, rotor_speeds
+from .control import APPROACH, HOVER, HybridController, allocation_matrix, operational_inertia, rotor_speeds
 from .errors import UsageError
-from .flight import STATE_NAMES, Flight
+from .flight import STATE_NAMES, Flight, Signal
 from .materials import Material
 from .segment import noise_sigma, orient
 from .vehicle import Vehicle
 
 GRAVITY = 9.81
+NS = 1_000_000_000
 
 
 @dataclass
@@ -47,6 +53,34 @@ def _held(times: np.ndarray, ticks: np.ndarray) -> np.ndarray:
     return np.searchsorted(times, ticks, side="right") - 1
 
 
+def _ticks(flight: Flight, rate_hz: float) -> tuple[np.ndarray, str]:
+    """The controller's own clock (ns): `rate_hz` from the first logged tick (the first
+    command or state sample), to the log's end."""
+    dt_ns = int(round(NS / rate_hz))
+    firsts = [(int(sig.t_ns[0]), name) for name in ("command", "state")
+              if (sig := flight.get(name)) is not None and len(sig)]
+    end_ns = max([int(sig.t_ns[-1]) for sig in flight.signals.values() if len(sig)] or [0])
+    if firsts:
+        t0, name = min(firsts)
+        how = f"the controller's own {rate_hz:g} Hz clock from the first logged {name} sample"
+    else:
+        t0, how = 0, f"the controller's own {rate_hz:g} Hz clock from the log's origin"
+    return np.arange(t0, max(end_ns, t0) + 1, dt_ns, dtype=np.int64), how
+
+
+def plan_from_state(state: Signal | None) -> list[float] | None:
+    """When the operator's plan left hover for an approach: the last logged `hover`
+    sample before each `approach` (the controller left at the first tick after it)."""
+    if state is None or len(state) < 1:
+        return None
+    v = state.values
+    idx = np.nonzero((v[:-1] == HOVER) & (v[1:] == APPROACH))[0]
+    times = [float(state.t_ns[i]) / NS for i in idx]
+    if v[0] == APPROACH:
+        times.insert(0, -math.inf)  # the log starts in an approach: leave hover at once
+    return times
+
+
 def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) -> Replay:
     c = vehicle.controller
     v = vehicle.vehicle
@@ -55,24 +89,23 @@ def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) ->
     if vel is None:
         raise UsageError("replay needs a velocity signal (the controller's approach law runs on it)")
     command, state = flight.get("command"), flight.get("state")
-    if command is not None and len(command) > 1:
-        ticks, how = command.t, "the logged command's timestamps"
-    elif state is not None and len(state) > 1:
-        ticks, how = state.t, "the logged state's timestamps"
-    else:
-        ticks = np.arange(0.0, flight.source.duration_s, 1.0 / c.rate_hz)
-        how = f"a regular {c.rate_hz:g} Hz grid from the log's origin"
-    rate = 1.0 / float(np.median(np.diff(ticks))) if ticks.size > 1 else c.rate_hz
-    if abs(rate - c.rate_hz) > 0.02 * c.rate_hz:
-        warnings.append(f"the log's ticks run at {rate:.1f} Hz, the vehicle file's controller at {c.rate_hz:g} Hz")
+    ticks_ns, how = _ticks(flight, c.rate_hz)
+    ticks = ticks_ns / NS
+    for name, sig in (("command", command), ("state", state)):
+        if sig is not None and len(sig) > 1:
+            logged = 1.0 / float(np.median(np.diff(sig.t)))
+            if logged > 1.02 * c.rate_hz:
+                warnings.append(f"the logged {name} runs at {logged:.1f} Hz, faster than the vehicle file's "
+                                f"controller ({c.rate_hz:g} Hz): check rate_hz")
+    plan = plan_from_state(state)
     lam = operational_inertia(float(v.mass_kg), v.inertia_kg_m2, v.arm_offset_m)
-    ctrl = HybridController(c, lam)
+    ctrl = HybridController(c, lam, plan)
     sign = force_sign if force_sign is not None else orient(force.values)
     f_vals = sign * force.values
     for t_i, f_i in zip(force.t[force.t < 0.1], f_vals[force.t < 0.1]):
         ctrl.add_force_sample(float(t_i), float(f_i))
-    i_f, i_v = _held(force.t, ticks), _held(vel.t, ticks)
-    i_p = _held(pos.t, ticks) if pos is not None else np.full(ticks.size, -1)
+    i_f, i_v = _held(force.t_ns, ticks_ns), _held(vel.t_ns, ticks_ns)
+    i_p = _held(pos.t_ns, ticks_ns) if pos is not None else np.full(ticks.size, -1)
     states = np.empty(ticks.size, dtype=np.uint8)
     commands = np.empty(ticks.size)
     for k, t in enumerate(ticks.tolist()):
@@ -80,39 +113,72 @@ def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) ->
         vk = float(vel.values[i_v[k]]) if i_v[k] >= 0 else None
         pk = float(pos.values[i_p[k]]) if i_p[k] >= 0 else None
         states[k], commands[k] = ctrl.tick(t, fk, vk, pk)
-    agreement = _agreement(ticks, states, commands, state, command)
+    agreement = _agreement(ticks_ns, states, commands, state, command)
+    if agreement is not None and state is not None:
+        agreement["transitions"] = _transitions(ticks_ns, states, state, plan)
     return Replay(ticks, states, commands, how, agreement, saturation(commands, ticks, vehicle), warnings)
 
 
-def _agreement(ticks, states, commands, state, command) -> dict[str, Any] | None:
+def _changes(t_ns: np.ndarray, codes: np.ndarray) -> list[tuple[int, int, int]]:
+    """(time of the first sample in the new state, from, to) of each change."""
+    idx = np.nonzero(codes[1:] != codes[:-1])[0] + 1
+    return [(int(t_ns[i]), int(codes[i - 1]), int(codes[i])) for i in idx]
+
+
+def _transitions(ticks_ns: np.ndarray, states: np.ndarray, state: Signal,
+                 plan: list[float] | None) -> dict[str, Any]:
+    """Which transitions were taken from the log (the plan's) and which were checked
+    (every reactive one): a logged transition is matched when the replay makes the same
+    one no later than the logged sample that shows it, and after the sample before."""
+    logged = _changes(state.t_ns, state.values)
+    replayed = _changes(ticks_ns, states)
+    checked, unmatched = 0, []
+    for t_new, a, b in logged:
+        if (a, b) == (HOVER, APPROACH):
+            continue
+        checked += 1
+        k = int(np.searchsorted(state.t_ns, t_new))
+        t_before = int(state.t_ns[k - 1]) if k > 0 else -1
+        if not any(a2 == a and b2 == b and t_before < t2 <= t_new for t2, a2, b2 in replayed):
+            unmatched.append({"t": t_new / NS, "transition": f"{STATE_NAMES[a]} → {STATE_NAMES[b]}"})
+    return {"taken_from_log": [{"t": t, "transition": "hover → approach"} for t in (plan or []) if math.isfinite(t)],
+            "checked": checked, "matched": checked - len(unmatched), "unmatched": unmatched[:20]}
+
+
+def _agreement(ticks_ns, states, commands, state, command) -> dict[str, Any] | None:
+    """The replay against the log at the logged samples' own times: each logged state
+    and command sample against the replayed tick it was the newest after."""
     if state is None and command is None:
         return None
     out: dict[str, Any] = {}
     if state is not None and len(state):
-        idx = _held(state.t, ticks)
-        ok = idx >= 0
-        logged = state.values[np.maximum(idx, 0)]
-        same = (logged == states) & ok
+        j = _held(ticks_ns, state.t_ns)
+        ok = j >= 0
+        replayed = states[np.maximum(j, 0)]
+        same = (replayed == state.values) & ok
         out["state_agreement"] = float(same[ok].mean()) if ok.any() else None
+        out["state_samples_compared"] = int(ok.sum())
         bad = np.nonzero(ok & ~same)[0]
         out["first_state_divergence"] = None if bad.size == 0 else {
-            "t": float(ticks[bad[0]]), "replayed": STATE_NAMES[int(states[bad[0]])],
-            "logged": STATE_NAMES[int(logged[bad[0]])]}
+            "t": float(state.t_ns[bad[0]]) / NS, "replayed": STATE_NAMES[int(replayed[bad[0]])],
+            "logged": STATE_NAMES[int(state.values[bad[0]])]}
     if command is not None and len(command):
-        idx = _held(command.t, ticks)
-        ok = idx >= 0
-        logged_u = command.values[np.maximum(idx, 0)]
-        diff = (commands - logged_u)[ok]
-        span = float(np.ptp(command.values)) if len(command) > 1 else 0.0
+        j = _held(ticks_ns, command.t_ns)
+        ok = j >= 0
+        replayed_u = commands[np.maximum(j, 0)]
+        logged_u = command.values
+        diff = (replayed_u - logged_u)[ok]
+        span = float(np.ptp(logged_u)) if len(command) > 1 else 0.0
         out["command_rms_difference_n"] = float(np.sqrt(np.mean(diff**2))) if diff.size else None
         out["command_max_difference_n"] = float(np.max(np.abs(diff))) if diff.size else None
         out["command_range_n"] = span
         out["command_rms_fraction_of_range"] = (out["command_rms_difference_n"] / span) if span > 0 else None
+        out["command_samples_compared"] = int(ok.sum())
         tol = max(0.02 * span, 1e-9)
-        off = np.nonzero(ok & (np.abs(commands - logged_u) > tol))[0]
+        off = np.nonzero(ok & (np.abs(replayed_u - logged_u) > tol))[0]
         out["first_command_divergence"] = None if off.size == 0 else {
-            "t": float(ticks[off[0]]), "state": STATE_NAMES[int(states[off[0]])],
-            "replayed_n": float(commands[off[0]]), "logged_n": float(logged_u[off[0]])}
+            "t": float(command.t_ns[off[0]]) / NS, "state": STATE_NAMES[int(states[j[off[0]]])],
+            "replayed_n": float(replayed_u[off[0]]), "logged_n": float(logged_u[off[0]])}
     return out
 
 

@@ -68,7 +68,13 @@ def render_replay_text(rep: dict[str, Any]) -> str:
     out.append("")
     if ag:
         if ag.get("state_agreement") is not None:
-            out.append(f"state agreement with the log: {100 * ag['state_agreement']:.2f}% of ticks")
+            out.append(f"state agreement with the log: {100 * ag['state_agreement']:.2f}% of the "
+                       f"{ag['state_samples_compared']} logged state samples")
+            tr = ag.get("transitions")
+            if tr:
+                taken = ", ".join(f"{x['t']:.3f} s" for x in tr["taken_from_log"]) or "none"
+                out.append(f"  the plan's hover → approach taken from the log (at {taken}); "
+                           f"{tr['matched']} of {tr['checked']} reactive transitions made by the replay too")
             d = ag.get("first_state_divergence")
             out.append("  never diverges" if d is None else
                        f"  first diverges at {d['t']:.3f} s: replayed {d['replayed']}, logged {d['logged']}")

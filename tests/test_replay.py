@@ -104,3 +104,47 @@ def test_replay_without_velocity_is_a_clear_error(tmp_path):
     with pytest.raises(UsageError, match="velocity"):
         replay(stripped, res.scenario.vehicle)
     analyze_flight(stripped, res.scenario.vehicle, load_library())  # the analysis still runs
+
+
+def _decimated(flight, keep: int, drop_command: bool):
+    """The flight as a real rig logs it: the state at a tenth of the controller's rate, no command."""
+    from inspectfly_logs.flight import Flight, Signal
+
+    signals = dict(flight.signals)
+    st = signals["state"]
+    signals["state"] = Signal(st.t_ns[::keep], st.values[::keep], st.unit, st.selector)
+    if drop_command:
+        signals.pop("command")
+    return Flight(flight.source, signals)
+
+
+@pytest.mark.parametrize("spec", [
+    {"surface": {"material": "wood"}, "flight": {"seed": 21}},
+    {"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}},
+])
+def test_a_state_logged_at_50_hz_replays_at_the_controllers_500_hz(spec):
+    res, _ = sim_and_analyze(spec)
+    assert res.scenario.vehicle.controller.rate_hz == 500
+    flight = _decimated(res.flight, 10, drop_command=True)
+    rp = replay(flight, res.scenario.vehicle)
+    assert 1.0 / np.median(np.diff(rp.t)) == pytest.approx(500.0)
+    ag = rp.agreement
+    assert ag["state_samples_compared"] == len(flight.signals["state"])
+    assert ag["state_agreement"] >= 0.995, ag["first_state_divergence"]
+    assert ag["transitions"]["matched"] == ag["transitions"]["checked"] > 0
+
+
+def test_the_plan_is_taken_from_the_log_and_the_reactions_checked():
+    spec = {"surface": {"material": "wood"}, "flight": {"seed": 21}, "controller": {"hover_time_s": 3.2}}
+    res, _ = sim_and_analyze(spec)
+    told = vehicle_from_dict({"controller": {"hover_time_s": 1.5}}, "test", base=res.scenario.vehicle)
+    rp = replay(res.flight, told)  # the vehicle file says 1.5 s: the operator waited longer
+    ag = rp.agreement
+    assert ag["state_agreement"] >= 0.995 and ag["command_rms_fraction_of_range"] <= 0.02
+    taken = ag["transitions"]["taken_from_log"]
+    assert len(taken) == 1 and taken[0]["t"] == pytest.approx(3.2, abs=0.003)
+    assert ag["transitions"]["checked"] >= 3 and ag["transitions"]["unmatched"] == []
+    # a reactive transition is checked, not taken: a wrong threshold still shows
+    wrong = vehicle_from_dict({"controller": {"force_on_n": 200.0, "force_off_n": 0.4}}, "test", base=told)
+    bad = replay(res.flight, wrong).agreement
+    assert bad["transitions"]["unmatched"][0]["transition"] == "approach → impact"

@@ -1,10 +1,16 @@
-"""Each log of a batch analysed as `analyze` would, in a child process of its own.
+"""Each log of a batch analysed as `analyze` would, in worker processes the batch
+forks and watches.
 
-A child per log (forked, so it inherits the imported package and costs milliseconds)
-gives what a batch needs and a pool of long-lived workers does not: a per-log timeout
-that can kill, a crash that fails one row, memory returned to the system after every
-log, and Ctrl-C handled by the parent alone (the children ignore SIGINT). No threads:
-the parent waits on the children's pipes with `multiprocessing.connection.wait`.
+A worker is forked from the batch (so it inherits the imported package), analyses one
+log at a time, and is replaced when it must be: a log past its timeout kills it, a
+crash fails that log's row only, and after `LOGS_PER_WORKER` logs, or once it has grown
+past `WORKER_RSS_LIMIT_MB` (a long log), it is retired, so memory goes back to the
+system and never grows with the batch. A worker lives for
+many logs because a fresh process is slower at its first log (measured: a forked
+child per log took 0.33 s a log where a long-lived one took 0.20 s). Ctrl-C is the
+parent's alone (the workers ignore SIGINT). No threads: the parent waits on the
+workers' pipes with `multiprocessing.connection.wait`; the workers' BLAS runs
+single-threaded (two threaded BLAS on two cores slowed each other).
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ class Outcome:
     report: dict[str, Any] | None = None
     rrd_part: str | None = None
     resumed: bool = False
+    worker_rss_mb: float | None = None  # the worker's size after this log: when to retire it
 
     @classmethod
     def failed(cls, job: Job, reason: str, exit_code: int, time_s: float | None) -> Outcome:
@@ -74,15 +81,83 @@ def analyze_job(job: Job) -> Outcome:
     return Outcome(job.name, str(job.log), "ok", None, 0, time.perf_counter() - start, report, part)
 
 
-def _child(job: Job, conn: Connection) -> None:
+LOGS_PER_WORKER = 200  # then the worker is retired and a fresh one forked
+WORKER_RSS_LIMIT_MB = 1024.0  # a worker grown past this after a log (a long one) is retired too
+
+
+def _rss_mb() -> float | None:
+    try:
+        with open("/proc/self/status") as handle:
+            for line in handle:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return None
+
+
+def _serve(conn: Connection) -> None:
+    """A worker: jobs in, outcomes out, until told to stop (None) or the pipe closes."""
+    from threadpoolctl import threadpool_limits
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what an interrupt stops
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)  # a library's chatter must not break the parent's table or progress bar
     os.dup2(devnull, 2)
-    try:
-        conn.send(analyze_job(job))
-    finally:
-        conn.close()
+    with threadpool_limits(1):
+        while True:
+            try:
+                job = conn.recv()
+            except (EOFError, OSError):
+                return
+            if job is None:
+                return
+            outcome = analyze_job(job)
+            outcome.worker_rss_mb = _rss_mb()
+            conn.send(outcome)
+
+
+class _Worker:
+    def __init__(self, ctx: Any, number: int) -> None:
+        self.conn, theirs = ctx.Pipe(duplex=True)
+        self.proc = ctx.Process(target=_serve, args=(theirs,), daemon=True, name=f"inspectfly worker {number}")
+        self.proc.start()
+        theirs.close()
+        self.job: Job | None = None
+        self.started = 0.0
+        self.done = 0
+
+    def give(self, job: Job) -> None:
+        self.conn.send(job)
+        self.job, self.started = job, time.monotonic()
+
+    def receive(self) -> Outcome:
+        """The outcome of its job, or a failed one if the worker died on it."""
+        job, self.job = self.job, None
+        assert job is not None
+        try:
+            outcome = self.conn.recv()
+        except (EOFError, OSError):
+            self.kill()
+            code = self.proc.exitcode
+            how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
+            return Outcome.failed(job, f"the worker died ({how})", 1, time.monotonic() - self.started)
+        self.done += 1
+        return outcome
+
+    def retire(self) -> None:
+        try:
+            self.conn.send(None)
+        except OSError:
+            pass
+        self.proc.join(timeout=5)
+        self.kill()
+
+    def kill(self) -> None:
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join()
+        self.conn.close()
 
 
 class _InterruptGuard:
@@ -147,73 +222,79 @@ def can_fork_children() -> bool:
 
 def run_jobs(jobs: Iterable[Job], n_jobs: int, timeout_s: float | None,
              on_outcome: Callable[[Outcome], None]) -> None:
-    """Run the jobs `n_jobs` at a time, each in its own child; `on_outcome` gets each
-    result as it arrives, in the parent. An exception (Ctrl-C) kills the children."""
+    """Run the jobs `n_jobs` at a time in workers; `on_outcome` gets each result as it
+    arrives, in the parent. An exception (Ctrl-C) kills the workers."""
     if not can_fork_children():
         for job in jobs:
             on_outcome(analyze_job(job))
         return
     preload()
-    ctx = mp.get_context("fork")
-    pending = deque(jobs)
-    running: dict[Connection, tuple[Any, Job, float]] = {}
+    pool = _Pool(mp.get_context("fork"), n_jobs, timeout_s, on_outcome)
     with _InterruptGuard() as guard:
         try:
-            _loop(ctx, pending, running, n_jobs, timeout_s, on_outcome, guard)
+            pool.run(deque(jobs), guard)
         finally:
-            for conn, (proc, _, _) in running.items():
-                _stop(conn, proc)
+            pool.close()
 
 
-def _loop(ctx: Any, pending: deque[Job], running: dict[Connection, tuple[Any, Job, float]], n_jobs: int,
-          timeout_s: float | None, on_outcome: Callable[[Outcome], None], guard: _InterruptGuard) -> None:
-    while pending or running:
-        guard.check()
-        while pending and len(running) < n_jobs:
+class _Pool:
+    def __init__(self, ctx: Any, size: int, timeout_s: float | None, on_outcome: Callable[[Outcome], None]) -> None:
+        self.ctx, self.size, self.timeout_s, self.on_outcome = ctx, size, timeout_s, on_outcome
+        self.workers: list[_Worker] = []
+        self.forked = 0
+
+    def _fresh(self) -> _Worker:
+        self.forked += 1
+        worker = _Worker(self.ctx, self.forked)
+        self.workers.append(worker)
+        return worker
+
+    def _drop(self, worker: _Worker, retire: bool = False) -> None:
+        self.workers.remove(worker)
+        worker.retire() if retire else worker.kill()
+
+    def _assign(self, pending: deque[Job]) -> None:
+        while pending:
+            idle = [w for w in self.workers if w.job is None]
+            if not idle and len(self.workers) >= self.size:
+                return
+            worker = idle[0] if idle else self._fresh()
             job = pending.popleft()
-            recv, send = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_child, args=(job, send), daemon=True, name=f"inspectfly {job.name}")
-            proc.start()
-            send.close()
-            running[recv] = (proc, job, time.monotonic())
-        wait_s = None
-        if timeout_s is not None:
-            first_deadline = min(started for _, _, started in running.values()) + timeout_s
-            wait_s = max(0.0, first_deadline - time.monotonic())
-        wake = [guard.read_fd] if guard.read_fd >= 0 else []
-        for conn in wait([*running, *wake], timeout=wait_s):
-            if conn in wake:
+            try:
+                worker.give(job)
+            except OSError:  # it died while idle: a fresh one takes the job
+                self._drop(worker)
+                pending.appendleft(job)
+
+    def run(self, pending: deque[Job], guard: _InterruptGuard) -> None:
+        while pending or any(w.job is not None for w in self.workers):
+            guard.check()
+            self._assign(pending)
+            busy = [w for w in self.workers if w.job is not None]
+            wait_s = None
+            if self.timeout_s is not None:
+                wait_s = max(0.0, min(w.started for w in busy) + self.timeout_s - time.monotonic())
+            wake = [guard.read_fd] if guard.read_fd >= 0 else []
+            ready = wait([*(w.conn for w in busy), *wake], timeout=wait_s)
+            if any(r in wake for r in ready):
                 guard.check()
-                continue
-            proc, job, started = running.pop(conn)  # type: ignore[index]
-            on_outcome(_collect(conn, proc, job, started))
-        if timeout_s is not None:
-            now = time.monotonic()
-            for conn, (proc, job, started) in list(running.items()):
-                if now - started >= timeout_s:
-                    del running[conn]
-                    _stop(conn, proc)
-                    on_outcome(Outcome.failed(job, f"timed out after {timeout_s:g} s", 1, now - started))
+            for worker in busy:
+                if worker.conn in ready:
+                    outcome = worker.receive()
+                    alive = worker.proc.is_alive()
+                    grown = (outcome.worker_rss_mb or 0.0) > WORKER_RSS_LIMIT_MB
+                    if not alive or grown or worker.done >= LOGS_PER_WORKER:
+                        self._drop(worker, retire=alive)
+                    self.on_outcome(outcome)
+                elif self.timeout_s is not None and time.monotonic() - worker.started >= self.timeout_s:
+                    job, took = worker.job, time.monotonic() - worker.started
+                    self._drop(worker)
+                    assert job is not None
+                    self.on_outcome(Outcome.failed(job, f"timed out after {self.timeout_s:g} s", 1, took))
 
-
-def _collect(conn: Connection, proc: Any, job: Job, started: float) -> Outcome:
-    try:
-        outcome = conn.recv()
-    except (EOFError, OSError):
-        outcome = None
-    conn.close()
-    proc.join()
-    if outcome is None:
-        code = proc.exitcode
-        how = f"killed by signal {-code}" if code is not None and code < 0 else f"exit code {code}"
-        return Outcome.failed(job, f"the worker died ({how})", 1, time.monotonic() - started)
-    return outcome
-
-
-def _stop(conn: Connection, proc: Any) -> None:
-    proc.kill()
-    proc.join()
-    conn.close()
+    def close(self) -> None:
+        for worker in list(self.workers):
+            self._drop(worker, retire=worker.job is None)
 
 
 def run_one(job: Job, timeout_s: float | None) -> Outcome:

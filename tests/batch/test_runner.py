@@ -74,3 +74,22 @@ def test_run_one_gives_the_same_outcome_as_the_pool() -> None:
     alone = runner.run_one(job, None)
     pooled = _run([job])[job.name]
     assert alone.report == pooled.report
+
+
+def test_workers_are_retired_and_replaced(monkeypatch) -> None:
+    monkeypatch.setattr(runner, "LOGS_PER_WORKER", 2)
+    pids = []
+    real = runner.analyze_job
+
+    def tagged(job):
+        out = real(job)
+        out.reason = str(os.getpid())
+        return out
+
+    monkeypatch.setattr(runner, "analyze_job", tagged)
+    got: list[Outcome] = []
+    run_jobs([_job(FIXTURES / "wood_bounce.csv", f"log{k}") for k in range(5)], 1, None, got.append)
+    pids = [o.reason for o in got]
+    assert [o.status for o in got] == ["ok"] * 5
+    assert pids[0] == pids[1] != pids[2] == pids[3] != pids[4]  # two logs a worker, then a fresh one
+    assert all(o.worker_rss_mb and o.worker_rss_mb > 10 for o in got)
