@@ -11,6 +11,7 @@ from .classify import Classification, classify
 from .control import operational_inertia
 from .estimate import (
     MIN_SAMPLES,
+    NUMERIC_ERRORS,
     ContactMetrics,
     PulseEstimate,
     SurfaceEstimate,
@@ -18,6 +19,7 @@ from .estimate import (
     combine_surface,
     contact_metrics,
     estimate_pulse,
+    failed_estimate,
 )
 from .flight import Flight
 from .materials import Material
@@ -51,8 +53,12 @@ PARALLEL_MIN_PULSES = 16  # below this a process pool costs more than it saves
 
 
 def _estimate(shared: tuple[Flight, Segmentation, VehicleModel], index: int) -> PulseEstimate:
+    """One pulse's estimates; a failure anywhere in them fails that pulse alone."""
     flight, seg, model = shared
-    return estimate_pulse(flight, seg, index, model)
+    try:
+        return estimate_pulse(flight, seg, index, model)
+    except NUMERIC_ERRORS as exc:
+        return failed_estimate(seg.pulses[index], f"its estimation failed ({type(exc).__name__}: {exc})")
 
 
 def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel) -> list[PulseEstimate]:

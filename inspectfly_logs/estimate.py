@@ -434,9 +434,70 @@ def _surface_stiffness(k: Estimate, k_tool: float) -> tuple[Estimate, float | No
                     "series formula K_e = K_u·K_t/(K_u − K_t) on the K_t interval"), lower
 
 
+# What a fit on a degenerate pulse raises (too few samples, NaN, an empty window): one
+# pulse's estimates become null with the reason, never the whole analysis.
+NUMERIC_ERRORS = (ValueError, ArithmeticError, IndexError, np.linalg.LinAlgError)
+
+
+def _guarded(what: str, pulse: Pulse, notes: list[str], func, *args):
+    try:
+        return func(*args)
+    except NUMERIC_ERRORS as exc:
+        notes.append(f"pulse at {pulse.t_onset:.3f} s: the {what} failed ({type(exc).__name__}: {exc}); "
+                     "the estimates that need it are null")
+        return None
+
+
+COR_RANGE = (0.0, 1.2)  # beyond it a CoR is a failed estimate, not a surface property
+
+
+def _physical_cor(est: Estimate) -> Estimate:
+    """A CoR outside [0, 1.2] is not presented as a number: null, with what it was."""
+    if est.value is None or COR_RANGE[0] <= est.value <= COR_RANGE[1]:
+        return est
+    return Estimate.absent(f"{est.method or 'the estimate'} gave {est.value:.3f}, outside the physical range "
+                           f"[{COR_RANGE[0]:g}, {COR_RANGE[1]:g}]")
+
+
+def failed_estimate(pulse: Pulse, reason: str) -> PulseEstimate:
+    """A pulse whose estimation failed as a whole: every estimate null with the reason."""
+    absent = Estimate.absent(reason)
+    return PulseEstimate(pulse, pulse.t_onset, None if pulse.held else pulse.t_separation, pulse.peak_force_n,
+                         absent, absent, absent, absent, absent, absent, None, None,
+                         notes=[f"pulse at {pulse.t_onset:.3f} s: {reason}"])
+
+
+def _velocity_checks(vel: Signal, vfit: VelocityFit | None, fit: PulseFit | None, thrust: Thrust | None,
+                     vm: VehicleModel, t_onset: float, t_sep: float | None,
+                     checks: dict[str, float | None]) -> tuple[float, float] | None:
+    """The cross-checks from the velocity's level before and after the pulse (added to
+    `checks`); the level before the onset and its sigma, when it is an approach."""
+    lag = vfit.lag if vfit is not None else 0.0
+    before = _line_at(vel.t[(vel.t - lag > t_onset - 0.1) & (vel.t - lag <= t_onset)] - lag,
+                      vel.values[(vel.t - lag > t_onset - 0.1) & (vel.t - lag <= t_onset)], t_onset)
+    if before is not None and before[0] > 0:
+        if t_sep is not None:
+            after_sel = (vel.t - lag >= t_sep) & (vel.t - lag < t_sep + 0.05)
+            after = _line_at(vel.t[after_sel] - lag, vel.values[after_sel], t_sep)
+            if after is not None:
+                checks["cor_velocity"] = -after[0] / before[0]
+                checks["cor_velocity_sigma"] = math.hypot(after[1] / before[0], after[0] * before[1] / before[0] ** 2)
+        if fit is not None and fit.separated and thrust is not None:
+            other = float(np.trapezoid(thrust.at(np.linspace(fit.t0, fit.t_separation, 200)),
+                                       np.linspace(fit.t0, fit.t_separation, 200)))
+            checks["cor_impulse"] = (fit.impulse - other) / (vm.mass * before[0]) - 1.0
+            if "cor_model" in checks:
+                # The preload's effect on the CoR, as the fitted model sees it, taken
+                # off the measured impulse–momentum CoR.
+                checks["cor_surface_impulse"] = (checks["cor_impulse"] + cor_from_zeta(fit.zeta)
+                                                 - checks["cor_model"])
+    return before if before is not None and before[0] > 0 else None
+
+
 def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleModel,
                    paper_velocity: bool = True) -> PulseEstimate:
-    """Every estimate of one pulse (module doc)."""
+    """Every estimate of one pulse (module doc); each fit guarded, so that a degenerate
+    pulse loses only what that fit gives."""
     pulse = seg.pulses[index]
     t, f = seg.t, seg.force - pulse.baseline_n
     lo = seg.pulses[index - 1].i1 + 1 if index > 0 else 0
@@ -453,13 +514,13 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     if pulse.samples < MIN_SAMPLES:
         notes.append(f"pulse at {pulse.t_onset:.3f} s has {pulse.samples} force samples "
                      f"(< {MIN_SAMPLES}): its estimates are less accurate")
-    fit = fit_pulse(t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
+    fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
     checks: dict[str, float | None] = {}
     vel = flight.get("velocity")
     vfit = None
     if fit is not None and vel is not None and len(vel) >= 4:
         lags = np.arange(0.0, 0.0405, 0.0005)
-        vfit = fit_velocity(vel, fit, vm, thrust, t_win_lo, t_win_hi, lags)
+        vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_win_lo, t_win_hi, lags)
     if fit is not None and fit.rms_n > 2.0 * max(seg.noise_n, 1e-3):
         notes.append(f"pulse at {pulse.t_onset:.3f} s: the contact model fits poorly (residual {fit.rms_n:.3f} N RMS "
                      f"against a noise floor of {seg.noise_n:.3f} N); its estimates are doubtful"
@@ -530,36 +591,23 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         if vfit.v_out is not None:
             checks["cor_velocity_level"] = -vfit.v_out / vfit.v_in
     if vel is not None and len(vel) >= 4:
-        lag = vfit.lag if vfit is not None else 0.0
-        before = _line_at(vel.t[(vel.t - lag > t_onset - 0.1) & (vel.t - lag <= t_onset)] - lag,
-                          vel.values[(vel.t - lag > t_onset - 0.1) & (vel.t - lag <= t_onset)], t_onset)
-        if before is not None and before[0] > 0:
-            if t_sep is not None:
-                after_sel = (vel.t - lag >= t_sep) & (vel.t - lag < t_sep + 0.05)
-                after = _line_at(vel.t[after_sel] - lag, vel.values[after_sel], t_sep)
-                if after is not None:
-                    checks["cor_velocity"] = -after[0] / before[0]
-            if fit is not None and fit.separated and thrust is not None:
-                other = float(np.trapezoid(thrust.at(np.linspace(fit.t0, fit.t_separation, 200)),
-                                           np.linspace(fit.t0, fit.t_separation, 200)))
-                checks["cor_impulse"] = (fit.impulse - other) / (vm.mass * before[0]) - 1.0
-                if "cor_model" in checks:
-                    # The preload's effect on the CoR, as the fitted model sees it, taken
-                    # off the measured impulse–momentum CoR.
-                    checks["cor_surface_impulse"] = (checks["cor_impulse"] + cor_from_zeta(fit.zeta)
-                                                     - checks["cor_model"])
-            if v_in_est is None:
-                v_in_est = Estimate.normal(before[0], before[1], "line fit to the velocity before the onset")
+        before = _guarded("velocity-level check", pulse, notes, _velocity_checks, vel, vfit, fit, thrust, vm,
+                          t_onset, t_sep, checks)
+        if before is not None and v_in_est is None:
+            v_in_est = Estimate.normal(before[0], before[1], "line fit to the velocity before the onset")
     if v_in_est is None:
         v_in_est = Estimate.absent("the velocity before the onset could not be estimated")
     if v_out_est is None:
         v_out_est = Estimate.absent("the velocity after the separation could not be estimated")
     if cor_est is None:
-        if "cor_velocity" in checks and checks["cor_velocity"] is not None:
-            cor_est = Estimate(checks["cor_velocity"], None, "velocity ratio (the contact model did not fit)",
-                               None)
+        if checks.get("cor_velocity") is not None and checks.get("cor_velocity_sigma") is not None:
+            # the fallback carries the interval its own method supports: the two velocity levels' errors
+            cor_est = Estimate.normal(checks["cor_velocity"], checks["cor_velocity_sigma"],
+                                      "velocity ratio −v⁺/v⁻ of the levels before and after (the contact model "
+                                      "did not fit)")
         else:
             cor_est = Estimate.absent("no rebound velocity could be estimated")
+    cor_est = _physical_cor(cor_est)
     energy = (0.5 * vm.mass * v_out_est.value**2) if v_out_est.value is not None else None
     return PulseEstimate(pulse, t_onset, t_sep, pulse.peak_force_n, v_in_est, v_out_est, cor_est, es_est,
                          k_est, k_surf, k_lower, energy, checks, fit, vfit, notes)

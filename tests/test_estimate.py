@@ -1,5 +1,6 @@
 """Estimators on simulated impacts with known truth."""
 
+import numpy as np
 import pytest
 from analysis_helpers import sim_and_analyze, simulated
 
@@ -111,3 +112,92 @@ def test_no_impact_gives_empty_results_and_a_warning():
     assert an.pulses == [] and an.impacts == []
     assert "no impact was found in the log" in an.warnings
     assert an.classification.material is None
+
+
+# -- degenerate pulses: one pulse never sinks the flight ------------------------------
+def _cut(sig, lo, hi):
+    from inspectfly_logs.flight import Signal
+
+    keep = (sig.t >= lo) & (sig.t <= hi)
+    return Signal(sig.t_ns[keep], sig.values[keep], sig.unit, sig.selector)
+
+
+def _degenerate_flights():
+    """A bouncing flight, spoiled in each of the ways a real log is."""
+    from inspectfly_logs.flight import Flight, Signal
+
+    res = simulated({"surface": {"material": "wood"}, "flight": {"seed": 21}})
+    fl, onset = res.flight, res.truth["impacts"][0]["t_onset"]
+    vel, force = fl.signals["velocity"], fl.signals["force"]
+
+    def with_(**changes):
+        return Flight(fl.source, {**fl.signals, **changes})
+
+    flat = np.random.default_rng(1).normal(0.2, 0.03, force.values.size)
+    i = int(np.searchsorted(force.t, 2.0))
+    two = flat.copy()
+    two[i:i + 2] = 10.0
+    one = flat.copy()
+    one[i] = 10.0
+    v_nan = vel.values.copy()
+    j = int(np.searchsorted(vel.t, onset))
+    v_nan[j - 3:j + 3] = np.nan
+    f_nan = force.values.copy()
+    k = int(np.searchsorted(force.t, onset))
+    f_nan[k + 2:k + 5] = np.nan
+    return res, {
+        "no velocity sample in the window": with_(velocity=_cut(vel, 0.0, 0.5)),
+        "two force samples": with_(force=Signal(force.t_ns, two, force.unit, force.selector)),
+        "one force sample": with_(force=Signal(force.t_ns, one, force.unit, force.selector)),
+        "NaN velocity in the window": with_(velocity=Signal(vel.t_ns, v_nan, vel.unit, vel.selector)),
+        "NaN force in the window": with_(force=Signal(force.t_ns, f_nan, force.unit, force.selector)),
+        "a pulse at the log's last sample": Flight(fl.source, {n: _cut(s, 0, onset + 0.004)
+                                                              for n, s in fl.signals.items()}),
+        "a pulse at the log's first sample": Flight(fl.source, {n: _cut(s, onset + 0.003, 1e9)
+                                                               for n, s in fl.signals.items()}),
+    }
+
+
+DEGENERATE = ["no velocity sample in the window", "two force samples", "one force sample",
+              "NaN velocity in the window", "NaN force in the window", "a pulse at the log's last sample",
+              "a pulse at the log's first sample"]
+
+
+@pytest.fixture(scope="module")
+def degenerate():
+    return _degenerate_flights()
+
+
+@pytest.mark.parametrize("case", DEGENERATE)
+def test_a_degenerate_pulse_gives_null_estimates_with_reasons(degenerate, case):
+    res, flights = degenerate
+    an = analyze_flight(flights[case], res.scenario.vehicle, load_library())
+    for p in an.pulses:
+        for est in (p.approach_velocity, p.rebound_velocity, p.cor, p.cor_surface, p.k_contact, p.k_surface):
+            if est.value is None:
+                assert est.reason, case
+            else:
+                assert np.isfinite(est.value), case
+                assert est.ci is None or all(np.isfinite(est.ci)), case
+        assert p.cor.value is None or 0.0 <= p.cor.value <= 1.2
+
+
+def test_each_estimator_is_guarded(monkeypatch):
+    """A fit that raises fails its own estimates only, with a note; a failure of the
+    whole estimation fails that pulse only."""
+    from inspectfly_logs import analysis, estimate
+
+    res = simulated({"surface": {"material": "wood"}, "flight": {"seed": 21}})
+
+    def broken(*args, **kwargs):
+        raise ValueError("all the input array dimensions except for the concatenation axis must match exactly")
+
+    monkeypatch.setattr(estimate, "fit_velocity", broken)
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    p = an.pulses[0]
+    assert p.k_contact.value is not None and p.cor_surface.value is not None  # the force fit stands
+    assert any("velocity fit failed (ValueError" in w for w in an.warnings)
+    monkeypatch.setattr(analysis, "estimate_pulse", broken)
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    assert an.pulses and all(p.cor.value is None and "estimation failed" in p.cor.reason for p in an.pulses)
+    assert an.impacts  # the impacts are still there, with null estimates

@@ -12,7 +12,6 @@ from __future__ import annotations
 import csv
 import glob
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import UsageError
@@ -87,14 +86,24 @@ def log_names(logs: list[Path]) -> dict[Path, str]:
     return {log: r.relative_to(root).as_posix() for log, r in zip(logs, resolved)}
 
 
-@dataclass(frozen=True)
 class LogTable:
     """A CSV with a `log` column: a log's row is found by its path (absolute, or relative
     to the table's folder or to the working directory) or by its name (with or without
-    its suffix)."""
+    its suffix). Indexed once, so a season's table against a season's logs is a lookup
+    per log, not a scan."""
 
-    path: Path
-    rows: list[dict[str, str]]
+    def __init__(self, path: Path, rows: list[dict[str, str]]) -> None:
+        self.path = path
+        self.rows = rows
+        self._by_path: dict[Path, int] = {}
+        self._by_name: dict[str, int] = {}
+        for k, row in enumerate(rows):  # a later row corrects an earlier one
+            key = Path(row["log"])
+            bases = [Path.cwd()] if key.is_absolute() else [path.parent, Path.cwd()]
+            for base in bases:
+                self._by_path[(base / key).resolve()] = k
+            if len(key.parts) == 1:
+                self._by_name[row["log"]] = k
 
     @classmethod
     def read(cls, path: Path, required: tuple[str, ...], allowed: tuple[str, ...] | None = None) -> LogTable:
@@ -117,25 +126,28 @@ class LogTable:
                 raise UsageError(f"{path}: unknown column '{unknown[0]}' (known: log, {', '.join(allowed)})")
         return cls(path, [r for r in rows if r.get("log")])
 
-    def _matches(self, key: str, log: Path) -> bool:
+    def _matches(self, log: Path) -> list[int]:
         target = log.resolve()
-        candidate = Path(key)
-        bases = [Path.cwd()] if candidate.is_absolute() else [self.path.parent, Path.cwd()]
-        if any((b / candidate).resolve() == target for b in bases):
-            return True
-        if len(candidate.parts) == 1:
-            name = target.name
-            return key in (name, Path(name).stem if target.is_file() else name)
-        return False
+        names = [target.name] + ([Path(target.name).stem] if target.is_file() else [])
+        return [k for k in (self._by_path.get(target), *(self._by_name.get(n) for n in names)) if k is not None]
+
+    def _index(self, log: Path) -> int | None:
+        found = self._matches(log)
+        return max(found) if found else None
 
     def row_for(self, log: Path) -> dict[str, str] | None:
         """The last row that names the log (a later row corrects an earlier one)."""
-        found = None
-        for row in self.rows:
-            if self._matches(row["log"], log):
-                found = row
-        return found
+        k = self._index(log)
+        return None if k is None else self.rows[k]
 
     def unmatched(self, logs: list[Path]) -> list[str]:
         """Rows that name none of the logs (a typo in a table is worth a warning)."""
-        return [row["log"] for row in self.rows if not any(self._matches(row["log"], log) for log in logs)]
+        used: set[int | None] = set()
+        for log in logs:
+            used.update(self._matches(log))
+        return [row["log"] for k, row in enumerate(self.rows) if k not in used and not self._shadowed(k, used)]
+
+    def _shadowed(self, k: int, used: set[int | None]) -> bool:
+        """A row corrected by a later one for the same log is not a typo."""
+        key = self.rows[k]["log"]
+        return any(j is not None and j > k and self.rows[j]["log"] == key for j in used)

@@ -229,17 +229,17 @@ def run_jobs(jobs: Iterable[Job], n_jobs: int, timeout_s: float | None,
             on_outcome(analyze_job(job))
         return
     preload()
-    pool = _Pool(mp.get_context("fork"), n_jobs, timeout_s, on_outcome)
+    pool = _Pool(mp.get_context("fork"), n_jobs)
     with _InterruptGuard() as guard:
         try:
-            pool.run(deque(jobs), guard)
+            pool.run(deque(jobs), timeout_s, on_outcome, guard)
         finally:
             pool.close()
 
 
 class _Pool:
-    def __init__(self, ctx: Any, size: int, timeout_s: float | None, on_outcome: Callable[[Outcome], None]) -> None:
-        self.ctx, self.size, self.timeout_s, self.on_outcome = ctx, size, timeout_s, on_outcome
+    def __init__(self, ctx: Any, size: int) -> None:
+        self.ctx, self.size = ctx, size
         self.workers: list[_Worker] = []
         self.forked = 0
 
@@ -266,7 +266,9 @@ class _Pool:
                 self._drop(worker)
                 pending.appendleft(job)
 
-    def run(self, pending: deque[Job], guard: _InterruptGuard) -> None:
+    def run(self, pending: deque[Job], timeout_s: float | None, on_outcome: Callable[[Outcome], None],
+            guard: _InterruptGuard) -> None:
+        self.timeout_s, self.on_outcome = timeout_s, on_outcome
         while pending or any(w.job is not None for w in self.workers):
             guard.check()
             self._assign(pending)
@@ -297,8 +299,19 @@ class _Pool:
             self._drop(worker, retire=worker.job is None)
 
 
+_LOCAL = threading.local()  # a Dask worker thread's own pool, kept from one task to the next
+
+
 def run_one(job: Job, timeout_s: float | None) -> Outcome:
-    """One job with the same isolation, for a worker elsewhere (a Dask task)."""
+    """One job with the same isolation, for a worker elsewhere (a Dask task). The pool
+    stays for the thread's next task, so its worker lives for many logs too."""
+    if not can_fork_children():
+        return analyze_job(job)
+    pool = getattr(_LOCAL, "pool", None)
+    if pool is None:
+        preload()
+        pool = _LOCAL.pool = _Pool(mp.get_context("fork"), 1)
     done: list[Outcome] = []
-    run_jobs([job], 1, timeout_s, done.append)
+    with _InterruptGuard() as guard:
+        pool.run(deque([job]), timeout_s, done.append, guard)
     return done[0]

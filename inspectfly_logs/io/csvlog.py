@@ -44,6 +44,24 @@ def _format_ns(t_ns: int) -> str:
     return f"{sign}{whole}.{frac:09d}"
 
 
+# The time column's unit, from its magnitude: seconds, or ms, µs or ns since the epoch
+# (PlotJuggler's and `rostopic echo -p`'s `%time` is ns). Relative times in seconds stay
+# far below 1e11 (3000 years); seconds since the epoch are about 1.7e9.
+EPOCH_UNITS = ((1e16, "ns", 1), (1e13, "µs", 1_000), (1e11, "ms", 1_000_000))
+
+
+def times_ns(values: np.ndarray) -> tuple[np.ndarray, str]:
+    """Integer ns from a time column, and the unit it was read in. Integer columns stay
+    integers (ns since the epoch do not fit a float's 53 bits)."""
+    biggest = float(np.max(np.abs(values.astype(np.float64)))) if values.size else 0.0
+    unit, scale = next(((u, k) for limit, u, k in EPOCH_UNITS if biggest >= limit), ("s", None))
+    if scale is None:
+        return np.rint(values.astype(np.float64) * 1e9).astype(np.int64), unit
+    if np.issubdtype(values.dtype, np.integer):
+        return values.astype(np.int64) * scale, unit
+    return np.rint(values.astype(np.float64) * scale).astype(np.int64), unit
+
+
 class CsvLog:
     """A CSV log behind the reader interface."""
 
@@ -64,14 +82,17 @@ class CsvLog:
             raise UnreadableLog(f"{path}: a CSV log needs a time column and at least one signal")
         self.is_sim = columns[:2] == ["t", "force_n"]
         self.time_column = next((c for c in columns if c.lower() in TIME_NAMES), columns[0])
-        t = pd.to_numeric(frame[self.time_column], errors="coerce").to_numpy(dtype=np.float64)
+        raw = pd.to_numeric(frame[self.time_column], errors="coerce")
+        t = raw.to_numpy(dtype=np.float64)
         good = np.isfinite(t)
         if not good.any():
             raise UnreadableLog(f"{path}: column '{self.time_column}' holds no times")
         if not good.all():
             self.warnings.append(f"{int((~good).sum())} rows without a valid time were dropped")
         frame = frame.loc[good]
-        t_ns = np.rint(t[good] * 1e9).astype(np.int64)
+        t_ns, unit = times_ns(raw[good].to_numpy())
+        if unit != "s":
+            self.warnings.append(f"column '{self.time_column}' read as {unit} since the epoch (its magnitude)")
         if np.any(np.diff(t_ns) < 0):
             order = np.argsort(t_ns, kind="stable")
             t_ns, frame = t_ns[order], frame.iloc[order]

@@ -57,9 +57,9 @@ class McapLog:
             self._scan()
         if self._records == 0:
             raise UnreadableLog(f"{path}: not one valid MCAP record could be read")
-        if not self.channels:
+        if not self.channels:  # a valid MCAP with nothing in it: info lists nothing, analyze finds no force
             where = f" (damaged: {self.recovered['stopped_at']})" if self.recovered else ""
-            raise MissingSignal(f"{path}: an MCAP file without any message{where}")
+            self.warnings.append(f"an MCAP file without any channel or message{where}")
 
     # -- what is in the file ----------------------------------------------------
     def _from_summary(self) -> bool:

@@ -69,3 +69,17 @@ def test_missing_path_is_a_usage_error(tmp_path):
 def test_unknown_output_format(simulated, tmp_path):
     with pytest.raises(UsageError):
         write_flight(simulated.flight, tmp_path / "f.xyz")
+
+
+def test_epoch_times_are_read_by_their_magnitude():
+    from inspectfly_logs.io.csvlog import times_ns
+
+    ns = np.array([1_600_000_000_000_000_123, 1_600_000_000_001_000_123], dtype=np.int64)
+    t, unit = times_ns(ns)
+    assert unit == "ns" and (t == ns).all()  # integers stay exact (a float would round to 256 ns)
+    t, unit = times_ns(np.array([1.6e12, 1.6e12 + 2.5]))
+    assert unit == "ms" and (t == [1_600_000_000_000_000_000, 1_600_000_000_002_500_000]).all()
+    t, unit = times_ns(np.array([0.0, 0.001, 2.5]))
+    assert unit == "s" and (t == [0, 1_000_000, 2_500_000_000]).all()
+    t, unit = times_ns(np.array([1.7e9, 1.7e9 + 0.5]))  # seconds since the epoch
+    assert unit == "s" and t[1] - t[0] == 500_000_000
