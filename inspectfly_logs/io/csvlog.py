@@ -59,7 +59,9 @@ def times_ns(values: np.ndarray) -> tuple[np.ndarray, str]:
         return np.rint(values.astype(np.float64) * 1e9).astype(np.int64), unit
     if np.issubdtype(values.dtype, np.integer):
         return values.astype(np.int64) * scale, unit
-    return np.rint(values.astype(np.float64) * scale).astype(np.int64), unit
+    v = values.astype(np.float64)
+    whole = np.floor(v)  # whole units and the fraction apart: a float of ~1e18 ns cannot hold its last digits
+    return whole.astype(np.int64) * scale + np.rint((v - whole) * scale).astype(np.int64), unit
 
 
 class CsvLog:

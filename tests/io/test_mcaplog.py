@@ -136,11 +136,13 @@ def test_damaged_files(mcap_path, tmp_path, cli):
     path = tmp_path / "flipped.mcap"
     path.write_bytes(bytes(flipped))
     assert cli("info", str(path)).returncode in (0, 4)
-    # Only the magic and the header record: a log with no message, exit 4.
+    # Only the magic and the header record: a log with nothing in it; info lists nothing
+    # (exit 0, as for an empty bag), analyze finds no force (exit 4).
     header_end = 17 + int.from_bytes(data[9:17], "little")
     path = tmp_path / "head.mcap"
     path.write_bytes(data[: header_end + 3])
-    assert cli("info", str(path)).returncode == 4
+    assert cli("info", str(path)).returncode == 0
+    assert cli("analyze", str(path), "--mass", "2.5").returncode == 4
     # Nothing of a log: exit 3, one line.
     nothing = (("empty.mcap", b""), ("random.mcap", np.random.default_rng(0).bytes(5000)),
                ("text.mcap", b"this is not an mcap file\n" * 20), ("magic.mcap", b"\x89MCAP0\r\n" + b"\xff" * 9))
