@@ -8,7 +8,8 @@ labels. It measures, each through the CLI as a user runs it:
 - wall time with 1 and 2 jobs and on a local Dask cluster, and the speed-up;
 - the per-log overhead: the batch's time per log against the same analysis in one
   process (`analyze_log` and the report, warmed up), and against `inspectfly analyze`
-  run once per log (which pays the interpreter's start-up every time);
+  run once per log (which pays the interpreter's start-up every time); and the fixed
+  cost of a batch (a batch of one log) apart from the per-log one;
 - that every verdict equals the single-log analysis' (every flight), and a sample of
   single `inspectfly analyze` runs;
 - the batch process's memory over the run (its RSS sampled; the 2nd and 9th tenths) and
@@ -185,6 +186,7 @@ def main() -> None:
     base = runs["1 job"]
     n = base["summary"]["totals"]["logs"]
     logs = [Path(r["log"]) for r in base["summary"]["logs"]]
+    fixed = run_batch([str(logs[0]), "--out", str(work / "out_one"), "--jobs", "1"])["wall_s"] - 0.0
     per_log_inproc, single = single_analyses(logs)
     sample = logs[:: max(1, len(logs) // a.cli_sample)][: a.cli_sample]
     per_log_cli, single_cli = cli_analyses(sample)
@@ -202,9 +204,12 @@ def main() -> None:
             for label, r in runs.items()}
     same_cli = all(single_cli[str(log)] == single[str(log)] for log in sample)
     one = base["wall_s"] / n
+    marginal = (base["wall_s"] - (fixed - per_log_inproc)) / n  # less what a batch of one costs beyond its log
     print(f"\nper-log overhead of the batch (1 job): {one:.3f} s a log against {per_log_inproc:.3f} s for the same "
           f"analysis in one process ({(one / per_log_inproc - 1):+.1%}), and against {per_log_cli:.3f} s for "
-          f"`inspectfly analyze` run once per log ({(one / per_log_cli - 1):+.1%}; {len(sample)} logs)")
+          f"`inspectfly analyze` run once per log ({(one / per_log_cli - 1):+.1%}; {len(sample)} logs). "
+          f"A batch of one log takes {fixed:.2f} s (start-up, imports, summary and figures): without that fixed "
+          f"part, {marginal:.3f} s a log ({(marginal / per_log_inproc - 1):+.1%} against one process)")
     print("verdicts equal to the single-log analysis on every flight: "
           + ", ".join(f"{k}: {'yes' if v else 'NO'}" for k, v in same.items())
           + f"; `inspectfly analyze` agrees on the {len(sample)} sampled: {'yes' if same_cli else 'NO'}")

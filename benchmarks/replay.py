@@ -7,7 +7,13 @@ difference as a share of its range); then fly the what-if without overrides
 against the surface identified from the log, and compare with the log: the
 bounce count, the peak force and the time to a steady force.
 
-    python benchmarks/replay.py --flights 100 --jobs 2
+    python benchmarks/replay.py --flights 100 --jobs 2 [--validation ../shared/validation]
+
+Each flight is also replayed as a real rig logs it: the state at 50 Hz, no command,
+and a vehicle file whose hover time is a second off the flown one (the operator's
+plan); the replay must still agree, taking the plan from the log. Then the
+validation flights (../shared/validation, those with a NAME.replay.toml) are replayed
+through the CLI exactly as its score_replay.py does.
 
 Targets: same state on ≥ 99.5% of ticks and command RMS ≤ 2% of its range; what-if:
 bounce count right on ≥ 95% of flights, peak force within 10%, time to steady force
@@ -22,6 +28,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import argparse
+import json
+import shutil
+import subprocess
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -35,9 +44,54 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from accuracy import draw_scenario
 
 from inspectfly_logs.analysis import analyze_flight
+from inspectfly_logs.flight import Flight, Signal
 from inspectfly_logs.materials import load_library
 from inspectfly_logs.replay import replay, what_if
 from inspectfly_logs.sim import scenario_from_dict, simulate
+from inspectfly_logs.vehicle import vehicle_from_dict
+
+
+def as_a_rig_logs_it(flight: Flight) -> Flight:
+    """The state at a tenth of the controller's rate (50 Hz), and no command."""
+    signals = {k: v for k, v in flight.signals.items() if k != "command"}
+    st = signals["state"]
+    signals["state"] = Signal(st.t_ns[::10], st.values[::10], st.unit, st.selector)
+    return Flight(flight.source, signals)
+
+
+def validation_replays(data: Path) -> None:
+    """`inspectfly replay` on the validation flights, as score_replay.py runs it."""
+    sys.path.insert(0, str(data))
+    from score import build_args  # the scorer's own command lines
+
+    cli = [shutil.which("inspectfly") or sys.executable, *([] if shutil.which("inspectfly") else
+                                                           ["-m", "inspectfly_logs.cli"])]
+    print(f"\n## Validation flights ({data}), through the CLI\n")
+    print("| flight | mode | state logged | command logged | state agreement | reactive transitions matched | "
+          "command RMS / range |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    bad = 0
+    for tp in sorted(data.glob("*.truth.json")):
+        t = json.loads(tp.read_text())
+        vt = data / tp.name.replace(".truth.json", ".replay.toml")
+        if t["plan"]["n_approaches"] != 1 or not vt.exists():
+            continue
+        args = build_args(t, data / t["log"]["path"])
+        args[0] = "replay"
+        p = subprocess.run([*cli, *args, "--vehicle", str(vt)], capture_output=True, text=True)
+        if p.returncode != 0:
+            bad += 1
+            print(f"| {t['log']['path']} | {t['mode']} | | | failed: {p.stderr.strip()[:80]} | | |")
+            continue
+        ag = json.loads(p.stdout)["agreement"] or {}
+        tr = ag.get("transitions") or {}
+        state = f"{ag['state_agreement']:.4f}" if ag.get("state_agreement") is not None else "-"
+        cmd = f"{ag['command_rms_fraction_of_range']:.4f}" if ag.get("command_rms_fraction_of_range") is not None \
+            else "-"
+        matched = f"{tr['matched']}/{tr['checked']}" if tr else "-"
+        print(f"| {t['log']['path']} | {t['mode']} | {'yes' if t['log_spec'].get('state') else 'no'} | "
+              f"{'yes' if t['log_spec'].get('command') else 'no'} | {state} | {matched} | {cmd} |")
+    print(f"\nfailed: {bad}")
 
 
 def run_one(args: tuple[int, int]) -> dict:
@@ -48,9 +102,14 @@ def run_one(args: tuple[int, int]) -> dict:
         library = load_library()
         an = analyze_flight(res.flight, res.scenario.vehicle, library)
         rp = replay(res.flight, res.scenario.vehicle)
+        rig = replay(as_a_rig_logs_it(res.flight), vehicle_from_dict(
+            {"controller": {"hover_time_s": res.scenario.vehicle.controller.hover_time_s + 1.0}}, "benchmark",
+            base=res.scenario.vehicle))
         out = {"flight": i, "material": spec["surface"]["material"], "mode": spec["flight"]["mode"],
                "state_agreement": rp.agreement["state_agreement"],
-               "command_rms_fraction": rp.agreement["command_rms_fraction_of_range"]}
+               "command_rms_fraction": rp.agreement["command_rms_fraction_of_range"],
+               "rig_state_agreement": rig.agreement["state_agreement"],
+               "rig_transitions_unmatched": len(rig.agreement["transitions"]["unmatched"])}
         if an.impacts:
             wi = what_if(res.flight, an, {}, library)
             out.update(logged=wi["logged"], simulated=wi["simulated"])
@@ -64,6 +123,7 @@ def main() -> None:
     ap.add_argument("--flights", type=int, default=100)
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--validation", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "validation")
     args = ap.parse_args()
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs) as pool:
@@ -86,12 +146,21 @@ def main() -> None:
     print(f"| replay: ticks in the same state, min / median | {states.min():.4f} / {np.median(states):.4f} | ≥ 0.995 |")
     print(f"| replay: flights with ≥ 99.5% of ticks agreeing | {np.mean(states >= 0.995):.3f} | 1 |")
     print(f"| replay: command RMS / range, max / median | {cmd.max():.4f} / {np.median(cmd):.4f} | ≤ 0.02 |")
+    rig = np.array([r["rig_state_agreement"] for r in ok])
+    print(f"| replay as a rig logs it (state at 50 Hz, no command, hover 1 s off the vehicle file): logged state "
+          f"samples agreeing, min / median | {rig.min():.4f} / {np.median(rig):.4f} | ≥ 0.995 |")
+    print(f"| ... flights with a reactive transition the replay did not make | "
+          f"{sum(r['rig_transitions_unmatched'] > 0 for r in ok)} | 0 |")
     print(f"| what-if: bounce count right | {bounces:.3f} (n={len(wi)}) | ≥ 0.95 |")
     print(f"| what-if: held contact (or not) right | {contact_match:.3f} | |")
     print(f"| what-if: peak force within 10% | {np.mean(np.array(peak) <= 0.1):.3f} (median error {np.median(peak):.3f}) | 1 |")
     if steady:
         print(f"| what-if: time to steady force within 20% | {np.mean(np.array(steady) <= 0.2):.3f} "
               f"(n={len(steady)}, median error {np.median(steady):.3f}) | 1 |")
+
+
+    if args.validation and (args.validation / "manifest.json").is_file():
+        validation_replays(args.validation)
 
 
 if __name__ == "__main__":

@@ -119,28 +119,25 @@ def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) ->
     return Replay(ticks, states, commands, how, agreement, saturation(commands, ticks, vehicle), warnings)
 
 
-def _changes(t_ns: np.ndarray, codes: np.ndarray) -> list[tuple[int, int, int]]:
-    """(time of the first sample in the new state, from, to) of each change."""
-    idx = np.nonzero(codes[1:] != codes[:-1])[0] + 1
-    return [(int(t_ns[i]), int(codes[i - 1]), int(codes[i])) for i in idx]
-
-
 def _transitions(ticks_ns: np.ndarray, states: np.ndarray, state: Signal,
                  plan: list[float] | None) -> dict[str, Any]:
     """Which transitions were taken from the log (the plan's) and which were checked
-    (every reactive one): a logged transition is matched when the replay makes the same
-    one no later than the logged sample that shows it, and after the sample before."""
-    logged = _changes(state.t_ns, state.values)
-    replayed = _changes(ticks_ns, states)
+    (every reactive one). A logged change `a → b` is matched when the replay was in `a`
+    at the logged sample before it and is in `b` at the sample that shows it (a state
+    logged slower than the controller may skip a short one: the replay may pass
+    through it on the way)."""
+    v, t_ns = state.values, state.t_ns
+    changed = np.nonzero(v[1:] != v[:-1])[0] + 1
+    replayed = states[np.maximum(_held(ticks_ns, t_ns), 0)]
+    started = _held(ticks_ns, t_ns) >= 0
     checked, unmatched = 0, []
-    for t_new, a, b in logged:
+    for i in changed:
+        a, b = int(v[i - 1]), int(v[i])
         if (a, b) == (HOVER, APPROACH):
             continue
         checked += 1
-        k = int(np.searchsorted(state.t_ns, t_new))
-        t_before = int(state.t_ns[k - 1]) if k > 0 else -1
-        if not any(a2 == a and b2 == b and t_before < t2 <= t_new for t2, a2, b2 in replayed):
-            unmatched.append({"t": t_new / NS, "transition": f"{STATE_NAMES[a]} → {STATE_NAMES[b]}"})
+        if not (started[i - 1] and replayed[i - 1] == a and replayed[i] == b):
+            unmatched.append({"t": float(t_ns[i]) / NS, "transition": f"{STATE_NAMES[a]} → {STATE_NAMES[b]}"})
     return {"taken_from_log": [{"t": t, "transition": "hover → approach"} for t in (plan or []) if math.isfinite(t)],
             "checked": checked, "matched": checked - len(unmatched), "unmatched": unmatched[:20]}
 
