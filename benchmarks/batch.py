@@ -186,7 +186,7 @@ def main() -> None:
     base = runs["1 job"]
     n = base["summary"]["totals"]["logs"]
     logs = [Path(r["log"]) for r in base["summary"]["logs"]]
-    fixed = run_batch([str(logs[0]), "--out", str(work / "out_one"), "--jobs", "1"])["wall_s"] - 0.0
+    fixed = run_batch([str(logs[0]), "--out", str(work / "out_one"), "--jobs", "1"])["wall_s"]
     per_log_inproc, single = single_analyses(logs)
     sample = logs[:: max(1, len(logs) // a.cli_sample)][: a.cli_sample]
     per_log_cli, single_cli = cli_analyses(sample)

@@ -92,6 +92,12 @@ def test_one_recording_per_flight_and_a_summary(mixed_batch: dict) -> None:
     ids = [r.recording_id for r in reader.recordings()]
     assert len(ids) == 4 == len(set(ids))  # three flights and the summary, each its own id
     assert len(reader.blueprints()) == 4
+    entities = {r.recording_id: {c.entity_path for c in reader.stream(store=r).to_chunks()}
+                for r in reader.recordings()}
+    summaries = [e for e in entities.values() if "/summary" in e]
+    assert len(summaries) == 1  # the batch's table, in a recording of its own
+    flights = [e for e in entities.values() if "/force/corrected" in e]
+    assert len(flights) == 3  # every flight as `view` records it
     assert not [p for p in mixed_batch["rrd"].parent.iterdir() if p.name.startswith(".batch.rrd")]
 
 
@@ -178,3 +184,28 @@ def test_per_log_options_win_over_the_flags(tmp_path: Path) -> None:
     assert given.returncode == 0, given.stdout
     row = json.loads(given.stdout)["logs"][0]
     assert row["material"] == "cardboard"
+
+
+def test_a_progress_bar_on_a_terminal(mixed_dir: Path) -> None:
+    """On a terminal, stderr shows done, failed and left; off one, nothing (above)."""
+    import pty
+    import select
+
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: the CLI on a pseudo-terminal
+        os.execvp(cli_command()[0], [*cli_command(), "batch", str(mixed_dir), "--jobs", "1", "--no-figures"])
+    out, deadline = b"", time.monotonic() + 120
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([fd], [], [], 0.5)
+        if ready:
+            try:
+                chunk = os.read(fd, 4096)
+            except OSError:
+                break
+            if not chunk:
+                break
+            out += chunk
+    _, status = os.waitpid(pid, 0)
+    text = out.decode(errors="replace")
+    assert os.waitstatus_to_exitcode(status) == 5
+    assert "0 failed, 4 left" in text and "1 failed, 0 left" in text
