@@ -100,7 +100,11 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
     desired = c.desired_force_n if vehicle_from_file else None
     contacts = [contact_metrics(seg, span, desired) for span in seg.contacts]
     for cm in contacts:
-        if cm.force_error_rms_n < 2 * cm.noise_floor_n:
+        if cm.force_error_rms_n is None:
+            warnings.append(f"contact at {cm.span.t_start:.2f} s: the force never became steady "
+                            f"(within max(5% of F_d, 3σ) of {cm.desired_force_n:.2f} N for 0.2 s): no mean force "
+                            "or force error")
+        elif cm.force_error_rms_n < 2 * cm.noise_floor_n:
             warnings.append(f"contact at {cm.span.t_start:.2f} s: the force error ({cm.force_error_rms_n:.3f} N RMS) "
                             f"is within twice the sensor's noise floor ({cm.noise_floor_n:.3f} N)")
     return Analysis(flight, vehicle, model, seg, pulses, impacts, surface, classification, contacts, warnings)

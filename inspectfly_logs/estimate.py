@@ -665,16 +665,23 @@ def combine_surface(pulses: list[PulseEstimate], k_tool: float) -> SurfaceEstima
 @dataclass
 class ContactMetrics:
     span: ContactSpan
-    mean_force_n: float
-    force_error_rms_n: float
+    mean_force_n: float | None  # over the steady part: None when the force never became steady
+    force_error_rms_n: float | None
     noise_floor_n: float
-    time_to_steady_s: float | None
+    time_to_steady_s: float | None  # from the onset of the impact that began the contact
     desired_force_n: float
     desired_from: str
+    t_steady: float | None = None  # when the steady part begins (report time, s)
+
+    @property
+    def steady_duration_s(self) -> float:
+        return 0.0 if self.t_steady is None else max(self.span.t_end - self.t_steady, 0.0)
 
 
 def contact_metrics(seg: Segmentation, span: ContactSpan, desired: float | None) -> ContactMetrics:
-    """The paper's contact figures on the measured (bias-corrected) force."""
+    """The paper's contact figures on the measured (bias-corrected) force. The mean and
+    the error RMS cover the steady part only (physics.md §3): the impact's transient at
+    the start of a contact is not a force-tracking error."""
     t, f = seg.t, seg.corrected
     sel = (t >= span.t_start) & (t <= span.t_end)
     fs, ts = f[sel], t[sel]
@@ -686,7 +693,7 @@ def contact_metrics(seg: Segmentation, span: ContactSpan, desired: float | None)
     onset = (seg.impacts[span.impact_index].pulses[0].t_onset if span.impact_index is not None
              else span.t_start)
     tol = max(0.05 * desired, 3 * seg.noise_n)
-    steady = None
+    t_steady = None
     # The rule is tested on a 10 ms moving mean: on raw samples a 3σ band is left by
     # noise alone somewhere in most 0.2 s windows.
     n_avg = max(1, int(round(0.01 / max(float(np.median(np.diff(ts))) if ts.size > 1 else 0.01, 1e-6))))
@@ -697,9 +704,12 @@ def contact_metrics(seg: Segmentation, span: ContactSpan, desired: float | None)
         if flag:
             run_start = ti if run_start is None else run_start
             if ti - run_start >= 0.2:
-                steady = float(run_start - onset)
+                t_steady = float(run_start)
                 break
         else:
             run_start = None
-    return ContactMetrics(span, float(np.mean(fs)), float(np.sqrt(np.mean((fs - desired) ** 2))),
-                          seg.noise_n, steady, desired, how)
+    if t_steady is None:
+        return ContactMetrics(span, None, None, seg.noise_n, None, desired, how)
+    part = fs[ts >= t_steady]
+    return ContactMetrics(span, float(np.mean(part)), float(np.sqrt(np.mean((part - desired) ** 2))),
+                          seg.noise_n, t_steady - onset, desired, how, t_steady)

@@ -98,6 +98,7 @@ def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from:
         "duration_s": _num(c.span.t_end - c.span.t_start), "mean_force_n": _num(c.mean_force_n),
         "force_error_rms_n": _num(c.force_error_rms_n), "noise_floor_n": _num(c.noise_floor_n),
         "time_to_steady_s": _num(c.time_to_steady_s), "losses_of_contact": c.span.losses,
+        "t_steady": _num(c.t_steady, 9), "steady_duration_s": _num(c.steady_duration_s),
         "desired_force_n": _num(c.desired_force_n), "desired_force_from": c.desired_from,
     } for c in an.contacts]
     return {
@@ -120,21 +121,29 @@ def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from:
 
 
 def summarise_contacts(contacts: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """The contract's `contact`: the contacts summed up."""
+    """The contract's `contact`: the contacts summed up. The mean force and the error
+    are over the steady parts, so they are weighted by the steady parts' durations."""
     if not contacts:
         return None
-    durations = [c["duration_s"] for c in contacts]
-    total = sum(durations)
+    steady = [(c, c["steady_duration_s"]) for c in contacts if c["force_error_rms_n"] is not None]
+    weight = sum(d for _, d in steady)
+    mean = rms = None
+    if steady and weight > 0:
+        mean = sum(c["mean_force_n"] * d for c, d in steady) / weight
+        rms = math.sqrt(sum(c["force_error_rms_n"] ** 2 * d for c, d in steady) / weight)
+    elif steady:
+        mean = steady[0][0]["mean_force_n"]
+        rms = steady[0][0]["force_error_rms_n"]
     return {
         "t_start": min(c["t_start"] for c in contacts),
         "t_end": max(c["t_end"] for c in contacts),
-        "duration_s": _num(total),
-        "mean_force_n": _num(sum(c["mean_force_n"] * d for c, d in zip(contacts, durations)) / total),
-        "force_error_rms_n": _num(math.sqrt(sum(c["force_error_rms_n"] ** 2 * d
-                                                for c, d in zip(contacts, durations)) / total)),
+        "duration_s": _num(sum(c["duration_s"] for c in contacts)),
+        "mean_force_n": _num(mean),
+        "force_error_rms_n": _num(rms),
         "noise_floor_n": contacts[0]["noise_floor_n"],
         "time_to_steady_s": contacts[0]["time_to_steady_s"],
         "losses_of_contact": sum(c["losses_of_contact"] for c in contacts),
+        "steady_duration_s": _num(weight),
     }
 
 
@@ -220,8 +229,9 @@ def render_text(report: dict[str, Any]) -> str:
     out += ["", "surface  " + verdict_text(report)]
     for c in report["contacts"]:
         steady = f"{c['time_to_steady_s']:.3f} s" if c["time_to_steady_s"] is not None else "never"
-        out.append(f"contact  {c['t_start']:.2f}–{c['t_end']:.2f} s: mean {c['mean_force_n']:.3f} N, error "
-                   f"{c['force_error_rms_n']:.3f} N RMS (noise floor {c['noise_floor_n']:.3f} N), steady after "
+        out.append(f"contact  {c['t_start']:.2f}–{c['t_end']:.2f} s: steady mean {_pm(c['mean_force_n'], None)} N, "
+                   f"error {_pm(c['force_error_rms_n'], None)} N RMS (noise floor {c['noise_floor_n']:.3f} N), "
+                   "steady after "
                    f"{steady}, {c['losses_of_contact']} losses of contact")
     if report["warnings"]:
         out += ["", "warnings"] + [f"  - {w}" for w in report["warnings"]]
@@ -257,12 +267,12 @@ def render_markdown(report: dict[str, Any], figures: dict[str, Any] | None = Non
         out += ["", "### Velocity through each impact", "", f"![the velocity of every impact from its onset]"
                 f"({figures['bounces']})"]
     if report["contacts"]:
-        out += ["", "## Contacts", "", "| start s | end s | mean N | error RMS N | noise floor N | "
+        out += ["", "## Contacts", "", "| start s | end s | steady mean N | steady error RMS N | noise floor N | "
                 "time to steady s | losses |", "| --- | --- | --- | --- | --- | --- | --- |"]
         for c in report["contacts"]:
             steady = f"{c['time_to_steady_s']:.3f}" if c["time_to_steady_s"] is not None else "never"
-            out.append(f"| {c['t_start']:.3f} | {c['t_end']:.3f} | {c['mean_force_n']:.3f} | "
-                       f"{c['force_error_rms_n']:.3f} | {c['noise_floor_n']:.3f} | {steady} | "
+            out.append(f"| {c['t_start']:.3f} | {c['t_end']:.3f} | {_pm(c['mean_force_n'], None)} | "
+                       f"{_pm(c['force_error_rms_n'], None)} | {c['noise_floor_n']:.3f} | {steady} | "
                        f"{c['losses_of_contact']} |")
     if report["warnings"]:
         out += ["", "## Warnings", ""] + [f"- {w}" for w in report["warnings"]]

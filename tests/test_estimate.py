@@ -201,3 +201,25 @@ def test_each_estimator_is_guarded(monkeypatch):
     an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
     assert an.pulses and all(p.cor.value is None and "estimation failed" in p.cor.reason for p in an.pulses)
     assert an.impacts  # the impacts are still there, with null estimates
+
+
+def test_a_contacts_force_error_covers_its_steady_part_only():
+    """physics.md §3: the impact's transient is not a tracking error; over the whole
+    contact the RMS was ten times the steady one."""
+    res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
+    cm, tc = an.contacts[0], res.truth["contacts"][0]
+    assert cm.t_steady is not None and cm.t_steady > cm.span.t_start
+    assert cm.mean_force_n == pytest.approx(tc["mean_force_n"], rel=0.03)
+    noisy_truth = np.hypot(tc["force_error_rms_n"], cm.noise_floor_n)  # the truth is noise-free
+    assert cm.force_error_rms_n == pytest.approx(noisy_truth, rel=0.3)
+    seg = an.segmentation
+    whole = seg.corrected[(seg.t >= cm.span.t_start) & (seg.t <= cm.span.t_end)]
+    assert np.sqrt(np.mean((whole - cm.desired_force_n) ** 2)) > 3 * cm.force_error_rms_n
+
+
+def test_a_contact_that_never_steadies_has_no_mean_or_error():
+    from inspectfly_logs.estimate import contact_metrics
+
+    res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
+    cm = contact_metrics(an.segmentation, an.contacts[0].span, desired=50.0)  # a force it never reaches
+    assert cm.mean_force_n is None and cm.force_error_rms_n is None and cm.time_to_steady_s is None

@@ -107,17 +107,19 @@ def _contacts(trajectory: Trajectory, pulses: list[dict], f_off: float, loss_tim
         onset = float(onsets[onsets <= t0 + step][-1]) if np.any(onsets <= t0 + step) else float(t0)
         ok = np.abs(f - desired) <= 0.05 * desired
         need = int(round(0.2 / step))
-        steady = None
+        steady = first = None
         run = 0
         for i, flag in enumerate(ok):
             run = run + 1 if flag else 0
             if run >= need:
-                steady = float(grid[s + i - need + 1] - onset)
+                first = i - need + 1
+                steady = float(grid[s + first] - onset)
                 break
+        part = f[first:] if first is not None else None  # the steady part only (physics.md §3)
         contacts.append({
             "t_start": float(t0), "t_end": float(t1), "duration_s": float(t1 - t0),
-            "mean_force_n": float(np.mean(f)),
-            "force_error_rms_n": float(np.sqrt(np.mean((f - desired) ** 2))),
+            "mean_force_n": float(np.mean(part)) if part is not None else None,
+            "force_error_rms_n": float(np.sqrt(np.mean((part - desired) ** 2))) if part is not None else None,
             "time_to_steady_s": steady, "losses_of_contact": int(losses),
         })
     return contacts
