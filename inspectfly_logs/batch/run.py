@@ -201,13 +201,16 @@ def run_batch(paths: list[str], opts: BatchOptions, library: dict[str, Material]
     finally:
         progress.stop()
     ordered = sorted(rows.values(), key=lambda r: order[r["name"]])
+    record = opts.rerun is not None and not interrupted and bool(parts)
+    if opts.rerun is not None and not record:
+        warnings.append(f"--rerun: no recording written ({'interrupted' if interrupted else 'no flight analysed'})")
     summary = sm.summary_dict(ordered, list(library), labels is not None, time.perf_counter() - start,
                               interrupted, warnings, planned=len(jobs))
     result = BatchResult(summary, ordered, interrupted)
     try:
         if opts.out is not None:
             result.written += write_summary(summary, opts.out, opts.figures, library)
-        if opts.rerun is not None and not interrupted and parts:
+        if record:
             from ..viz.recording import write_batch_recording
 
             result.written.append(write_batch_recording(

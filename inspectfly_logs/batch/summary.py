@@ -14,18 +14,18 @@ from typing import Any
 SCHEMA_VERSION = "1"
 NO_ESTIMATE = "(none)"  # the verdict of a log whose surface could not be estimated
 
-# (row key, report key in `surface`, short name in the tables)
+# The surface estimates a row carries: (the key in the report's `surface` and the row, the tables' name)
 ESTIMATES = (
-    ("cor_surface", "cor_surface", "e_s"),
-    ("contact_stiffness_n_per_m", "contact_stiffness_n_per_m", "K_t"),
-    ("surface_stiffness_n_per_m", "surface_stiffness_n_per_m", "K_e"),
-    ("cor", "cor", "CoR"),
+    ("cor_surface", "e_s"),
+    ("contact_stiffness_n_per_m", "K_t"),
+    ("surface_stiffness_n_per_m", "K_e"),
+    ("cor", "CoR"),
 )
 CONTACT_KEYS = ("mean_force_n", "force_error_rms_n", "time_to_steady_s", "losses_of_contact")
 
 ROW_FIELDS = (
     ["log", "name", "status", "reason", "exit_code", "format", "duration_s", "impacts", "material", "confidence"]
-    + [f"{key}{part}" for key, _, _ in ESTIMATES for part in ("", "_ci_low", "_ci_high")]
+    + [f"{key}{part}" for key, _ in ESTIMATES for part in ("", "_ci_low", "_ci_high")]
     + ["surface_stiffness_lower_n_per_m", "pulses_used", "tool_stiffness_n_per_m", "contacts"]
     + [f"contact_{k}" for k in CONTACT_KEYS]
     + ["warnings", "time_s", "resumed", "label", "agrees"]
@@ -47,9 +47,9 @@ def row_from(name: str, log: str, status: str, reason: str | None, exit_code: in
                pulses_used=surface.get("pulses_used"), contacts=len(report["contacts"]),
                tool_stiffness_n_per_m=report["vehicle"]["tool_stiffness_n_per_m"],
                warnings=len(report["warnings"]))
-    for key, rkey, _ in ESTIMATES:
-        row[key] = surface.get(rkey)
-        ci = surface.get(f"{rkey}_ci") or [None, None]
+    for key, _ in ESTIMATES:
+        row[key] = surface.get(key)
+        ci = surface.get(f"{key}_ci") or [None, None]
         row[f"{key}_ci_low"], row[f"{key}_ci_high"] = ci
     contact = report.get("contact") or {}
     for k in CONTACT_KEYS:
@@ -79,7 +79,7 @@ def per_material(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         entry["rows"].append(row)
     for entry in out.values():
         group = entry.pop("rows")
-        for key, _, _ in ESTIMATES:
+        for key, _ in ESTIMATES:
             entry[key] = _spread([r[key] for r in group if r[key] is not None])
     return dict(sorted(out.items()))
 
@@ -204,7 +204,7 @@ def _material_rows(summary: dict[str, Any]) -> list[list[str]]:
     out = []
     for name, entry in summary["materials"].items():
         cells = [name, str(entry["logs"])]
-        for key, _, _ in ESTIMATES:
+        for key, _ in ESTIMATES:
             s = entry[key]
             spec = ".3f" if key.startswith("cor") else ".3g"
             cells.append("-" if not s["n"] else f"{s['median']:{spec}} ({s['min']:{spec}} – {s['max']:{spec}})")
@@ -212,7 +212,7 @@ def _material_rows(summary: dict[str, Any]) -> list[list[str]]:
     return out
 
 
-MATERIAL_HEAD = ["verdict", "logs"] + [f"{short} median (min – max)" for _, _, short in ESTIMATES]
+MATERIAL_HEAD = ["verdict", "logs"] + [f"{short} median (min – max)" for _, short in ESTIMATES]
 
 
 def render(summary: dict[str, Any], markdown: bool = False, figures: dict[str, str] | None = None) -> str:
