@@ -19,19 +19,15 @@ LOCAL = "local"
 
 
 def _client(scheduler: str, n_jobs: int) -> tuple[Any, Any]:
-    try:
-        import dask
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        raise UsageError("--scheduler needs Dask: pip install 'inspectfly[dask]'") from None
+    import dask
+    from dask.distributed import Client, LocalCluster
+
     if scheduler == LOCAL:
         # non-daemonic workers, so that each log runs in a child that a timeout can kill
         with dask.config.set({"distributed.worker.daemon": False}):
             cluster = LocalCluster(n_workers=n_jobs, threads_per_worker=1, processes=True,
                                    dashboard_address=None, silence_logs=50)
         return Client(cluster), cluster
-    if not scheduler.startswith(("tcp://", "tls://", "ws://", "wss://", "inproc://")):
-        raise UsageError(f"--scheduler takes 'local' or a scheduler address (tcp://HOST:PORT), not {scheduler!r}")
     try:
         return Client(scheduler, timeout="10s"), None
     except (OSError, TimeoutError) as exc:
@@ -39,7 +35,14 @@ def _client(scheduler: str, n_jobs: int) -> tuple[Any, Any]:
 
 
 def dask_runner(scheduler: str) -> Callable[[list[Job], int, float | None, Callable[[Outcome], None]], None]:
-    """A runner with `runner.run_jobs`'s signature that sends the jobs to Dask."""
+    """A runner with `runner.run_jobs`'s signature that sends the jobs to Dask; the
+    arguments and the extra are checked here, before any log is read."""
+    if scheduler != LOCAL and not scheduler.startswith(("tcp://", "tls://", "ws://", "wss://", "inproc://")):
+        raise UsageError(f"--scheduler takes 'local' or a scheduler address (tcp://HOST:PORT), not {scheduler!r}")
+    try:
+        import dask.distributed  # noqa: F401
+    except ImportError:
+        raise UsageError("--scheduler needs Dask: pip install 'inspectfly[dask]'") from None
 
     def run(jobs: list[Job], n_jobs: int, timeout_s: float | None, on_outcome: Callable[[Outcome], None]) -> None:
         from dask.distributed import as_completed

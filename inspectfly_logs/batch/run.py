@@ -154,6 +154,7 @@ def run_batch(paths: list[str], opts: BatchOptions, library: dict[str, Material]
         raise UsageError("--resume needs --out (it skips logs whose report is there)")
     labels = LogTable.read(opts.labels, ("material",)) if opts.labels else None
     jobs, warnings = plan(paths, opts)
+    execute = _executor(opts)  # a bad --scheduler, or no Dask, is said before any work
     if labels:
         warnings += [f"{opts.labels}: '{name}' names no log of the batch"
                      for name in labels.unmatched([j.log for j in jobs])]
@@ -195,7 +196,7 @@ def run_batch(paths: list[str], opts: BatchOptions, library: dict[str, Material]
         warnings.append(f"--resume: the {len(jobs) - len(todo)} logs not analysed again are not in the recording")
     interrupted = False
     try:
-        _executor(opts)(todo, opts.jobs, opts.timeout_s, done)
+        execute(todo, opts.jobs, opts.timeout_s, done)
     except KeyboardInterrupt:
         interrupted = True
     finally:
