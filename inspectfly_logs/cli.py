@@ -64,6 +64,7 @@ ToolOpt = Annotated[float | None, typer.Option("--tool-stiffness", help="Tool sp
 TimeOpt = Annotated[str, typer.Option("--time", help="log (receive time, the default) or header stamps.")]
 MaterialsOpt = Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")]
 RerunOpt = Annotated[Path | None, typer.Option("--rerun", help="Write a Rerun recording of the flight (FILE.rrd).")]
+BounceGapOpt = Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
 
 
 def _check_output(log: Path, path: Path | None, option: str) -> None:
@@ -215,8 +216,7 @@ def analyze(
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
     materials: MaterialsOpt = None,
-    bounce_gap: Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
-    = 0.05,
+    bounce_gap: BounceGapOpt = 0.05,
     time: TimeOpt = "log",
 ) -> None:
     """Segment a flight, estimate CoR and stiffness per impact, classify the surface."""
@@ -340,8 +340,7 @@ def view(
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
     materials: MaterialsOpt = None,
-    bounce_gap: Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
-    = 0.05,
+    bounce_gap: BounceGapOpt = 0.05,
     time: TimeOpt = "log",
 ) -> None:
     """Open the segmented flight in the Rerun viewer, or save it (--save FILE.rrd)."""
@@ -380,9 +379,21 @@ PathsArg = Annotated[list[str], typer.Argument(
     show_default=False)]
 JobsOpt = Annotated[int | None, typer.Option("--jobs", help="Logs analysed at once (default: one a core).")]
 TimeoutOpt = Annotated[float | None, typer.Option("--timeout", help="Give up on a log after this many seconds.")]
+BatchVehicleOpt = Annotated[Path | None, typer.Option(
+    "--vehicle", help="Vehicle file for the logs without one of their own beside them.")]
 LogOptionsOpt = Annotated[Path | None, typer.Option(
     "--log-options", help="CSV with a 'log' column and any of mass, tool_stiffness, vehicle, force, velocity, "
                           "position, pose, state, command, imu: per-log values that win over the flags.")]
+
+
+def _checked_analysis(*args: Any) -> tuple[Any, Any]:
+    """A batch's analysis options (every log's), checked once before any log is read, and its library."""
+    from .materials import load_library
+    from .pipeline import AnalyzeOptions, check_options
+
+    analyze = AnalyzeOptions(*args)
+    check_options(analyze)
+    return analyze, load_library(analyze.materials)
 
 
 def _batch_options(out: Path | None, jobs: int | None, timeout: float | None, log_options: Path | None,
@@ -433,28 +444,22 @@ def batch(
     command: CommandOpt = None,
     pose: PoseOpt = None,
     imu: ImuOpt = None,
-    vehicle: Annotated[Path | None, typer.Option(
-        "--vehicle", help="Vehicle file for the logs without one of their own beside them.")] = None,
+    vehicle: BatchVehicleOpt = None,
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
     materials: MaterialsOpt = None,
-    bounce_gap: Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
-    = 0.05,
+    bounce_gap: BounceGapOpt = 0.05,
     time: TimeOpt = "log",
 ) -> None:
     """Analyse many logs in parallel: a report per log, one summary, a confusion matrix with labels."""
     from .batch.run import run_batch
     from .batch.summary import render, summary_json
-    from .materials import load_library
-    from .pipeline import AnalyzeOptions, check_options
 
     _check_rrd(rerun, "--rerun")
-    analyze = AnalyzeOptions(
+    analyze, library = _checked_analysis(
         _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
                    pose=pose, imu=imu),
         vehicle, mass, tool_stiffness, materials, bounce_gap, time)
-    check_options(analyze)
-    library = load_library(materials)
     opts = _batch_options(out, jobs, timeout, log_options, analyze, resume=resume, labels=labels,
                           scheduler=scheduler, rerun=rerun, figures=figures,
                           progress=sys.stderr.isatty() if progress is None else progress)
@@ -491,15 +496,13 @@ def calibrate(
     command: CommandOpt = None,
     pose: PoseOpt = None,
     imu: ImuOpt = None,
-    vehicle: Annotated[Path | None, typer.Option(
-        "--vehicle", help="Vehicle file for the logs without one of their own beside them.")] = None,
+    vehicle: BatchVehicleOpt = None,
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
     materials: Annotated[Path | None, typer.Option(
         "--materials", help="The library the flights are analysed with (the held-out flights are also "
                             "classified with it, for comparison).")] = None,
-    bounce_gap: Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
-    = 0.05,
+    bounce_gap: BounceGapOpt = 0.05,
     time: TimeOpt = "log",
 ) -> None:
     """Build a material library from labelled flights, and test it on held-out ones."""
@@ -508,19 +511,15 @@ def calibrate(
     from .batch.run import run_batch
     from .errors import UsageError
     from .io.atomic import atomic_write_text
-    from .materials import load_library
-    from .pipeline import AnalyzeOptions, check_options
 
     if not 0.0 <= test_fraction < 1.0:
         raise UsageError("--test-fraction takes a share from 0 up to (not including) 1")
     if out.suffix != ".toml" or out.is_dir():
         raise UsageError(f"--out takes a .toml file, not '{out}'")
-    analyze = AnalyzeOptions(
+    analyze, library = _checked_analysis(
         _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
                    pose=pose, imu=imu),
         vehicle, mass, tool_stiffness, materials, bounce_gap, time)
-    check_options(analyze)
-    library = load_library(materials)
     opts = _batch_options(reports, jobs, timeout, log_options, analyze, labels=labels,
                           progress=sys.stderr.isatty())
     result = run_batch(paths, opts, library)
