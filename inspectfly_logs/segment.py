@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .flight import STATE_NAMES, Flight, Signal
+from .flight import STATE_CODES, STATE_NAMES, Flight, Signal
 
 CONTACT_MIN_S = 0.5
 PHASE_NAMES = ("free", "approach", "impact", "contact", "retreat")
@@ -40,6 +40,7 @@ class Pulse:
     baseline_n: float  # the bias, re-zeroed from the free flight just before
     peak_force_n: float
     held: bool  # force sustained for contact_min_s or longer: no rebound
+    on_n: float = 0.0  # the onset threshold where it began (from the local noise)
 
     @property
     def duration_s(self) -> float:
@@ -103,22 +104,35 @@ def orient(values: np.ndarray) -> float:
     return 1.0 if (values.max() - med) >= (med - values.min()) else -1.0
 
 
+def bin_medians(t: np.ndarray, f: np.ndarray, bin_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Medians of `f` in bins of `bin_s` (NaN where a bin is empty) and each sample's bin,
+    by one sort rather than a loop over bins (a 2-hour log has 360 000 bins of 20 ms)."""
+    idx = ((t - t[0]) / bin_s).astype(np.int64)
+    n_bins = int(idx[-1]) + 1
+    counts = np.bincount(idx, minlength=n_bins)
+    span = float(np.ptp(f)) if f.size else 0.0
+    # One float sort by (bin, value): the value, scaled into [0, 1), below the bin number.
+    order = np.argsort(idx + (f - f.min()) / (span * 1.000001 + 1e-300), kind="stable")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    lo = f[order[np.minimum(starts + (counts - 1) // 2, f.size - 1)]]
+    hi = f[order[np.minimum(starts + counts // 2, f.size - 1)]]
+    med = np.where(counts > 0, 0.5 * (lo + hi), np.nan)
+    return med, idx
+
+
 def _baseline(t: np.ndarray, f: np.ndarray, active: np.ndarray, bin_s: float = 0.5) -> np.ndarray:
     """The slowly drifting bias: medians of quiet samples in bins, interpolated."""
     quiet = ~active
     if not quiet.any():
         return np.full_like(f, np.median(f))
-    edges = np.arange(t[0], t[-1] + bin_s, bin_s)
-    idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, len(edges) - 1)
-    centres, levels = [], []
-    for b in np.unique(idx[quiet]):
-        sel = quiet & (idx == b)
-        if sel.sum() >= 5:
-            centres.append(float(np.median(t[sel])))
-            levels.append(float(np.median(f[sel])))
-    if not centres:
-        return np.full_like(f, np.median(f[quiet]))
-    return np.interp(t, centres, levels)
+    tq, fq = t[quiet], f[quiet]
+    med, idx = bin_medians(tq, fq, bin_s)
+    counts = np.bincount(idx, minlength=med.size)
+    centres = np.bincount(idx, weights=tq, minlength=med.size) / np.maximum(counts, 1)
+    keep = counts >= 5
+    if not keep.any():
+        return np.full_like(f, np.median(fq))
+    return np.interp(t, centres[keep], med[keep])
 
 
 def sustained_runs(t: np.ndarray, f: np.ndarray, level: float, merge_gap: float,
@@ -138,26 +152,106 @@ def sustained_runs(t: np.ndarray, f: np.ndarray, level: float, merge_gap: float,
     return [(s, e, n) for s, e, n in runs if t[e] - t[s] >= min_duration]
 
 
-def _crossing(t: np.ndarray, f: np.ndarray, inside: int, outside: int) -> float:
-    """Where the corrected force crosses zero between an inside and an outside sample."""
-    fi, fo = f[inside], f[outside]
+def _crossing(t: np.ndarray, f: np.ndarray, level: float, inside: int, outside: int) -> float:
+    """Where the force crosses `level` between an inside and an outside sample."""
+    fi, fo = f[inside] - level, f[outside] - level
     if fi <= 0 or fo >= 0 or fi == fo:
         return float(t[outside] if fo >= 0 else 0.5 * (t[inside] + t[outside]))
     return float(t[outside] + (t[inside] - t[outside]) * (0 - fo) / (fi - fo))
 
 
-def find_pulses(t: np.ndarray, f: np.ndarray, p: SegmentParams) -> tuple[list[Pulse], np.ndarray, float]:
-    """Pulses by hysteresis on the bias-corrected force; returns (pulses, baseline, σ)."""
-    sigma = noise_sigma(f)
-    on = max(p.on_sigmas * sigma, p.min_on_n)
-    base = np.full_like(f, np.median(f))
+#: the pre-onset level: medians of LEVEL_BIN_S bins over the LEVEL_BINS bins before
+LEVEL_BIN_S, LEVEL_BINS = 0.02, 10
+NOISE_BIN_S = 2.0  # the local noise: robust spread in bins this long
+
+
+def _pre_level(t: np.ndarray, levels: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """At each sample, the force's level over the 0.2 s before its 20 ms bin: what a pulse
+    rises from. A bias that walks or steps over seconds moves it along; a touch, which
+    rises in milliseconds, stands out from it. `levels`: bin_medians(t, f, LEVEL_BIN_S)."""
+    med, idx = levels
+    filled = np.where(np.isnan(med), np.interp(np.arange(med.size), np.nonzero(~np.isnan(med))[0],
+                                               med[~np.isnan(med)]), med)
+    padded = np.concatenate([np.full(LEVEL_BINS, filled[0]), filled])
+    windows = np.lib.stride_tricks.sliding_window_view(padded, LEVEL_BINS)[: med.size]
+    return np.median(windows, axis=1)[idx]
+
+
+def local_noise(t: np.ndarray, f: np.ndarray, quiet: np.ndarray, levels: tuple[np.ndarray, np.ndarray]
+                ) -> np.ndarray:
+    """The noise around each sample: the robust spread of the quiet force about its 20 ms
+    level, in 2 s bins, never below the white-noise estimate from first differences.
+    (Differences alone under-read a low-passed sensor's noise, whose neighbours are alike.)"""
+    med, idx = levels
+    resid = np.abs(f - med[idx])[quiet]
+    floor = noise_sigma(f[quiet]) if quiet.sum() > 2 else noise_sigma(f)
+    if resid.size < 20:
+        return np.full(f.size, floor)
+    spread, nidx = bin_medians(t[quiet], resid, NOISE_BIN_S)
+    counts = np.bincount(nidx, minlength=spread.size)
+    centres = np.bincount(nidx, weights=t[quiet], minlength=spread.size) / np.maximum(counts, 1)
+    keep = counts >= 20
+    if not keep.any():
+        return np.full(f.size, floor)
+    # The MAD about a median of n samples reads low by about √((n−1)/n); n is the bin's size.
+    n = max(2.0, LEVEL_BIN_S * f.size / max(float(t[-1] - t[0]), 1e-9))
+    sigma = 1.4826 * spread[keep] * np.sqrt(n / (n - 1.0))
+    return np.maximum(np.interp(t, centres[keep], sigma), floor)
+
+
+CHAIN_S = 0.25  # a rise this soon after a pulse's end is judged against that pulse's level
+
+
+def _rises(t: np.ndarray, f: np.ndarray, threshold: np.ndarray, off_fraction: float,
+           levels: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Samples inside a pulse, found without a baseline: where the force rises above its
+    own pre-onset level by more than `threshold`, then on until it falls back to within
+    `off_fraction` of that threshold of the level it rose from (a held contact too).
+    Bounces, and a force that climbs back into a contact after them, are judged against
+    the level before their impact (the rolling level has risen with the impact)."""
+    level = _pre_level(t, levels)
+    rise = f - level > threshold
     active = np.zeros(f.size, dtype=bool)
+    starts = np.nonzero(rise & ~np.concatenate([[False], rise[:-1]]))[0]
+    end = -1
+    for s in starts:
+        if s <= end:
+            continue
+        base = level[s]
+        while True:
+            below = np.nonzero(f[s:] - base <= off_fraction * threshold[s])[0]
+            end = s + (int(below[0]) if below.size else f.size - s) - 1
+            active[s : end + 1] = True
+            stop = int(np.searchsorted(t, t[end] + CHAIN_S, side="right")) if end + 1 < f.size else end + 1
+            again = np.nonzero(f[end + 1 : stop] - base > threshold[end + 1 : stop])[0]
+            if again.size == 0:
+                break
+            s = end + 1 + int(again[0])
+    return active
+
+
+def find_pulses(t: np.ndarray, f: np.ndarray, p: SegmentParams) -> tuple[list[Pulse], np.ndarray, float]:
+    """Pulses by hysteresis on the bias-corrected force; returns (pulses, baseline, σ).
+
+    The bias is tracked locally (bins of quiet samples), and a pulse is judged against
+    the local noise, so that a long log's wandering bias and its temperature steps are
+    not taken for touches."""
+    grow_kernel = np.ones(11, dtype=np.int8)
+
+    def grown(mask: np.ndarray) -> np.ndarray:  # so that the quiet samples are really quiet
+        return np.convolve(mask.astype(np.int8), grow_kernel, mode="same") > 0
+
+    levels = bin_medians(t, f, LEVEL_BIN_S)
+    sigma = local_noise(t, f, np.ones(f.size, dtype=bool), levels)
+    on = np.maximum(p.on_sigmas * sigma, p.min_on_n)
+    grow = grown(_rises(t, f, on, p.off_fraction, levels))
+    base = _baseline(t, f, grow)
     for _ in range(2):
-        active = (f - base) > p.off_fraction * on
-        # Widen the active mask so the quiet samples are really quiet.
-        grow = np.convolve(active.astype(np.int8), np.ones(11, dtype=np.int8), mode="same") > 0
+        sigma = local_noise(t, f, ~grow, levels)
+        on = np.maximum(p.on_sigmas * sigma, p.min_on_n)
+        grow = grown((f - base) > p.off_fraction * on)
         base = _baseline(t, f, grow)
-    quiet_noise = float(np.std((f - base)[~grow])) if (~grow).sum() > 10 else sigma
+    quiet_noise = float(np.std((f - base)[~grow])) if (~grow).sum() > 10 else float(np.median(sigma))
     pulses: list[Pulse] = []
     g = f - base
     above_off = g > p.off_fraction * on
@@ -165,7 +259,8 @@ def find_pulses(t: np.ndarray, f: np.ndarray, p: SegmentParams) -> tuple[list[Pu
     starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1
     for s, e in zip(starts, ends):
         seg = g[s : e + 1]
-        if not ((seg > on).sum() >= 2 or seg.max() > 3 * on):
+        level_on = on[s : e + 1]
+        if not ((seg > level_on).sum() >= 2 or (seg - 3 * level_on).max() > 0):
             continue
         # Extend out to the baseline crossings (to the noise floor: a tail below it
         # carries no impulse worth the noise samples it would take in).
@@ -176,13 +271,13 @@ def find_pulses(t: np.ndarray, f: np.ndarray, p: SegmentParams) -> tuple[list[Pu
             e += 1
         # Re-zero from the free flight just before the pulse.
         t_on = t[s]
-        pre = (t >= t_on - 0.3) & (t < t_on - 0.01) & ~grow
-        level = float(np.median(f[pre])) if pre.sum() >= 5 else float(base[s])
-        gz = f - level
-        t0 = _crossing(t, gz, s, s - 1) if s > 0 else float(t[s])
-        t1 = _crossing(t, gz, e, e + 1) if e + 1 < g.size else float(t[e])
+        lo, hi = np.searchsorted(t, [t_on - 0.3, t_on - 0.01])
+        pre = ~grow[lo:hi]
+        level = float(np.median(f[lo:hi][pre])) if pre.sum() >= 5 else float(base[s])
+        t0 = _crossing(t, f, level, s, s - 1) if s > 0 else float(t[s])
+        t1 = _crossing(t, f, level, e, e + 1) if e + 1 < g.size else float(t[e])
         pulses.append(Pulse(int(s), int(e), t0, t1, level, float(seg.max()),
-                            held=(t1 - t0) >= p.contact_min_s))
+                            held=(t1 - t0) >= p.contact_min_s, on_n=float(on[s])))
     return pulses, base, float(quiet_noise)
 
 
@@ -333,6 +428,28 @@ def _state_disagreements(state: Signal, impacts: list[Impact], contacts: list[Co
     return notes
 
 
+HOVER_MARGIN_S = (0.05, 0.25)  # a pulse's hover: the state before its onset and after its end
+HOVER_FACTOR = 2.0  # in a hover the controller never reacted to, a pulse needs this × the onset threshold
+MAX_RISE_S = 0.05  # ... and to pass the threshold this soon after its onset (a touch rises in ms)
+
+
+def _in_hover(state: Signal, pulse: Pulse) -> bool:
+    """Whether the logged state is `hover` all through the pulse and just after it."""
+    t = state.t
+    lo = max(int(np.searchsorted(t, pulse.t_onset - HOVER_MARGIN_S[0], side="right")) - 1, 0)
+    hi = int(np.searchsorted(t, pulse.t_separation + HOVER_MARGIN_S[1], side="right"))
+    codes = state.values[lo:hi]
+    return codes.size > 0 and bool(np.all(codes == STATE_CODES["hover"]))
+
+
+def _touch_in_hover(t: np.ndarray, corrected: np.ndarray, pulse: Pulse) -> bool:
+    """The stronger case a pulse in an unreacting hover must make: a clear peak, reached fast."""
+    if pulse.peak_force_n < HOVER_FACTOR * pulse.on_n:
+        return False
+    above = np.nonzero(corrected[pulse.i0 : pulse.i1 + 1] > pulse.on_n)[0]
+    return above.size > 0 and t[pulse.i0 + above[0]] - pulse.t_onset <= MAX_RISE_S
+
+
 def segment(flight: Flight, params: SegmentParams, sign: float | None = None) -> Segmentation:
     """Pulses, impacts, contacts and phases of a flight (the force must have samples)."""
     force = flight.signals["force"]
@@ -345,11 +462,19 @@ def segment(flight: Flight, params: SegmentParams, sign: float | None = None) ->
             warnings.append("the force was logged with compression negative; its sign was reversed")
     f = sign * raw
     pulses, base, noise = find_pulses(t, f, params)
-    impacts = group_impacts(pulses, params.bounce_gap_s)
     corrected = f - base
+    state = flight.get("state")
+    if state is not None and len(state):
+        weak = [p for p in pulses if _in_hover(state, p) and not _touch_in_hover(t, corrected, p)]
+        if weak:
+            pulses = [p for p in pulses if p not in weak]
+            warnings.append(f"{len(weak)} force pulse{'s' if len(weak) > 1 else ''} during a logged hover that the "
+                            "controller never reacted to, too weak or too slow to be a touch, "
+                            f"{'were' if len(weak) > 1 else 'was'} left out (largest "
+                            f"{max(p.peak_force_n for p in weak):.2f} N)")
+    impacts = group_impacts(pulses, params.bounce_gap_s)
     contacts = find_contacts(t, corrected, impacts, params)
     t_start, t_end = 0.0, max(flight.source.duration_s, float(t[-1]) if t.size else 0.0)
-    state = flight.get("state")
     if state is not None and len(state):
         phases = _phases_from_state(state, t_end)
         if phases and phases[0].t_start > t_start:

@@ -88,3 +88,63 @@ def test_noise_sigma_ignores_slow_drift():
     rng = np.random.default_rng(0)
     x = np.linspace(0, 50, 20000) + rng.normal(0, 0.03, 20000)
     assert noise_sigma(x) == pytest.approx(0.03, rel=0.05)
+
+
+# -- long logs: a wandering bias, low-passed noise, long hovers (issue 11) ----------
+def _outing():
+    from inspectfly_logs.sim.outing import OutingSpec, simulate_outing
+
+    return simulate_outing(OutingSpec(minutes=6.0, blocks=2, approaches=1, seed=3))  # old: 1030 pulses
+
+
+def _with_bump(outing, t_mid, peak, width_s, state_code=None):
+    """The outing's flight with a half-sine force bump added (and the state there set)."""
+    from inspectfly_logs.flight import Flight, Signal
+
+    s = dict(outing.flight.signals)
+    f = s["force"]
+    x = (f.t - t_mid) / width_s + 0.5
+    bump = np.where((x > 0) & (x < 1), peak * np.sin(np.pi * np.clip(x, 0, 1)), 0.0)
+    s["force"] = Signal(f.t_ns, f.values + bump, f.unit, f.selector)
+    if state_code is not None:
+        st = s["state"]
+        codes = st.values.copy()
+        codes[np.abs(st.t - t_mid) < 1.0] = state_code
+        s["state"] = Signal(st.t_ns, codes, st.unit, st.selector)
+    return Flight(outing.flight.source, s)
+
+
+def test_long_hover_wandering_bias_is_not_impacts():
+    outing = _outing()
+    seg = segment(outing.flight, SegmentParams())
+    truth = outing.truth["pulses"]
+    assert len(seg.pulses) == len(truth) == 2
+    for p, tp in zip(seg.pulses, truth):
+        assert abs(p.t_onset - tp["t_onset"]) < 2e-3
+    assert seg.contacts == []
+
+
+def test_a_real_touch_during_hover_is_found():
+    outing = _outing()
+    t_touch = 20.0  # in the hover before the first block
+    assert all(abs(tp["t_onset"] - t_touch) > 5 for tp in outing.truth["pulses"])
+    seg = segment(_with_bump(outing, t_touch, 3.0, 0.015), SegmentParams())
+    assert len(seg.pulses) == 3
+    assert any(abs(p.t_onset - (t_touch - 0.0075)) < 2e-3 for p in seg.pulses)
+
+
+def test_a_weak_pulse_the_hover_never_reacted_to_needs_a_stronger_case():
+    outing = _outing()
+    t_bump = 20.0
+    seg = segment(_with_bump(outing, t_bump, 0.45, 0.02), SegmentParams())
+    assert len(seg.pulses) == 2  # left out, and said
+    assert any("left out" in w for w in seg.warnings)
+    # The same pulse while the controller approaches is kept.
+    seg = segment(_with_bump(outing, t_bump, 0.45, 0.02, state_code=1), SegmentParams())
+    assert len(seg.pulses) == 3
+
+
+def test_a_slow_bias_bump_is_not_a_pulse():
+    outing = _outing()
+    seg = segment(_with_bump(outing, 20.0, 0.8, 2.0), SegmentParams())
+    assert len(seg.pulses) == 2

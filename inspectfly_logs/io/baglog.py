@@ -198,7 +198,7 @@ class BagLog:
         files = self._sqlite_files()
         types = {t: ty for t, ty, _ in self._connections}
         fast = {topic for topic, items in wanted.items()
-                if all(supports(types.get(topic, ""), "cdr", f) for _, f, _ in items)}
+                if all(supports(types.get(topic, ""), "cdr", f, r) for r, f, _ in items)}
         if not files or self.time == "header" or not fast:
             return set(wanted)
         done: set[str] = set()
@@ -244,7 +244,7 @@ class BagLog:
             with self.path.open("rb") as fh:
                 index = self._ros1_index or ros1bag.read_index(fh)
                 conns = {cid: c for cid, c in index.connections.items() if c.topic in wanted and
-                         all(supports(c.type, "ros1", f) for _, f, _ in wanted[c.topic])}
+                         all(supports(c.type, "ros1", f, r) for r, f, _ in wanted[c.topic])}
                 topics = {c.topic for c in conns.values()}
                 # a topic is read fast only if every one of its connections can be
                 topics -= {c.topic for cid, c in index.connections.items() if cid not in conns}

@@ -71,7 +71,12 @@ def read_channels(fh: BinaryIO, summary: Any, channels: dict[int, tuple[str, str
     """For each channel id (→ its type name and message encoding): log times and its
     messages' fields (only those asked for, else all) as float64 columns, in time
     order, decoded chunk by chunk so that no more than one chunk's bytes are held.
+    Where the summary counts a channel's messages, its columns are allocated once and
+    filled in place (no copy to join the chunks: a long log's peak memory halves).
     A chunk that fails its CRC or decompression is skipped, and said in `bad`."""
+    stats = getattr(summary, "statistics", None)
+    counts = dict(getattr(stats, "channel_message_counts", None) or {})
+    filled: dict[int, _Filled] = {c: _Filled(counts[c]) for c in channels if counts.get(c)}
     parts: dict[int, list[tuple[np.ndarray, dict[str, np.ndarray]]]] = {c: [] for c in channels}
     for index in summary.chunk_indexes:
         here = [c for c in channels if c in index.message_index_offsets]
@@ -92,5 +97,43 @@ def read_channels(fh: BinaryIO, summary: Any, channels: dict[int, tuple[str, str
             starts = offsets + 9 + 22  # opcode, length; channel, sequence, log and publish time
             type_name, encoding = channels[cid]
             cols = decode_in_buffer(type_name, records, starts, lens - 22, (fields or {}).get(cid), encoding)
+            if cid in filled and filled[cid].add(times, cols):
+                continue
+            if cid in filled:  # more messages than the summary counted: join blocks instead
+                parts[cid].append(filled.pop(cid).block())
             parts[cid].append((times, cols))
-    return join_blocks(parts)
+    out = join_blocks({c: parts[c] for c in parts if c not in filled})
+    for cid, acc in filled.items():
+        if acc.n:
+            out[cid] = join_blocks({cid: [acc.block()]})[cid] if acc.unsorted else acc.block()
+    return out
+
+
+class _Filled:
+    """A channel's columns, allocated for the messages the summary counts, filled in place."""
+
+    def __init__(self, size: int) -> None:
+        self.size, self.n, self.unsorted = size, 0, False
+        self.times = np.empty(size, dtype=np.int64)
+        self.cols: dict[str, np.ndarray] = {}
+
+    def add(self, times: np.ndarray, cols: dict[str, np.ndarray]) -> bool:
+        """Take a chunk's messages; False (nothing taken) if they do not fit."""
+        k = times.size
+        if self.n + k > self.size:
+            return False
+        if self.n and times.size and times[0] < self.times[self.n - 1]:
+            self.unsorted = True
+        self.times[self.n : self.n + k] = times
+        for name, values in cols.items():
+            if name not in self.cols:
+                self.cols[name] = np.empty(self.size)
+            self.cols[name][self.n : self.n + k] = values
+        self.n += k
+        if k > 1 and np.any(np.diff(times) < 0):
+            self.unsorted = True
+        return True
+
+    def block(self) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        n = self.n
+        return self.times[:n], {name: v[:n] for name, v in self.cols.items()}

@@ -199,8 +199,8 @@ class McapLog:
         fast = {}
         for topic, items in wanted.items():
             ids = [cid for cid, ch in self.channels.items() if ch[0] == topic]
-            if len(ids) == 1 and all(supports(self.channels[ids[0]][1], self.channels[ids[0]][2], f)
-                                     for _, f, _ in items):
+            if len(ids) == 1 and all(supports(self.channels[ids[0]][1], self.channels[ids[0]][2], f, r)
+                                     for r, f, _ in items):
                 fast[ids[0]] = topic
         if not fast:
             return set(wanted)
@@ -216,7 +216,7 @@ class McapLog:
         self.bad_chunks += [b for b in bad if b not in self.bad_chunks]
         for cid, topic in fast.items():
             if cid in decoded:
-                times, values = decoded[cid]
+                times, values = decoded.pop(cid)  # one channel's columns at a time: memory
                 add_columns(collector, wanted[topic], times - self.origin, values, topic, self.origin)
         self.decoded_fast = set(fast.values())
         return set(wanted) - set(fast.values())

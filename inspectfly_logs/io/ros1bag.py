@@ -363,7 +363,7 @@ class ScannedBag:
             times, payloads = self._scan.messages[cid]
             t = np.asarray(times, dtype=np.int64)
             items = wanted[conn.topic]
-            if all(supports(conn.type, "ros1", f) for _, f, _ in items):
+            if all(supports(conn.type, "ros1", f, r) for r, f, _ in items):
                 names = [n for _, f, _ in items for n in expand(f)] + stamp_columns(conn.type)
                 try:
                     cols = decode_payloads(conn.type, payloads, names, "ros1")

@@ -206,8 +206,12 @@ class Collector:
         return sum(len(a[0]) for a in self.acc.values()) + sum(len(t) for b in self.blocks.values() for t, _ in b)
 
     def _arrays(self, role: str) -> tuple[np.ndarray, Any]:
+        """The role's samples in one piece; the collector lets go of its parts (memory)."""
         times, values, _ = self.acc[role]
         blocks = self.blocks[role]
+        self.blocks[role] = []
+        if len(blocks) == 1 and not times:  # one bulk block: no copy
+            return blocks[0]
         t = np.concatenate([np.asarray(times, dtype=np.int64)] + [b[0] for b in blocks])
         if isinstance(values, dict):
             v: Any = {a: np.concatenate([np.asarray(values[a], dtype=np.float64)] + [b[1][a] for b in blocks])
@@ -231,10 +235,12 @@ class Collector:
         if force is not None and isinstance(force[1], dict):
             excursion = {a: float(np.max(np.abs(v - np.median(v)))) if v.size else 0.0 for a, v in force[1].items()}
             axis = max(excursion, key=excursion.get)
+            arrays["force"] = (force[0], {axis: force[1][axis]})  # the other axes freed
+            del force
         if velocity_frame is not None and "velocity" in arrays:
             arrays["velocity"] = self._velocity_in_body(arrays, velocity_frame, warnings)
         for role, (_, _, selector) in self.acc.items():
-            t, values = arrays[role]
+            t, values = arrays.pop(role)
             if role == "orientation" and isinstance(values, dict):
                 quat = np.column_stack([values[a] for a in ("x", "y", "z", "w")])
                 finite = np.isfinite(quat).all(axis=1)
@@ -262,7 +268,8 @@ class Collector:
             finite = np.isfinite(vals)
             if not finite.all():
                 warnings.append(f"{int((~finite).sum())} non-finite {role} samples were dropped")
-            out[role] = Signal(t[finite], vals[finite], UNITS.get(role, ""), sel)
+                t, vals = t[finite], vals[finite]
+            out[role] = Signal(t, vals, UNITS.get(role, ""), sel)
         for role, sig in list(out.items()):
             if np.any(np.diff(sig.t_ns) < 0):
                 warnings.append(f"{role}: times went backwards; samples were sorted")
@@ -324,7 +331,11 @@ def rotate_into_body(v_world: np.ndarray, q: np.ndarray) -> np.ndarray:
     return v_world + w * t + np.cross(u, t)
 
 
-def state_codes(values: list) -> np.ndarray:
+def state_codes(values: list | np.ndarray) -> np.ndarray:
+    """Codes (−1: not a state) of state names or numbers; bulk-decoded codes as they are."""
+    if isinstance(values, np.ndarray) and values.dtype.kind == "f":
+        ok = np.isfinite(values) & (values >= 0) & (values < len(STATE_NAMES)) & (values == np.floor(values))
+        return np.where(ok, values, -1).astype(np.int16)
     codes = np.full(len(values), -1, dtype=np.int16)
     for i, v in enumerate(values):
         if isinstance(v, str):

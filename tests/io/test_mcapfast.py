@@ -86,7 +86,7 @@ def test_reader_uses_the_fast_path_and_matches(tmp_path):
 
 def test_layout_mismatch_is_refused():
     with pytest.raises(layouts.LayoutError):
-        layouts.message_dtype("geometry_msgs/msg/WrenchStamped", b"\x00\x01\x00\x00" + b"\x00" * 20)
+        layouts.decode_payloads("geometry_msgs/msg/WrenchStamped", [b"\x00\x01\x00\x00" + b"\x00" * 20], ["sec"])
 
 
 def _write_ros1(path, n=300):
@@ -147,5 +147,5 @@ def test_ros1_channels_fast_and_library_agree(tmp_path, monkeypatch):
 
 def test_ros1_layout_checks_its_length():
     with pytest.raises(layouts.LayoutError):
-        layouts.message_dtype("geometry_msgs/WrenchStamped", b"\x00" * 12 + b"\x03\x00\x00\x00abc" + b"\x00" * 40,
-                              "ros1")
+        layouts.decode_payloads("geometry_msgs/WrenchStamped", [b"\x00" * 12 + b"\x03\x00\x00\x00abc" + b"\x00" * 40],
+                                ["sec"], "ros1")
