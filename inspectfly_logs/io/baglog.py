@@ -49,6 +49,7 @@ class BagLog:
         self.time = time
         self.warnings: list[str] = []
         self.recovered: dict[str, Any] | None = None
+        self.decoded_fast: set[str] = set()  # the topics the fast path decoded
         self._ros1_index = None
         self._damaged = False  # rosbags could not open it: the fast path only
         if path.is_file() and self._open_ros1_index():
@@ -280,6 +281,7 @@ class BagLog:
         frame: str | None = None
         undecodable = 0
         left = self._read_fast(collector)
+        self.decoded_fast = set(collector.wanted) - left
         if velocity_topic is not None and velocity_topic not in left:
             frame = self._fast_frame(velocity_topic)
         if self._damaged and left:
