@@ -79,6 +79,56 @@ class Event:
     z: np.ndarray
 
 
+class ModalMotion:
+    """`(y, v)` of one mode at many offsets at once, through the eigenvectors of its
+    dynamic block rather than a matrix exponential an offset.
+
+    The dynamic states (y, v and, with an actuator lag, a) feed on themselves and on
+    constant states only (u, d, 1); the rest (s, J_F, J_O) are outputs. So from a
+    state `z`, `x(τ) = x_eq + V·e^{Λτ}·V⁻¹·(x₀ − x_eq)`, exact to rounding. Where the
+    block is degenerate (a repeated eigenvalue, as at critical damping, leaves V
+    ill-conditioned) `ok` is False and the exponential is used instead."""
+
+    _structures: dict[bytes, tuple[list[int], list[int], bool]] = {}  # by the matrix's nonzero pattern
+
+    def __init__(self, matrix: np.ndarray) -> None:
+        key = (matrix != 0).tobytes()
+        if key not in self._structures:
+            dyn = [Y, V, A] if matrix[A, A] != 0 else [Y, V]
+            const = [i for i in range(N_STATE) if i not in dyn and not matrix[i].any()]
+            outputs = [i for i in range(N_STATE) if i not in dyn and i not in const]
+            self._structures[key] = (dyn, const, not matrix[np.ix_(dyn, outputs)].any())
+        self.dyn, self.const, self.ok = self._structures[key]
+        n = len(self.dyn)
+        a_dd = matrix[:n, :n]  # Y, V (, A) lead the state vector
+        if self.ok:
+            try:
+                lam, vec = np.linalg.eig(a_dd)
+                vec_inv = np.linalg.inv(vec)
+                self.to_eq = -np.linalg.solve(a_dd, matrix[:n, self.const])
+            except np.linalg.LinAlgError:
+                self.ok = False
+            else:
+                cond = float(np.abs(vec).sum(axis=0).max() * np.abs(vec_inv).sum(axis=0).max())  # 1-norm
+                self.ok = bool(np.isfinite(cond) and cond < 1e8 and np.isfinite(self.to_eq).all())
+                self.lam, self.vec, self.vec_inv = lam, vec, vec_inv
+
+    def combination(self, z0: np.ndarray, weights: np.ndarray) -> tuple[float, np.ndarray]:
+        """`weights · x(τ) = level + Re Σ w_j·e^{λ_j τ}` from one state: (level, w)."""
+        x0 = z0[self.dyn]
+        eq = self.to_eq @ z0[self.const]
+        w = (weights[: len(self.dyn)] @ self.vec) * (self.vec_inv @ (x0 - eq))
+        return float(weights[: len(self.dyn)] @ eq), w
+
+    def yv(self, z0: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """`(y, v)` (n, 2) at offsets `tau` (n,) from states `z0` (n, 9)."""
+        x0 = z0[:, self.dyn]
+        eq = z0[:, self.const] @ self.to_eq.T
+        coeff = (x0 - eq) @ self.vec_inv.T
+        x = eq + ((coeff * np.exp(tau[:, None] * self.lam[None, :])) @ self.vec.T).real
+        return x[:, :2]
+
+
 class Trajectory:
     """The piecewise closed-form motion: evaluate the exact state at any time."""
 
@@ -90,6 +140,7 @@ class Trajectory:
         self._z0 = np.empty((1024, N_STATE))
         self._n = 0
         self._phi_cache: dict[tuple[int, int], np.ndarray] = {}
+        self._modal: ModalMotion | None = None
 
     def _phi(self, mode: int, tau: np.ndarray) -> np.ndarray:
         """Transition matrices; offsets (rounded to 1 ps) recur, so small batches are cached,
@@ -123,7 +174,8 @@ class Trajectory:
         """Pickled (from a worker process) without the transition-matrix cache or spare rows."""
         state = self.__dict__.copy()
         n = self._n
-        state.update(_t0=self._t0[:n].copy(), _modes=self._modes[:n].copy(), _z0=self._z0[:n].copy(), _phi_cache={})
+        state.update(_t0=self._t0[:n].copy(), _modes=self._modes[:n].copy(), _z0=self._z0[:n].copy(), _phi_cache={},
+                     _modal=None)
         return state
 
     @property
@@ -147,10 +199,27 @@ class Trajectory:
         return out, modes
 
     def force_at(self, t: np.ndarray | float) -> np.ndarray:
-        z, modes = self.state_at(t)
+        """The contact force at times `t`: only the contact pieces' (y, v) are needed."""
+        times = np.atleast_1d(np.asarray(t, dtype=float))
         if self.axis.wall is None:
-            return np.zeros(len(modes))
-        return np.where(modes == CONTACT, contact_force(self.axis, z), 0.0)
+            return np.zeros(times.size)
+        t0 = self._t0[: self._n]
+        idx = np.clip(np.searchsorted(t0, times, side="right") - 1, 0, self._n - 1)
+        inside = self._modes[idx] == CONTACT
+        out = np.zeros(times.size)
+        if not inside.any():
+            return out
+        if self._modal is None:
+            self._modal = ModalMotion(self.matrices[CONTACT])
+        k, tau = idx[inside], times[inside] - t0[idx[inside]]
+        if self._modal.ok:
+            yv = self._modal.yv(self._z0[k], tau)
+            y, v = yv[:, 0], yv[:, 1]
+        else:
+            z = np.einsum("nij,nj->ni", self._phi(CONTACT, tau), self._z0[k])
+            y, v = z[:, Y], z[:, V]
+        out[inside] = np.maximum(0.0, self.axis.k_contact * (y - self.axis.wall) + self.axis.c_contact * v)
+        return out
 
 
 class ExactAxis:
@@ -163,9 +232,8 @@ class ExactAxis:
         self.substeps = substeps
         modes = (FREE, CONTACT) if axis.wall is not None else (FREE,)
         self.matrices = tuple(mode_matrix(axis, m) for m in modes)
-        grid = np.linspace(0.0, dt, substeps + 1)[1:]
-        self._grid = grid
-        self._phi_grid = tuple(expm(mat[None] * grid[:, None, None]) for mat in self.matrices)
+        self._grid = np.linspace(0.0, dt, substeps + 1)[1:]
+        self._phi_grids: dict[int, np.ndarray] = {}  # by mode, when first needed
         self._rows = self._event_rows()
         self.mode = FREE
         self.trajectory = Trajectory(axis, self.matrices)
@@ -186,13 +254,25 @@ class ExactAxis:
         first = step is None or abs(step - self.dt) < 1e-12
         while True:
             if first:
-                phis = self._phi_grid[self.mode]
+                phis = self._phi_grids.get(self.mode)
+                if phis is None:
+                    phis = self._phi_grids[self.mode] = expm(self.matrices[self.mode][None]
+                                                             * self._grid[:, None, None])
                 taus = self._grid
-            else:
-                taus = np.linspace(0.0, remaining, self.substeps + 1)[1:]
-                phis = expm(self.matrices[self.mode][None] * taus[:, None, None])
+            else:  # equal substeps: one exponential, then repeated products (not one a substep)
+                n = self.substeps
+                taus = np.linspace(0.0, remaining, n + 1)[1:]
+                phi = expm(self.matrices[self.mode] * (remaining / n))
+                phis = None
             first = False
-            states = phis @ z
+            if phis is None:
+                states = np.empty((n, N_STATE))
+                x = z
+                for j in range(n):
+                    x = phi @ x
+                    states[j] = x
+            else:
+                states = phis @ z
             if self.axis.wall is None:
                 return states[-1], events
             root = self._first_root(z, states, taus)

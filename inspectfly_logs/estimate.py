@@ -24,10 +24,27 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.linalg import expm
+from scipy.optimize import brentq, least_squares
 
 from .contact import cor_from_zeta, damping, free_collision, surface_stiffness
-from .dynamics import CONTACT, JF, N_STATE, ONE, A, AxisModel, D, ExactAxis, Trajectory, U, V
+from .dynamics import (
+    CONTACT,
+    FREE,
+    JF,
+    N_STATE,
+    ONE,
+    A,
+    AxisModel,
+    D,
+    ExactAxis,
+    ModalMotion,
+    Trajectory,
+    U,
+    V,
+    Y,
+    mode_matrix,
+)
 from .flight import Flight, Signal
 from .segment import ContactSpan, Pulse, Segmentation
 
@@ -133,15 +150,24 @@ class PulseFit:
         return self.t_separation is not None
 
 
+SUBSTEPS = 4  # separation searched on a grid of a quarter step, then refined to ROOT_TOL_S
+ROOT_TOL_S = 1e-10
+
+
 def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
-         t_end: float) -> tuple[ExactAxis, float | None, float | None]:
-    """The contact model flown from the touch; returns the axis and (t_sep, v_sep)."""
+         t_end: float) -> tuple[Trajectory, float | None, float | None]:
+    """The contact model flown from the touch; returns its trajectory and (t_sep, v_sep).
+
+    Until the separation the motion is the contact mode's closed form, evaluated at a
+    run of steps at once (ModalMotion): one run while the thrust's command holds (all of
+    it without a logged command), one a command otherwise. After it, the free motion
+    (and any new touch) is stepped exactly by ExactAxis."""
     k, zeta, v_in, t0 = math.exp(theta[0]), math.exp(theta[1]), theta[2], theta[3]
     c = damping(zeta, k, vm.mass)
-    lag = vm.actuator_lag
     step = thrust.period if thrust is not None else 1e-3
-    axis = ExactAxis(AxisModel(vm.mass, vm.drag, lag, k, c, wall=0.0), dt=step, substeps=4, root_tol=1e-10)
-    axis.mode = CONTACT
+    model = AxisModel(vm.mass, vm.drag, vm.actuator_lag, k, c, wall=0.0)
+    matrices = (mode_matrix(model, FREE), mode_matrix(model, CONTACT))
+    traj = Trajectory(model, matrices)
     z = np.zeros(N_STATE)
     z[ONE], z[V] = 1.0, v_in
     if thrust is not None:
@@ -156,18 +182,93 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
     if thrust is not None and len(theta) > 5:
         z[D] = theta[5]  # the fitted constant disturbance
     points = np.concatenate([[t0], breaks, [t_end]])
-    steps = np.diff(points).tolist()
-    commands = thrust.command(points).tolist() if thrust is not None else [z[U]] * points.size
-    starts = points.tolist()
-    sep_t = sep_v = None
-    for i, step in enumerate(steps):
+    commands = thrust.command(points) if thrust is not None else np.full(points.size, z[U])
+    contact = _ContactRun(matrices[CONTACT], model)
+    traj._modal = contact.modal  # the force at the samples comes from the same closed form
+    i, n = 0, points.size - 1
+    while i < n:  # contact: runs of steps under one command
+        j = i + 1
+        while j < n and commands[j] == commands[i]:
+            j += 1
         z[U] = commands[i]
-        z, events = axis.advance(starts[i], z, step=step)
-        for ev in events:
-            if ev.kind == "separation" and sep_t is None:
-                sep_t, sep_v = ev.t, float(ev.z[V])
-    axis.trajectory.append(t_end, axis.mode, z)
-    return axis, sep_t, sep_v
+        traj.append(float(points[i]), CONTACT, z)
+        root = contact.separation(z, points[i : j + 1] - points[i])
+        if root is None:
+            z = contact.after(z, float(points[j] - points[i]))
+            i = j
+            continue
+        z = contact.after(z, root)
+        t_sep = float(points[i]) + root
+        v_sep = float(z[V])
+        traj.append(t_sep, FREE, z)
+        # The free motion from here, stepped exactly (a new touch is found too).
+        axis = ExactAxis(model, dt=step, substeps=SUBSTEPS, root_tol=ROOT_TOL_S)
+        axis.mode, axis.trajectory = FREE, traj
+        seg = int(np.searchsorted(points, t_sep, side="right")) - 1
+        bounds = [t_sep, *points[seg + 1 : n].tolist(), float(points[n])]
+        held = commands[seg:n].tolist()
+        k = 0
+        while k < len(held):  # runs under one command, on a grid no coarser than a quarter step
+            m = k + 1
+            while m < len(held) and held[m] == held[k]:
+                m += 1
+            a, b = bounds[k], bounds[m]
+            z[U] = held[k]
+            if b - a > 1e-15:
+                axis.substeps = max(SUBSTEPS, math.ceil(SUBSTEPS * (b - a) / step - 1e-9))
+                z, _ = axis.advance(a, z, step=b - a)
+            k = m
+        traj.append(float(points[n]), axis.mode, z)
+        return traj, t_sep, v_sep
+    traj.append(float(points[n]), CONTACT, z)
+    return traj, None, None
+
+
+class _ContactRun:
+    """The contact mode from a state: where it separates within a run of steps (the
+    separation function `K_t·y + c_t·v` on each step's quarter grid, then refined), and
+    the state after a time."""
+
+    def __init__(self, matrix: np.ndarray, model: AxisModel) -> None:
+        self.matrix, self.model = matrix, model
+        self.modal = ModalMotion(matrix)
+        self._phi: dict[int, np.ndarray] = {}
+
+    def _separation_function(self, z: np.ndarray):
+        """`τ ↦ K_t·(y − y_w) + c_t·v` from `z`, for arrays of τ."""
+        m = self.model
+        if self.modal.ok:
+            level, w = self.modal.combination(z, np.array([m.k_contact, m.c_contact, 0.0]))
+            level -= m.k_contact * m.wall
+            lam = self.modal.lam
+            return lambda taus: level + (np.exp(np.multiply.outer(taus, lam)) @ w).real
+
+        def by_expm(taus: np.ndarray) -> np.ndarray:
+            states = expm(self.matrix[None] * np.atleast_1d(taus)[:, None, None]) @ z
+            return m.k_contact * (states[:, Y] - m.wall) + m.c_contact * states[:, V]
+
+        return by_expm
+
+    def separation(self, z: np.ndarray, offsets: np.ndarray) -> float | None:
+        """The first separation after the run's start, `offsets` its step boundaries."""
+        lengths = np.diff(offsets)
+        frac = np.arange(1, SUBSTEPS + 1) / SUBSTEPS
+        taus = np.concatenate([[0.0], (offsets[:-1, None] + lengths[:, None] * frac[None, :]).ravel()])
+        sep = self._separation_function(z)
+        values = sep(taus)
+        hits = np.nonzero((values[:-1] > 0.0) & (values[1:] <= 0.0))[0]
+        if hits.size == 0:
+            return None
+        j = int(hits[0])
+        return float(brentq(lambda tau: float(sep(np.array([tau]))[0]), float(taus[j]), float(taus[j + 1]),
+                            xtol=ROOT_TOL_S, rtol=1e-14))
+
+    def after(self, z: np.ndarray, tau: float) -> np.ndarray:
+        key = int(round(tau * 1e12))
+        phi = self._phi.get(key)
+        if phi is None:
+            phi = self._phi[key] = expm(self.matrix * tau)
+        return phi @ z
 
 
 def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int,
@@ -217,8 +318,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         x0 = list(np.clip(x0, lb, ub))
 
         def resid(x: np.ndarray) -> np.ndarray:
-            axis, _, _ = _fly(x, vm, thrust, t_end)
-            r = (_sensed(axis.trajectory, tt, x[3], x[4], before) - ff) / s
+            traj, _, _ = _fly(x, vm, thrust, t_end)
+            r = (_sensed(traj, tt, x[3], x[4], before) - ff) / s
             if thrust is not None and not pulse.held:
                 return np.append(r, x[5] / DISTURBANCE_PRIOR_N)
             return r
@@ -242,8 +343,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         cov = np.linalg.pinv(jac.T @ jac) * scale
     except np.linalg.LinAlgError:
         return None
-    axis, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])))
-    traj = axis.trajectory
+    traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])))
     impulse = _impulse(traj, x[3], t_sep if t_sep is not None else t_end)
     # Uncertainties of the impulse and of (v_in, Δv) through the fit's covariance.
     grads = np.zeros((3, p))  # rows: J, v_in, Δv
@@ -252,8 +352,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         step = 1e-6 * max(abs(x[i]), 1e-3) if i != 3 else 1e-7
         xp = x.copy()
         xp[i] += step
-        axp, tsp, vsp = _fly(xp, vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3))
-        grads[0, i] = (_impulse(axp.trajectory, xp[3], tsp if tsp is not None else t_end) - impulse) / step
+        trp, tsp, vsp = _fly(xp, vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3))
+        grads[0, i] = (_impulse(trp, xp[3], tsp if tsp is not None else t_end) - impulse) / step
         if v_sep is not None and vsp is not None:
             grads[2, i] = ((xp[2] - vsp) - (x[2] - v_sep)) / step
     full = grads @ cov @ grads.T
