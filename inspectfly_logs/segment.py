@@ -107,12 +107,16 @@ def orient(values: np.ndarray) -> float:
 def bin_medians(t: np.ndarray, f: np.ndarray, bin_s: float) -> tuple[np.ndarray, np.ndarray]:
     """Medians of `f` in bins of `bin_s` (NaN where a bin is empty) and each sample's bin,
     by one sort rather than a loop over bins (a 2-hour log has 360 000 bins of 20 ms)."""
-    idx = ((t - t[0]) / bin_s).astype(np.int64)
+    idx = ((t - t[0]) / bin_s).astype(np.int32 if (t[-1] - t[0]) / bin_s < 2**31 - 1 else np.int64)
     n_bins = int(idx[-1]) + 1
     counts = np.bincount(idx, minlength=n_bins)
     span = float(np.ptp(f)) if f.size else 0.0
     # One float sort by (bin, value): the value, scaled into [0, 1), below the bin number.
-    order = np.argsort(idx + (f - f.min()) / (span * 1.000001 + 1e-300), kind="stable")
+    key = f - f.min()
+    key *= 1.0 / (span * 1.000001 + 1e-300)
+    key += idx
+    order = np.argsort(key, kind="stable")
+    del key
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     lo = f[order[np.minimum(starts + (counts - 1) // 2, f.size - 1)]]
     hi = f[order[np.minimum(starts + counts // 2, f.size - 1)]]
@@ -454,13 +458,13 @@ def segment(flight: Flight, params: SegmentParams, sign: float | None = None) ->
     """Pulses, impacts, contacts and phases of a flight (the force must have samples)."""
     force = flight.signals["force"]
     t = force.t
-    raw = force.values.astype(np.float64)
+    raw = np.asarray(force.values, dtype=np.float64)  # no copy of a float64 signal
     warnings: list[str] = []
     if sign is None:
         sign = orient(raw)
         if sign < 0:
             warnings.append("the force was logged with compression negative; its sign was reversed")
-    f = sign * raw
+    f = raw if sign == 1.0 else sign * raw
     pulses, base, noise = find_pulses(t, f, params)
     corrected = f - base
     state = flight.get("state")
