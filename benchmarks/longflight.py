@@ -199,6 +199,30 @@ def write(path: Path, minutes: float = 30.0, seed: int = 11, window_s: float = 6
     return truth
 
 
+def write_bag_dir(mcap: Path, folder: Path, truth: dict) -> None:
+    """The same MCAP as a ROS 2 bag directory (MCAP storage, a metadata.yaml), for
+    readers that take bags only (rosbags)."""
+    import os
+
+    folder.mkdir(parents=True, exist_ok=True)
+    target = folder / mcap.name
+    if not target.exists():
+        os.link(mcap, target)
+    duration = int(truth["duration_s"] * NS)
+    topics = "".join(
+        f"    - topic_metadata:\n        name: {topic}\n        type: {type_name}\n"
+        f"        serialization_format: cdr\n        offered_qos_profiles: ''\n"
+        f"        type_description_hash: ''\n      message_count: {int(truth['duration_s'] * rate)}\n"
+        for topic, (type_name, rate, *_rest) in TOPICS.items())
+    (folder / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  version: 8\n  storage_identifier: mcap\n"
+        f"  relative_file_paths:\n    - {mcap.name}\n"
+        f"  duration:\n    nanoseconds: {duration}\n"
+        f"  starting_time:\n    nanoseconds_since_epoch: {truth['origin_ns']}\n"
+        f"  message_count: {truth['messages']}\n  topics_with_message_count:\n{topics}"
+        "  compression_format: ''\n  compression_mode: ''\n  files: []\n  custom_data: ~\n  ros_distro: humble\n")
+
+
 def vehicle_toml() -> str:
     """The vehicle every block flew (the simulator's defaults)."""
     from inspectfly_logs.sim import scenario_from_dict

@@ -341,6 +341,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     try:
         scale = max(2 * cost / max(n - p, 1), 1.0)
         cov = np.linalg.pinv(jac.T @ jac) * scale
+        cov = _widened_for_correlation(cov, jac, res.fun, n)
     except np.linalg.LinAlgError:
         return None
     traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])))
@@ -361,6 +362,33 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                     (vm.drag * float(x[2]), float(x[5])) if thrust is None else None, cov, t_sep, v_sep, impulse,
                     float(math.sqrt(max(full[0, 0], 0.0))), full[1:, 1:],
                     float(s * math.sqrt(2 * cost / n)), n, traj)
+
+
+def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray, n: int) -> np.ndarray:
+    """The fit's covariance, widened where its residuals are correlated in time.
+
+    `(JᵀJ)⁻¹·χ²_ν` assumes independent residuals. A sensor's low-pass makes its noise
+    correlated, and a model that misses part of the pulse leaves a residual with
+    structure; both make that covariance too narrow. The heteroscedasticity- and
+    autocorrelation-consistent (Newey–West) sandwich `A·S·A`, A = (JᵀJ)⁻¹ and S the
+    Bartlett-weighted sum of the residual-weighted Jacobian rows' products up to lag L,
+    estimates it without that assumption. Each parameter's variance is the larger of
+    the two (the correlations between parameters kept)."""
+    rows = jac[:n] * resid[:n, None]
+    lags = max(1, int(round(1.5 * n ** (1 / 3))))
+    meat = rows.T @ rows
+    for k in range(1, min(lags, n - 1) + 1):
+        cross = rows[:-k].T @ rows[k:]
+        meat += (1.0 - k / (lags + 1.0)) * (cross + cross.T)
+    if jac.shape[0] > n:  # the priors' rows: independent
+        prior = jac[n:] * resid[n:, None]
+        meat += prior.T @ prior
+    bread = np.linalg.pinv(jac.T @ jac)
+    hac = bread @ meat @ bread
+    naive = np.diag(cov)
+    ratio = np.where(naive > 0, np.diag(hac) / np.where(naive > 0, naive, 1.0), 1.0)
+    widen = np.sqrt(np.clip(ratio, 1.0, None))
+    return cov * np.outer(widen, widen)
 
 
 def _sensed(traj: Trajectory, times: np.ndarray, t0: float, beta: float, before: float) -> np.ndarray:

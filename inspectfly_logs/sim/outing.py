@@ -64,7 +64,7 @@ def force_bias(t: np.ndarray, spec: OutingSpec, rng: np.random.Generator) -> np.
     n = spec.temperature_steps
     for when, size, width in zip(rng.uniform(0.1, 0.9, n) * t[-1], rng.choice([-1, 1], n) * rng.uniform(0.2, 0.5, n),
                                  rng.uniform(3.0, 10.0, n)):
-        steps += size / (1.0 + np.exp(-(t - when) / width))
+        steps += size * 0.5 * (1.0 + np.tanh((t - when) / (2.0 * width)))  # a logistic, without overflow
     return spec.bias_n + spec.drift_n_per_s * t + walk + steps
 
 
