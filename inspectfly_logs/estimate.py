@@ -163,10 +163,8 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
     it without a logged command), one a command otherwise. After it, the free motion
     (and any new touch) is stepped exactly by ExactAxis."""
     k, zeta, v_in, t0 = math.exp(theta[0]), math.exp(theta[1]), theta[2], theta[3]
-    c = damping(zeta, k, vm.mass)
     step = thrust.period if thrust is not None else 1e-3
-    model = AxisModel(vm.mass, vm.drag, vm.actuator_lag, k, c, wall=0.0)
-    matrices = (mode_matrix(model, FREE), mode_matrix(model, CONTACT))
+    model, matrices, contact = _contact_model(vm, k, zeta)
     traj = Trajectory(model, matrices)
     z = np.zeros(N_STATE)
     z[ONE], z[V] = 1.0, v_in
@@ -183,7 +181,6 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
         z[D] = theta[5]  # the fitted constant disturbance
     points = np.concatenate([[t0], breaks, [t_end]])
     commands = thrust.command(points) if thrust is not None else np.full(points.size, z[U])
-    contact = _ContactRun(matrices[CONTACT], model)
     traj._modal = contact.modal  # the force at the samples comes from the same closed form
     i, n = 0, points.size - 1
     while i < n:  # contact: runs of steps under one command
@@ -202,7 +199,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
         v_sep = float(z[V])
         traj.append(t_sep, FREE, z)
         # The free motion from here, stepped exactly (a new touch is found too).
-        axis = ExactAxis(model, dt=step, substeps=SUBSTEPS, root_tol=ROOT_TOL_S)
+        axis = contact.free_axis(step)
         axis.mode, axis.trajectory = FREE, traj
         seg = int(np.searchsorted(points, t_sep, side="right")) - 1
         bounds = [t_sep, *points[seg + 1 : n].tolist(), float(points[n])]
@@ -224,6 +221,21 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
     return traj, None, None
 
 
+_MODELS: dict[tuple, tuple] = {}  # the last few (K_t, ζ)'s model: a Jacobian's steps in v⁻, t0, β reuse it
+
+
+def _contact_model(vm: VehicleModel, k: float, zeta: float) -> tuple[AxisModel, tuple, _ContactRun]:
+    key = (vm.mass, vm.drag, vm.actuator_lag, k, zeta)
+    hit = _MODELS.get(key)
+    if hit is None:
+        if len(_MODELS) >= 16:
+            _MODELS.clear()
+        model = AxisModel(vm.mass, vm.drag, vm.actuator_lag, k, damping(zeta, k, vm.mass), wall=0.0)
+        matrices = (mode_matrix(model, FREE), mode_matrix(model, CONTACT))
+        hit = _MODELS[key] = (model, matrices, _ContactRun(matrices[CONTACT], model))
+    return hit
+
+
 class _ContactRun:
     """The contact mode from a state: where it separates within a run of steps (the
     separation function `K_t·y + c_t·v` on each step's quarter grid, then refined), and
@@ -233,6 +245,7 @@ class _ContactRun:
         self.matrix, self.model = matrix, model
         self.modal = ModalMotion(matrix)
         self._phi: dict[int, np.ndarray] = {}
+        self._free: dict[float, ExactAxis] = {}
 
     def _separation_function(self, z: np.ndarray):
         """`τ ↦ K_t·(y − y_w) + c_t·v` from `z`, for arrays of τ."""
@@ -262,6 +275,13 @@ class _ContactRun:
         j = int(hits[0])
         return float(brentq(lambda tau: float(sep(np.array([tau]))[0]), float(taus[j]), float(taus[j + 1]),
                             xtol=ROOT_TOL_S, rtol=1e-14))
+
+    def free_axis(self, step: float) -> ExactAxis:
+        """The free motion's stepper (its transition matrices kept for the next flight)."""
+        axis = self._free.get(step)
+        if axis is None:
+            axis = self._free[step] = ExactAxis(self.model, dt=step, substeps=SUBSTEPS, root_tol=ROOT_TOL_S)
+        return axis
 
     def after(self, z: np.ndarray, tau: float) -> np.ndarray:
         key = int(round(tau * 1e12))
