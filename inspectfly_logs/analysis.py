@@ -44,6 +44,8 @@ class Analysis:
 
 def vehicle_model(vehicle: Vehicle) -> VehicleModel:
     v = vehicle.vehicle
+    if v.mass_kg is None:
+        raise ValueError("the vehicle has no mass")  # the pipeline asks for one before analysing
     lam = operational_inertia(float(v.mass_kg), v.inertia_kg_m2, v.arm_offset_m)
     return VehicleModel(lam, v.tool_stiffness_n_per_m, v.drag_n_s_per_m, v.actuator_lag_s,
                         vehicle.controller.max_force_n)

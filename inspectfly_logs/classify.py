@@ -45,14 +45,14 @@ def classify(surface: SurfaceEstimate, library: dict[str, Material]) -> Classifi
     s_e = math.hypot(es.sigma or 0.0, COR_SIGMA_FLOOR)
     k = surface.k_surface
     basis = ["e_s"]
+    lk: float | None = None
+    s_k = LOG_K_SIGMA_FLOOR
     if k.value is not None and k.ci is not None:
         lk = math.log(k.value)
         s_k = math.hypot((math.log(k.ci[1]) - math.log(k.ci[0])) / (2 * 1.96), LOG_K_SIGMA_FLOOR)
         basis.append("K_e")
-    else:
-        lk = s_k = None
-        if surface.k_surface_lower is not None:
-            basis.append("K_e ≥ lower bound")
+    elif surface.k_surface_lower is not None:
+        basis.append("K_e ≥ lower bound")
     like, dist = {}, {}
     for name, mat in library.items():
         p_e, d_e = _box(es.value, s_e, *mat.cor_range)
@@ -67,9 +67,9 @@ def classify(surface: SurfaceEstimate, library: dict[str, Material]) -> Classifi
         dist[name] = math.hypot(d_e, d_k)
     total = sum(like.values())
     probs = {n: v / total for n, v in like.items()}
-    best = max(probs, key=probs.get)
+    best = max(probs, key=lambda n: probs[n])
     if min(dist.values()) > UNKNOWN_SIGMAS:
-        nearest = min(dist, key=dist.get)
+        nearest = min(dist, key=lambda n: dist[n])
         return Classification("unknown", None, probs, dist,
                               f"{' and '.join(basis)}; {dist[nearest]:.1f} σ from the nearest ({nearest})")
     return Classification(best, probs[best], probs, dist, " and ".join(basis))

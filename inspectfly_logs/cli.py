@@ -133,7 +133,7 @@ def sim(
     from .sim.scenario import load_scenario_file, merge, parse_assignment
 
     data: dict[str, dict[str, Any]] = load_scenario_file(scenario) if scenario else {}
-    flags = {
+    flags: dict[str, dict[str, Any]] = {
         "surface": {"material": material, "surface_stiffness_n_per_m": surface_stiffness,
                     "cor_surface": surface_cor, "draw": "random" if random_surface else None},
         "flight": {"mode": mode.value if mode else None, "seed": seed},
@@ -540,7 +540,8 @@ def calibrate(
     new_library = {name: c.material for name, c in calibrated.items()}
     held_out = evaluation(test, {"calibrated": new_library, "analysis": library}) if test else None
     failed = [r for r in result.rows if r["status"] != "ok"]
-    payload = {"library": str(out), "flights": len(result.rows), "failed": len(failed), "trained_on": n_train,
+    payload: dict[str, Any] = {"library": str(out), "flights": len(result.rows), "failed": len(failed),
+                               "trained_on": n_train,
                "held_out": len([r for r in test if r["status"] == "ok"]),
                "materials": {n: {"surface_stiffness_n_per_m": list(c.material.stiffness_range),
                                  "cor_surface": list(c.material.cor_range), "flights": c.flights,
@@ -628,8 +629,9 @@ def main() -> None:
             code = 0
         elif _is_cli_error(exc):
             hint = f" (see 'inspectfly {ctx.info_name} --help')" if ctx is not None and ctx.parent else ""
-            _echo_err(exc.format_message().replace("\n", " ") + hint)
-            code = exc.exit_code
+            cli_error: Any = exc
+            _echo_err(cli_error.format_message().replace("\n", " ") + hint)
+            code = cli_error.exit_code
         elif debug:
             raise
         else:

@@ -185,7 +185,7 @@ class HybridController:
             if m.y_hold is None:
                 m.y_hold = position
             y = position if position is not None else m.y_hold
-            u = 0.0 if m.y_hold is None else p.hold_kp * (m.y_hold - y) - p.hold_kd * velocity
+            u = 0.0 if m.y_hold is None or y is None else p.hold_kp * (m.y_hold - y) - p.hold_kd * velocity
         elif m.state == APPROACH:
             u = self._velocity_law(p.approach_velocity_mps, velocity)
         elif m.state == RETREAT:

@@ -58,7 +58,8 @@ def mode_matrix(axis: AxisModel, mode: int) -> np.ndarray:
         if axis.c_contact > 0:
             m[S, S] = -axis.k_contact / axis.c_contact
     else:
-        k, c, w = axis.k_contact, axis.c_contact, axis.wall
+        k, c = axis.k_contact, axis.c_contact
+        w = axis.wall if axis.wall is not None else 0.0
         m[V, Y] -= k / axis.mass
         m[V, V] -= c / axis.mass
         m[V, ONE] += k * w / axis.mass

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import expm
-from scipy.optimize import brentq, least_squares
+from scipy.optimize import OptimizeResult, brentq, least_squares
 
 from .contact import cor_from_zeta, damping, free_collision, surface_stiffness
 from .dynamics import (
@@ -252,7 +252,7 @@ class _ContactRun:
         m = self.model
         if self.modal.ok:
             level, w = self.modal.combination(z, np.array([m.k_contact, m.c_contact, 0.0]))
-            level -= m.k_contact * m.wall
+            level -= m.k_contact * (m.wall or 0.0)
             lam = self.modal.lam
             return lambda taus: level + (np.exp(np.multiply.outer(taus, lam)) @ w).real
 
@@ -317,7 +317,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     # above the noise (the baseline-crossing boundary may hold noise samples).
     clear = np.nonzero(f[i0 : pulse.i1 + 1] > max(4.0 * sigma, 0.1))[0]
     j = i0 + (int(clear[0]) if clear.size else 0)
-    best: tuple[float, np.ndarray, object] | None = None
+    best: tuple[float, np.ndarray, OptimizeResult] | None = None
     starts = [(k_back, zeta0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
     for k_back, zeta0 in starts:
         if j - k_back < 0:
@@ -465,7 +465,7 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         # Without a command the thrust after the touch is unknown: the level comes from
         # the approach alone (its steady thrust absorbed by the constant disturbance).
         t_hi = t0
-    t1 = fit.t_separation if fit.separated and thrust is not None else t0
+    t1 = fit.t_separation if fit.t_separation is not None and thrust is not None else t0
     h = 2e-4
     n_back = int(math.ceil((t0 - t_lo) / h))
     n_fwd = int(math.ceil((t_hi - t0) / h))
@@ -630,15 +630,16 @@ def _velocity_checks(vel: Signal, vfit: VelocityFit | None, fit: PulseFit | None
             if after is not None:
                 checks["cor_velocity"] = -after[0] / before[0]
                 checks["cor_velocity_sigma"] = math.hypot(after[1] / before[0], after[0] * before[1] / before[0] ** 2)
-        if fit is not None and fit.separated and thrust is not None:
+        if fit is not None and fit.t_separation is not None and thrust is not None:
             other = float(np.trapezoid(thrust.at(np.linspace(fit.t0, fit.t_separation, 200)),
                                        np.linspace(fit.t0, fit.t_separation, 200)))
-            checks["cor_impulse"] = (fit.impulse - other) / (vm.mass * before[0]) - 1.0
-            if "cor_model" in checks:
+            cor_impulse = (fit.impulse - other) / (vm.mass * before[0]) - 1.0
+            checks["cor_impulse"] = cor_impulse
+            cor_model = checks.get("cor_model")
+            if cor_model is not None:
                 # The preload's effect on the CoR, as the fitted model sees it, taken
                 # off the measured impulse–momentum CoR.
-                checks["cor_surface_impulse"] = (checks["cor_impulse"] + cor_from_zeta(fit.zeta)
-                                                 - checks["cor_model"])
+                checks["cor_surface_impulse"] = cor_impulse + cor_from_zeta(fit.zeta) - cor_model
     return before if before is not None and before[0] > 0 else None
 
 
@@ -748,9 +749,10 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     if v_out_est is None:
         v_out_est = Estimate.absent("the velocity after the separation could not be estimated")
     if cor_est is None:
-        if checks.get("cor_velocity") is not None and checks.get("cor_velocity_sigma") is not None:
+        ratio, ratio_sigma = checks.get("cor_velocity"), checks.get("cor_velocity_sigma")
+        if ratio is not None and ratio_sigma is not None:
             # the fallback carries the interval its own method supports: the two velocity levels' errors
-            cor_est = Estimate.normal(checks["cor_velocity"], checks["cor_velocity_sigma"],
+            cor_est = Estimate.normal(ratio, ratio_sigma,
                                       "velocity ratio −v⁺/v⁻ of the levels before and after (the contact model "
                                       "did not fit)")
         else:
@@ -773,12 +775,14 @@ class SurfaceEstimate:
 
 def _combine(estimates: list[Estimate], log: bool, method: str) -> Estimate:
     """Inverse-variance mean; the interval widened when the estimates disagree."""
-    vals, sig = [], []
+    vals: list[float] = []
+    sig: list[float] = []
     for e in estimates:
         s = e.sigma
         if e.value is None or s is None or s <= 0 or (log and e.value <= 0):
             continue
         if log:
+            assert e.ci is not None  # a sigma comes from an interval
             lo, hi = e.ci
             vals.append(math.log(e.value))
             sig.append(max((math.log(hi) - math.log(max(lo, 1e-300))) / (2 * Z95), 1e-6))
@@ -787,8 +791,8 @@ def _combine(estimates: list[Estimate], log: bool, method: str) -> Estimate:
             sig.append(s)
     if not vals:
         return Estimate.absent("no impact gave this estimate")
-    v, s = np.array(vals), np.array(sig)
-    w = 1 / s**2
+    v, sd = np.array(vals), np.array(sig)
+    w = 1 / sd**2
     mean = float(np.sum(w * v) / np.sum(w))
     se = float(math.sqrt(1 / np.sum(w)))
     if v.size > 1:

@@ -31,11 +31,12 @@ def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | N
             "candidates": [{"selector": str(c.selector), "reason": c.reason} for c in rep.candidates],
         }
     warnings = list(getattr(reader, "warnings", []))
-    if signals["force"]["selector"] is None:
+    force_choice = reports["force"].choice
+    if force_choice is None:
         warnings.append("no force signal: analyze needs one (name it with --force)")
     else:
         try:
-            flight = reader.read({"force": reports["force"].choice})
+            flight = reader.read({"force": force_choice})
             force_sig = flight.signals["force"]
             if len(force_sig) == 0:
                 warnings.append("the force signal has no valid samples")

@@ -67,7 +67,8 @@ def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, di
     if found is not None:
         flight.source.warnings.append(f"vehicle file found beside the log: {found}")
     # A given selector fixes the sign: the reader has already applied its '-' (negated once, here never again).
-    force_sign = 1.0 if reports["force"].choice.reason.startswith("given") else None
+    force_choice = reports["force"].choice
+    force_sign = 1.0 if force_choice is not None and force_choice.reason.startswith("given") else None
     analysis = analyze_flight(flight, vehicle, library, opts.bounce_gap_s, force_sign=force_sign,
                               vehicle_from_file=vehicle.source not in ("defaults", "flags"))
     return analysis, signals_section(reports, flight), vehicle.source

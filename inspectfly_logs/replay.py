@@ -84,10 +84,12 @@ def plan_from_state(state: Signal | None) -> list[float] | None:
 def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) -> Replay:
     c = vehicle.controller
     v = vehicle.vehicle
-    force, vel, pos = flight.get("force"), flight.get("velocity"), flight.get("position")
+    force, vel, pos = flight.signals["force"], flight.get("velocity"), flight.get("position")
     warnings: list[str] = []
     if vel is None:
         raise UsageError("replay needs a velocity signal (the controller's approach law runs on it)")
+    if v.mass_kg is None:
+        raise UsageError("replay needs the vehicle's mass")
     command, state = flight.get("command"), flight.get("state")
     ticks_ns, how = _ticks(flight, c.rate_hz)
     ticks = ticks_ns / NS
@@ -111,7 +113,7 @@ def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) ->
     for k, t in enumerate(ticks.tolist()):
         fk = float(f_vals[i_f[k]]) if i_f[k] >= 0 else None
         vk = float(vel.values[i_v[k]]) if i_v[k] >= 0 else None
-        pk = float(pos.values[i_p[k]]) if i_p[k] >= 0 else None
+        pk = float(pos.values[i_p[k]]) if pos is not None and i_p[k] >= 0 else None
         states[k], commands[k] = ctrl.tick(t, fk, vk, pk)
     agreement = _agreement(ticks_ns, states, commands, state, command)
     if agreement is not None and state is not None:
@@ -185,7 +187,7 @@ def saturation(commands: np.ndarray, ticks: np.ndarray, vehicle: Vehicle) -> dic
     m_alpha = allocation_matrix(a.cant_angle_deg, a.thrust_constant, a.torque_constant, a.arm_radius_m)
     wrench = np.zeros((commands.size, 6))
     wrench[:, 1] = commands
-    wrench[:, 2] = float(vehicle.vehicle.mass_kg) * GRAVITY
+    wrench[:, 2] = float(vehicle.vehicle.mass_kg or 0.0) * GRAVITY
     omega2, speeds = rotor_speeds(wrench, m_alpha)
     infeasible = ~np.all(omega2 >= 0, axis=1)
     fraction = np.nanmax(speeds, axis=1) / a.max_rotor_speed_rad_s if speeds.size else np.empty(0)
@@ -226,14 +228,14 @@ def scenario_like(flight: Flight, analysis: Analysis, overrides: dict[str, dict[
         params = getattr(veh, name)
         data[name] = {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(params).items() if v is not None}
     seg = analysis.segmentation
-    force, vel, pos = flight.get("force"), flight.get("velocity"), flight.get("position")
+    force, vel, pos = flight.signals["force"], flight.get("velocity"), flight.get("position")
     sensors: dict[str, Any] = {"force_rate_hz": force.rate_hz, "force_noise_n": seg.noise_n,
                                "force_bias_n": float(np.median(seg.baseline)) * seg.sign,
                                "force_sign": seg.sign}
     if vel is not None:
         sensors["velocity_rate_hz"] = vel.rate_hz
         sensors["velocity_noise_mps"] = noise_sigma(vel.values)
-        lags = [p.checks.get("velocity_lag_s") for p in analysis.pulses if p.checks.get("velocity_lag_s") is not None]
+        lags = [lag for p in analysis.pulses if (lag := p.checks.get("velocity_lag_s")) is not None]
         if lags:
             sensors["velocity_lag_s"] = float(np.median(lags))
     surface = _surface_from(analysis) if "material" not in overrides.get("surface", {}) else {}

@@ -147,7 +147,7 @@ def sustained_runs(t: np.ndarray, f: np.ndarray, level: float, merge_gap: float,
     edges = np.diff(np.concatenate([[0], above.astype(np.int8), [0]]))
     starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1
     runs: list[list[int]] = []
-    for s, e in zip(starts, ends):
+    for s, e in zip(starts.tolist(), ends.tolist()):
         if runs and t[s] - t[runs[-1][1]] <= merge_gap:
             runs[-1][1] = e
             runs[-1][2] += 1
@@ -218,7 +218,7 @@ def _rises(t: np.ndarray, f: np.ndarray, threshold: np.ndarray, off_fraction: fl
     active = np.zeros(f.size, dtype=bool)
     starts = np.nonzero(rise & ~np.concatenate([[False], rise[:-1]]))[0]
     end = -1
-    for s in starts:
+    for s in starts.tolist():
         if s <= end:
             continue
         base = level[s]
@@ -261,7 +261,7 @@ def find_pulses(t: np.ndarray, f: np.ndarray, p: SegmentParams) -> tuple[list[Pu
     above_off = g > p.off_fraction * on
     edges = np.diff(np.concatenate([[0], above_off.astype(np.int8), [0]]))
     starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1
-    for s, e in zip(starts, ends):
+    for s, e in zip(starts.tolist(), ends.tolist()):
         seg = g[s : e + 1]
         level_on = on[s : e + 1]
         if not ((seg > level_on).sum() >= 2 or (seg - 3 * level_on).max() > 0):
@@ -342,8 +342,8 @@ def _phases_from_signals(flight: Flight, impacts: list[Impact], contacts: list[C
         else:
             events.append((first.t_onset, last.t_separation, False))
     marks: list[Phase] = []
-    for k, (start, end, held) in enumerate(events):
-        if held:
+    for k, (start, end, is_held) in enumerate(events):
+        if is_held:
             split = min(max(start + window, contacts[[c.impact_index for c in contacts].index(k)].t_start + window),
                         end)
             marks += [Phase("impact", start, split), Phase("contact", split, end)]

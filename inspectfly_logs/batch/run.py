@@ -80,8 +80,10 @@ def _options_for(log: Path, base: AnalyzeOptions, table: LogTable | None) -> Ana
     opts = replace(base, selectors=dict(base.selectors))
     if opts.vehicle_file is not None and find_vehicle_file(log) is not None:
         opts.vehicle_file = None  # analyze_log finds the log's own, as `analyze` would
-    row = table.row_for(log) if table else None
-    for key, value in (row or {}).items():
+    row = table.row_for(log) if table is not None else None
+    if table is None or row is None:
+        return opts
+    for key, value in row.items():
         if key == "log" or not value:
             continue
         if key in ("mass", "tool_stiffness"):
@@ -89,7 +91,10 @@ def _options_for(log: Path, base: AnalyzeOptions, table: LogTable | None) -> Ana
                 number = float(value)
             except ValueError:
                 raise UsageError(f"{table.path}: {key} of {row['log']} is not a number: {value!r}") from None
-            opts = replace(opts, **{"mass_kg" if key == "mass" else "tool_stiffness": number})
+            if key == "mass":
+                opts.mass_kg = number
+            else:
+                opts.tool_stiffness = number
         elif key == "vehicle":
             path = Path(value)
             opts.vehicle_file = path if path.is_absolute() else table.path.parent / path
@@ -211,7 +216,7 @@ def run_batch(paths: list[str], opts: BatchOptions, library: dict[str, Material]
     try:
         if opts.out is not None:
             result.written += write_summary(summary, opts.out, opts.figures, library)
-        if record:
+        if record and opts.rerun is not None:
             from ..viz.recording import write_batch_recording
 
             result.written.append(write_batch_recording(

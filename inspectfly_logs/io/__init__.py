@@ -98,8 +98,9 @@ def choose_signals(reader: LogReader, selectors: dict[str, str | None]) -> dict[
     (the orientation from the position's topic when there are several)."""
     selectors = dict(selectors)
     given_by = {role: "given by --" + role for role, sel in selectors.items() if sel}
-    if selectors.get("pose"):
-        for role, path in _pose_selectors(reader, selectors["pose"]).items():
+    pose = selectors.get("pose")
+    if pose:
+        for role, path in _pose_selectors(reader, pose).items():
             if not selectors.get(role):
                 selectors[role], given_by[role] = path, "given by --pose"
     reports: dict[str, RoleReport] = {}

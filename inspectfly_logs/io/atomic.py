@@ -30,7 +30,10 @@ def _umask() -> int:
 
 
 def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write(path, lambda handle: handle.write(text))
+    def write(handle: IO) -> None:
+        handle.write(text)
+
+    atomic_write(path, write)
 
 
 def writes_into(target: Path, log: Path) -> bool:

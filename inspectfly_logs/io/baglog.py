@@ -50,7 +50,7 @@ class BagLog:
         self.warnings: list[str] = []
         self.recovered: dict[str, Any] | None = None
         self.decoded_fast: set[str] = set()  # the topics the fast path decoded
-        self._ros1_index = None
+        self._ros1_index: Any = None
         self._damaged = False  # rosbags could not open it: the fast path only
         if path.is_file() and self._open_ros1_index():
             return
@@ -121,7 +121,7 @@ class BagLog:
                 con.close()
             for name, type_name in names.values():
                 connections.setdefault(name, [name, type_name, 0])
-        if start is None:
+        if start is None or end is None:
             return False
         self.format = "ROS 2 bag"
         self._connections = [tuple(c) for c in connections.values()]

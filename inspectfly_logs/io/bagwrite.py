@@ -67,18 +67,19 @@ def write_bag(flight: Flight, path: Path, storage: str = "sqlite3", origin_ns: i
     try:
         target = work / path.name
         if ros1:
-            from rosbags.rosbag1 import Writer
+            from rosbags.rosbag1 import Writer as Ros1Writer
 
-            with Writer(target) as writer:
+            with Ros1Writer(target) as writer:
                 conns = {role: writer.add_connection(topic, type_name, typestore=ts)
                          for role, (topic, type_name) in TOPICS.items() if role in flight.signals}
                 for t, role, msg in msgs:
                     writer.write(conns[role], origin_ns + t, ts.serialize_ros1(msg, TOPICS[role][1]))
         else:
-            from rosbags.rosbag2 import StoragePlugin, Writer
+            from rosbags.rosbag2 import StoragePlugin
+            from rosbags.rosbag2 import Writer as Ros2Writer
 
             plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
-            with Writer(target, version=9, storage_plugin=plugin) as writer:
+            with Ros2Writer(target, version=9, storage_plugin=plugin) as writer:
                 conns = {role: writer.add_connection(topic, type_name, typestore=ts)
                          for role, (topic, type_name) in TOPICS.items() if role in flight.signals}
                 for t, role, msg in msgs:

@@ -50,7 +50,7 @@ class McapLog:
         self.first: dict[int, int] = {}
         self.last: dict[int, int] = {}
         self._records = 1
-        self._summary = None
+        self._summary: Any = None
         self.bad_chunks: list[str] = []  # chunks skipped: a failed CRC or decompression
         self.decoded_fast: set[str] = set()  # the topics the fast path decoded
         if not self._from_summary():

@@ -342,7 +342,7 @@ class ScannedBag:
         out = []
         for topic, (type_name, times) in sorted(by_topic.items()):
             first, last = (min(times), max(times)) if times else (None, None)
-            span = (last - first) * 1e-9 if times else 0.0
+            span = (last - first) * 1e-9 if first is not None and last is not None else 0.0
             rate = (len(times) - 1) / span if len(times) > 1 and span > 1e-3 else None
             out.append(TopicInfo(topic, type_name, len(times), first, last, rate))
         return out

@@ -187,8 +187,9 @@ class Collector:
         for role, fields, _ in self.wanted[topic]:
             times, values, _ = self.acc[role]
             try:
-                if isinstance(values, dict):
-                    token = placeholder(fields)[0]
+                ph = placeholder(fields)
+                if isinstance(values, dict) and ph is not None:
+                    token = ph[0]
                     for a in values:
                         values[a].append(float(walk(msg, [a if f == token else f for f in fields])))
                 else:
@@ -234,7 +235,7 @@ class Collector:
         force = arrays.get("force")
         if force is not None and isinstance(force[1], dict):
             excursion = {a: float(np.max(np.abs(v - np.median(v)))) if v.size else 0.0 for a, v in force[1].items()}
-            axis = max(excursion, key=excursion.get)
+            axis = max(excursion, key=lambda a: excursion[a])
             arrays["force"] = (force[0], {axis: force[1][axis]})  # the other axes freed
             del force
         if velocity_frame is not None and "velocity" in arrays:

@@ -57,7 +57,7 @@ class _Recorder:
 
     def signal(self, unit: str, selector: str, dtype: type = np.float64) -> Signal:
         t = np.concatenate(self.t) if self.t else np.empty(0, np.int64)
-        v = np.concatenate(self.v).astype(dtype) if self.v else np.empty(0, dtype)
+        v: np.ndarray = np.concatenate(self.v).astype(dtype) if self.v else np.empty(0, dtype)
         return Signal(t, v, unit, selector)
 
 
@@ -84,6 +84,7 @@ def simulate(scenario: Scenario) -> SimResult:
         np.random.default_rng(s) for s in seeds)
     veh, ctl, sen = scenario.vehicle.vehicle, scenario.vehicle.controller, scenario.sensors
     surface = resolve_surface(scenario.surface, r_surface)
+    assert veh.mass_kg is not None  # a scenario always has one (scenario_from_dict)
     mass = float(veh.mass_kg)
     lam = operational_inertia(mass, veh.inertia_kg_m2, veh.arm_offset_m)
     k_t = series_stiffness(veh.tool_stiffness_n_per_m, surface.stiffness_n_per_m)

@@ -158,13 +158,15 @@ def resolve_surface(spec: SurfaceSpec, rng: np.random.Generator,
             raise UsageError(f"unknown material '{spec.material}' (known: {', '.join(library)}, custom)")
         material = library[spec.material]
     k_e, e_s = spec.surface_stiffness_n_per_m, spec.cor_surface
+    draw_k: float | None
+    draw_e: float | None
     if material is not None and spec.draw == "random":
         lo, hi = np.log(material.stiffness_range)
         draw_k, draw_e = float(np.exp(rng.uniform(lo, hi))), float(rng.uniform(*material.cor_range))
     elif material is not None:
         draw_k, draw_e = material.nominal_stiffness, material.nominal_cor
     else:
-        draw_k = draw_e = None
+        draw_k, draw_e = None, None
     k_e = k_e if k_e is not None else draw_k
     e_s = e_s if e_s is not None else draw_e
     if k_e is None or e_s is None:

@@ -91,7 +91,7 @@ def _contacts(trajectory: Trajectory, pulses: list[dict], f_off: float, loss_tim
     edges = np.diff(np.concatenate([[0], above.astype(np.int8), [0]]))
     starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
     runs: list[list[int]] = []
-    for s, e in zip(starts, ends):
+    for s, e in zip(starts.tolist(), ends.tolist()):
         if runs and (s - runs[-1][1]) * step <= loss_time:
             runs[-1][1] = e
             runs[-1][2] += 1

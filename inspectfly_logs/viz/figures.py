@@ -43,7 +43,10 @@ def envelope(t: np.ndarray, v: np.ndarray, bins: int = MAX_LINE_POINTS // 2) -> 
 def _save(fig: Figure, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
-    atomic_write(path, lambda handle: handle.write(buf.getvalue()), binary=True)
+    def write(handle) -> None:
+        handle.write(buf.getvalue())
+
+    atomic_write(path, write, binary=True)
     return path
 
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import rerun as rr
@@ -73,7 +73,7 @@ class _Writer:
 
     def series(self, path: str, t_ns: np.ndarray, values: np.ndarray, name: str, color: tuple[int, int, int],
                points: bool = False, marker: str = "circle") -> None:
-        style = (rr.SeriesPoints(names=name, colors=[color], markers=[marker], marker_sizes=[4.0]) if points
+        style = (rr.SeriesPoints(names=name, colors=[color], markers=[cast(Any, marker)], marker_sizes=[4.0]) if points
                  else rr.SeriesLines(names=name, colors=[color], widths=[1.5]))
         self.rec.log(path, style, static=True)
         self.scalars(path, t_ns, values)
