@@ -9,6 +9,7 @@ are decoded with the library's ROS decoders (mcap-ros2-support, mcap-ros1-suppor
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -85,7 +86,7 @@ class McapLog:
         self._span = (summary.statistics.message_start_time, summary.statistics.message_end_time)
         return True
 
-    def _in_order(self):
+    def _in_order(self) -> Iterator[tuple[Any, Any, Any]]:
         """(schema, channel, message) in file order, up to the damage (which raises). A
         chunk that fails its CRC or decompression is skipped (said in `bad_chunks`) and
         the walk goes on: its length still leads to the next record."""

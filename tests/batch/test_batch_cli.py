@@ -121,6 +121,7 @@ def test_resume_skips_finished_logs(tmp_path: Path) -> None:
     assert run_cli("batch", str(logs), "--resume").returncode == 2  # --resume needs --out
 
 
+@pytest.mark.slow
 def test_an_interrupted_batch_keeps_its_finished_reports(tmp_path: Path) -> None:
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -147,6 +148,7 @@ def test_an_interrupted_batch_keeps_its_finished_reports(tmp_path: Path) -> None
     assert not list(out.rglob("*.part")) and not list(out.rglob(".*"))
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_summary(mixed_dir: Path, mixed_batch: dict, tmp_path: Path) -> None:
     pytest.importorskip("dask.distributed")
     labels = mixed_batch["out"].parent / "labels.csv"

@@ -67,6 +67,11 @@ def test_directory_without_metadata_is_read_from_its_storage(written, tmp_path):
 CORPUS_ENTRIES = sorted((CORPUS / "rosbag2").iterdir()) if (CORPUS / "rosbag2").exists() else []
 
 
+def test_the_rosbag2_corpus_is_there():
+    """The corpus tests below would vanish without it: fail instead."""
+    assert CORPUS_ENTRIES, f"the shared corpus is missing ({CORPUS / 'rosbag2'}): ../shared must be beside the project"
+
+
 @pytest.mark.parametrize("path", CORPUS_ENTRIES, ids=lambda p: p.name)
 def test_every_corpus_entry_lists_topics_and_has_no_force(cli, path):
     info = cli("info", str(path))

@@ -13,6 +13,7 @@ import pytest
 from conftest import CORPUS, run_cli
 
 THIRDPARTY = CORPUS / "thirdparty"
+pytestmark = pytest.mark.slow  # 120 CLI runs
 
 
 def _digest(path: Path) -> str:
