@@ -95,7 +95,7 @@ class McapLog:
 
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
-        self.bad_chunks: list[str] = []
+        self.bad_chunks = []
         with self.path.open("rb") as fh:
             for outer in StreamReader(fh, skip_magic=False, emit_chunks=True, validate_crcs=False).records:
                 self._records += 1
