@@ -34,11 +34,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .flight import STATE_CODES
+from .flight import ControllerState
 from .vehicle import ControllerParams
 
-HOVER, APPROACH, IMPACT, CONTACT, RETREAT = (STATE_CODES[n] for n in
-                                             ("hover", "approach", "impact", "contact", "retreat"))
+HOVER, APPROACH, IMPACT, CONTACT, RETREAT = (ControllerState.HOVER, ControllerState.APPROACH, ControllerState.IMPACT,
+                                             ControllerState.CONTACT, ControllerState.RETREAT)
 TARE_WINDOW_S = 0.1
 _EPS = 1e-9
 

@@ -22,6 +22,7 @@ touch where the gap `y − y_w − s` reaches zero from below (the force then ri
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import IntEnum
 
 import numpy as np
 from scipy.linalg import expm
@@ -29,7 +30,11 @@ from scipy.optimize import brentq
 
 Y, V, A, S, U, D, JF, JO, ONE = range(9)
 N_STATE = 9
-FREE, CONTACT = 0, 1
+class Mode(IntEnum):
+    """An axis's contact mode (not the controller's state, flight.ControllerState)."""
+
+    FREE = 0
+    CONTACT = 1
 
 
 @dataclass(frozen=True)
@@ -54,7 +59,7 @@ def mode_matrix(axis: AxisModel, mode: int) -> np.ndarray:
         m[A, A] = -1.0 / axis.lag
     m[JO, A] = m[JO, D] = 1.0
     m[JO, V] = -axis.drag
-    if mode == FREE:
+    if mode == Mode.FREE:
         if axis.c_contact > 0:
             m[S, S] = -axis.k_contact / axis.c_contact
     else:
@@ -206,18 +211,18 @@ class Trajectory:
             return np.zeros(times.size)
         t0 = self._t0[: self._n]
         idx = np.clip(np.searchsorted(t0, times, side="right") - 1, 0, self._n - 1)
-        inside = self._modes[idx] == CONTACT
+        inside = self._modes[idx] == Mode.CONTACT
         out = np.zeros(times.size)
         if not inside.any():
             return out
         if self._modal is None:
-            self._modal = ModalMotion(self.matrices[CONTACT])
+            self._modal = ModalMotion(self.matrices[Mode.CONTACT])
         k, tau = idx[inside], times[inside] - t0[idx[inside]]
         if self._modal.ok:
             yv = self._modal.yv(self._z0[k], tau)
             y, v = yv[:, 0], yv[:, 1]
         else:
-            z = np.einsum("nij,nj->ni", self._phi(CONTACT, tau), self._z0[k])
+            z = np.einsum("nij,nj->ni", self._phi(Mode.CONTACT, tau), self._z0[k])
             y, v = z[:, Y], z[:, V]
         out[inside] = np.maximum(0.0, self.axis.k_contact * (y - self.axis.wall) + self.axis.c_contact * v)
         return out
@@ -231,12 +236,12 @@ class ExactAxis:
         self.root_tol = root_tol
         self.dt = dt
         self.substeps = substeps
-        modes = (FREE, CONTACT) if axis.wall is not None else (FREE,)
+        modes = (Mode.FREE, Mode.CONTACT) if axis.wall is not None else (Mode.FREE,)
         self.matrices = tuple(mode_matrix(axis, m) for m in modes)
         self._grid = np.linspace(0.0, dt, substeps + 1)[1:]
         self._phi_grids: dict[int, np.ndarray] = {}  # by mode, when first needed
         self._rows = self._event_rows()
-        self.mode = FREE
+        self.mode = Mode.FREE
         self.trajectory = Trajectory(axis, self.matrices)
 
     def _event_rows(self) -> tuple[np.ndarray, np.ndarray]:
@@ -282,20 +287,20 @@ class ExactAxis:
             z = expm(self.matrices[self.mode] * root) @ z
             t += root
             remaining -= root
-            if self.mode == FREE:
+            if self.mode == Mode.FREE:
                 z[S] = z[Y] - self.axis.wall
-                self.mode, kind = CONTACT, "touch"
+                self.mode, kind = Mode.CONTACT, "touch"
             else:
-                self.mode, kind = FREE, "separation"
+                self.mode, kind = Mode.FREE, "separation"
             events.append(Event(t, kind, z.copy()))
             self.trajectory.append(t, self.mode, z)
             if remaining <= 1e-15:
                 return z, events
 
     def _first_root(self, z: np.ndarray, states: np.ndarray, taus: np.ndarray) -> float | None:
-        row = self._rows[0] if self.mode == FREE else self._rows[1]
+        row = self._rows[0] if self.mode == Mode.FREE else self._rows[1]
         values = np.concatenate(([row @ z], states @ row))
-        if self.mode == FREE:
+        if self.mode == Mode.FREE:
             hits = np.nonzero((values[:-1] < 0.0) & (values[1:] >= 0.0))[0]
         else:
             hits = np.nonzero((values[:-1] > 0.0) & (values[1:] <= 0.0))[0]

@@ -29,8 +29,6 @@ from scipy.optimize import OptimizeResult, brentq, least_squares
 
 from .contact import cor_from_zeta, damping, free_collision, surface_stiffness
 from .dynamics import (
-    CONTACT,
-    FREE,
     JF,
     N_STATE,
     ONE,
@@ -39,6 +37,7 @@ from .dynamics import (
     D,
     ExactAxis,
     ModalMotion,
+    Mode,
     Trajectory,
     U,
     V,
@@ -188,7 +187,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
         while j < n and commands[j] == commands[i]:
             j += 1
         z[U] = commands[i]
-        traj.append(float(points[i]), CONTACT, z)
+        traj.append(float(points[i]), Mode.CONTACT, z)
         root = contact.separation(z, points[i : j + 1] - points[i])
         if root is None:
             z = contact.after(z, float(points[j] - points[i]))
@@ -197,10 +196,10 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
         z = contact.after(z, root)
         t_sep = float(points[i]) + root
         v_sep = float(z[V])
-        traj.append(t_sep, FREE, z)
+        traj.append(t_sep, Mode.FREE, z)
         # The free motion from here, stepped exactly (a new touch is found too).
         axis = contact.free_axis(step)
-        axis.mode, axis.trajectory = FREE, traj
+        axis.mode, axis.trajectory = Mode.FREE, traj
         seg = int(np.searchsorted(points, t_sep, side="right")) - 1
         bounds = [t_sep, *points[seg + 1 : n].tolist(), float(points[n])]
         held = commands[seg:n].tolist()
@@ -217,7 +216,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
             k = m
         traj.append(float(points[n]), axis.mode, z)
         return traj, t_sep, v_sep
-    traj.append(float(points[n]), CONTACT, z)
+    traj.append(float(points[n]), Mode.CONTACT, z)
     return traj, None, None
 
 
@@ -231,8 +230,8 @@ def _contact_model(vm: VehicleModel, k: float, zeta: float) -> tuple[AxisModel, 
         if len(_MODELS) >= 16:
             _MODELS.clear()
         model = AxisModel(vm.mass, vm.drag, vm.actuator_lag, k, damping(zeta, k, vm.mass), wall=0.0)
-        matrices = (mode_matrix(model, FREE), mode_matrix(model, CONTACT))
-        hit = _MODELS[key] = (model, matrices, _ContactRun(matrices[CONTACT], model))
+        matrices = (mode_matrix(model, Mode.FREE), mode_matrix(model, Mode.CONTACT))
+        hit = _MODELS[key] = (model, matrices, _ContactRun(matrices[Mode.CONTACT], model))
     return hit
 
 

@@ -7,12 +7,23 @@ SI units; nothing here knows which file format a flight came from.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import IntEnum
 
 import numpy as np
 
-#: Controller state codes (physics.md §4); a state signal holds these codes.
-STATE_NAMES: tuple[str, ...] = ("hover", "approach", "impact", "contact", "retreat")
-STATE_CODES: dict[str, int] = {name: code for code, name in enumerate(STATE_NAMES)}
+
+class ControllerState(IntEnum):
+    """The hybrid controller's states (physics.md §4); a state signal holds these codes."""
+
+    HOVER = 0
+    APPROACH = 1
+    IMPACT = 2
+    CONTACT = 3
+    RETREAT = 4
+
+
+STATE_NAMES: tuple[str, ...] = tuple(s.name.lower() for s in ControllerState)
+STATE_CODES: dict[str, int] = {s.name.lower(): int(s) for s in ControllerState}
 
 #: The roles a signal can play in the analysis. `orientation` (a quaternion x, y, z, w
 #: a sample) rotates a world-frame velocity into the body frame; `imu` is the

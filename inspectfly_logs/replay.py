@@ -28,7 +28,7 @@ from .analysis import Analysis, analyze_flight
 from .contact import surface_stiffness
 from .control import APPROACH, HOVER, HybridController, allocation_matrix, operational_inertia, rotor_speeds
 from .errors import UsageError
-from .flight import STATE_NAMES, Flight, Signal
+from .flight import STATE_NAMES, ControllerState, Flight, Signal
 from .materials import Material
 from .segment import noise_sigma, orient
 from .vehicle import Vehicle
@@ -247,7 +247,8 @@ def scenario_like(flight: Flight, analysis: Analysis, overrides: dict[str, dict[
         surface["distance_m"] = max(at_touch - y0, 0.01)
     state = flight.get("state")
     if state is not None and len(state) > 1:
-        entries = state.t[1:][(state.values[1:] == 1) & (state.values[:-1] == 0)]
+        entries = state.t[1:][(state.values[1:] == ControllerState.APPROACH)
+                              & (state.values[:-1] == ControllerState.HOVER)]
         if entries.size:
             data["controller"]["hover_time_s"] = float(entries[0])
             data["controller"]["approaches"] = int(entries.size)

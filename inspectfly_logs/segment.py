@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .flight import STATE_CODES, STATE_NAMES, Flight, Signal
+from .flight import STATE_NAMES, ControllerState, Flight, Signal
 
 CONTACT_MIN_S = 0.5
 PHASE_NAMES = ("free", "approach", "impact", "contact", "retreat")
@@ -405,7 +405,8 @@ def _state_disagreements(state: Signal, impacts: list[Impact], contacts: list[Co
     """Where the controller's logged state and the force signal tell different stories."""
     notes = []
     t, codes = state.t, state.values.astype(int)
-    entries = t[1:][(codes[1:] == 2) & (codes[:-1] != 2)]
+    impact = ControllerState.IMPACT
+    entries = t[1:][(codes[1:] == impact) & (codes[:-1] != impact)]
     onsets = np.array([imp.pulses[0].t_onset for imp in impacts]) if impacts else np.empty(0)
     for onset in onsets:
         near = entries[(entries >= onset - tolerance) & (entries <= onset + tolerance + 0.01)]
@@ -418,7 +419,7 @@ def _state_disagreements(state: Signal, impacts: list[Impact], contacts: list[Co
         if onsets.size == 0 or np.min(np.abs(onsets - entry)) > tolerance + 0.01:
             notes.append(f"controller state: 'impact' at {entry:.3f} s with no force onset "
                          f"within {tolerance * 1e3:.0f} ms")
-    in_contact = codes == 3
+    in_contact = codes == ControllerState.CONTACT
     edges = np.diff(np.concatenate([[0], in_contact.astype(np.int8), [0]]))
     for s, e in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0] - 1):
         t0, t1 = t[s], t[e]
@@ -443,7 +444,7 @@ def _in_hover(state: Signal, pulse: Pulse) -> bool:
     lo = max(int(np.searchsorted(t, pulse.t_onset - HOVER_MARGIN_S[0], side="right")) - 1, 0)
     hi = int(np.searchsorted(t, pulse.t_separation + HOVER_MARGIN_S[1], side="right"))
     codes = state.values[lo:hi]
-    return codes.size > 0 and bool(np.all(codes == STATE_CODES["hover"]))
+    return codes.size > 0 and bool(np.all(codes == ControllerState.HOVER))
 
 
 def _touch_in_hover(t: np.ndarray, corrected: np.ndarray, pulse: Pulse) -> bool:
