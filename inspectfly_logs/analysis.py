@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 from .classify import Classification, classify
 from .control import operational_inertia
+from .defaults import BOUNCE_GAP_S
 from .estimate import (
     MIN_SAMPLES,
     NUMERIC_ERRORS,
@@ -73,7 +74,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel) -> l
 
 
 def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material],
-                   bounce_gap_s: float = 0.05, force_sign: float | None = None,
+                   bounce_gap_s: float = BOUNCE_GAP_S, force_sign: float | None = None,
                    vehicle_from_file: bool = True) -> Analysis:
     c = vehicle.controller
     params = SegmentParams(bounce_gap_s=bounce_gap_s, force_off_n=c.force_off_n, loss_time_s=c.loss_time_s,

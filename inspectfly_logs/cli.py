@@ -11,6 +11,8 @@ from typing import Annotated, Any
 
 import typer
 
+from .defaults import BOUNCE_GAP_S
+
 app = typer.Typer(
     name="inspectfly",
     help="Analyse flight logs of aerial manipulators that touch surfaces.",
@@ -216,7 +218,7 @@ def analyze(
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
     materials: MaterialsOpt = None,
-    bounce_gap: BounceGapOpt = 0.05,
+    bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
     time: TimeOpt = "log",
 ) -> None:
     """Segment a flight, estimate CoR and stiffness per impact, classify the surface."""
@@ -340,7 +342,7 @@ def view(
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
     materials: MaterialsOpt = None,
-    bounce_gap: BounceGapOpt = 0.05,
+    bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
     time: TimeOpt = "log",
 ) -> None:
     """Open the segmented flight in the Rerun viewer, or save it (--save FILE.rrd)."""
@@ -448,7 +450,7 @@ def batch(
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
     materials: MaterialsOpt = None,
-    bounce_gap: BounceGapOpt = 0.05,
+    bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
     time: TimeOpt = "log",
 ) -> None:
     """Analyse many logs in parallel: a report per log, one summary, a confusion matrix with labels."""
@@ -502,7 +504,7 @@ def calibrate(
     materials: Annotated[Path | None, typer.Option(
         "--materials", help="The library the flights are analysed with (the held-out flights are also "
                             "classified with it, for comparison).")] = None,
-    bounce_gap: BounceGapOpt = 0.05,
+    bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
     time: TimeOpt = "log",
 ) -> None:
     """Build a material library from labelled flights, and test it on held-out ones."""

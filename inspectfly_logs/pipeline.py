@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from .analysis import Analysis, analyze_flight
+from .defaults import BOUNCE_GAP_S
 from .errors import UsageError
 from .io import RoleReport, choose_signals, open_log, read_flight
 from .materials import load_library
@@ -24,7 +25,7 @@ class AnalyzeOptions:
     mass_kg: float | None = None
     tool_stiffness: float | None = None
     materials: Path | None = None
-    bounce_gap_s: float = 0.05
+    bounce_gap_s: float = BOUNCE_GAP_S
     time: str = "log"
 
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .defaults import BOUNCE_GAP_S
 from .flight import STATE_NAMES, ControllerState, Flight, Signal
 
 CONTACT_MIN_S = 0.5
@@ -21,7 +22,7 @@ PHASE_NAMES = ("free", "approach", "impact", "contact", "retreat")
 
 @dataclass(frozen=True)
 class SegmentParams:
-    bounce_gap_s: float = 0.05
+    bounce_gap_s: float = BOUNCE_GAP_S
     force_off_n: float = 0.4  # the controller's F_off: ends a contact
     loss_time_s: float = 0.05
     contact_min_s: float = CONTACT_MIN_S

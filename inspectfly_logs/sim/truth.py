@@ -17,10 +17,10 @@ import math
 import numpy as np
 
 from ..contact import free_collision
+from ..defaults import BOUNCE_GAP_S
 from ..dynamics import JF, JO, A, Event, Trajectory, V
 from ..flight import STATE_NAMES
 
-BOUNCE_GAP_S = 0.05
 CONTACT_MIN_S = 0.5
 
 
