@@ -33,8 +33,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from inspectfly_logs.analysis import analyze_flight  # noqa: E402
-from inspectfly_logs.materials import load_library  # noqa: E402
+from inspectfly_logs.analysis.analyze import analyze_flight  # noqa: E402
+from inspectfly_logs.config.materials import load_library  # noqa: E402
 from inspectfly_logs.sim import scenario_from_dict, simulate  # noqa: E402
 
 MATCH_S = 0.005

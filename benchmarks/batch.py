@@ -137,7 +137,7 @@ def single_analyses(logs: list[Path]) -> tuple[float, dict[str, str | None]]:
     from threadpoolctl import threadpool_limits
 
     from inspectfly_logs.pipeline import AnalyzeOptions, analyze_log
-    from inspectfly_logs.report import build_report
+    from inspectfly_logs.report.analysis import build_report
 
     verdicts: dict[str, str | None] = {}
     with threadpool_limits(1):

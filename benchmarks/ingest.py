@@ -159,8 +159,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="keep the generated logs here")
     ap.add_argument("--formats", default="mcap,sqlite3,ros1", help="which of mcap, sqlite3, ros1 to measure")
     args = ap.parse_args()
+    from inspectfly_logs.config.vehicle import vehicle_to_toml
     from inspectfly_logs.io import write_flight
-    from inspectfly_logs.vehicle import vehicle_to_toml
 
     work = args.keep or Path(tempfile.mkdtemp(prefix="inspectfly-ingest-"))
     work.mkdir(parents=True, exist_ok=True)

@@ -225,8 +225,8 @@ def write_bag_dir(mcap: Path, folder: Path, truth: dict) -> None:
 
 def vehicle_toml() -> str:
     """The vehicle every block flew (the simulator's defaults)."""
+    from inspectfly_logs.config.vehicle import vehicle_to_toml
     from inspectfly_logs.sim import scenario_from_dict
-    from inspectfly_logs.vehicle import vehicle_to_toml
 
     return vehicle_to_toml(scenario_from_dict({"surface": {"material": "wood"}}).vehicle)
 

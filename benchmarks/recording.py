@@ -62,9 +62,9 @@ def main() -> None:
     args = ap.parse_args()
     from ingest import make_flight
 
-    from inspectfly_logs.analysis import analyze_flight
-    from inspectfly_logs.materials import load_library
-    from inspectfly_logs.report import build_report
+    from inspectfly_logs.analysis.analyze import analyze_flight
+    from inspectfly_logs.config.materials import load_library
+    from inspectfly_logs.report.analysis import build_report
 
     flight, res, reps = make_flight(args.minutes, ("force", "velocity", "position", "x", "z", "state", "command"))
     samples = sum(len(s) for s in flight.signals.values())

@@ -43,12 +43,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from accuracy import draw_scenario
 
-from inspectfly_logs.analysis import analyze_flight
+from inspectfly_logs.analysis.analyze import analyze_flight
+from inspectfly_logs.config.materials import load_library
+from inspectfly_logs.config.vehicle import vehicle_from_dict
 from inspectfly_logs.flight import Flight, Signal
-from inspectfly_logs.materials import load_library
-from inspectfly_logs.replay import replay, what_if
+from inspectfly_logs.replay.replay import replay, what_if
 from inspectfly_logs.sim import scenario_from_dict, simulate
-from inspectfly_logs.vehicle import vehicle_from_dict
 
 
 def as_a_rig_logs_it(flight: Flight) -> Flight:

@@ -184,7 +184,7 @@ def info(
 ) -> None:
     """Format, duration, signals with counts and rates, and which would be used."""
     from .errors import UsageError
-    from .info import describe, render_text
+    from .report.info import describe, render_text
 
     if time not in ("log", "header"):
         raise UsageError("--time takes 'log' or 'header'")
@@ -223,7 +223,7 @@ def analyze(
 ) -> None:
     """Segment a flight, estimate CoR and stiffness per impact, classify the surface."""
     from .pipeline import AnalyzeOptions, analyze_log
-    from .report import build_report, render_markdown, render_text, to_json, write_report_dir
+    from .report.analysis import build_report, render_markdown, render_text, to_json, write_report_dir
 
     _check_rrd(rerun, "--rerun")
     _check_output(log, out, "--out")
@@ -284,10 +284,10 @@ def replay(
 ) -> None:
     """Replay the hybrid controller over the log; compare it with the logged one; what-if flights."""
     from .pipeline import AnalyzeOptions, analyze_log
-    from .replay import replay as run_replay
-    from .replay import what_if as run_what_if
-    from .replay_report import build_replay_report, render_replay_text, write_replay_dir
-    from .report import to_json
+    from .replay.replay import replay as run_replay
+    from .replay.replay import what_if as run_what_if
+    from .report.analysis import to_json
+    from .report.replay import build_replay_report, render_replay_text, write_replay_dir
     from .sim.scenario import merge, parse_assignment
 
     overrides: dict[str, dict[str, Any]] = {}
@@ -306,14 +306,14 @@ def replay(
     rp = run_replay(analysis.flight, analysis.vehicle, analysis.segmentation.sign)
     wi = None
     if what_if:
-        from .materials import load_library
+        from .config.materials import load_library
 
         wi = run_what_if(analysis.flight, analysis, overrides, load_library(materials))
     report = build_replay_report(analysis, rp, wi, vehicle_from)
     if out is not None:
         write_replay_dir(report, analysis, rp, out)
     if rerun is not None:
-        from .report import build_report
+        from .report.analysis import build_report
         from .viz.recording import write_recording
 
         write_recording(rerun, analysis, build_report(analysis, {}, vehicle_from), rp, wi)
@@ -347,7 +347,7 @@ def view(
 ) -> None:
     """Open the segmented flight in the Rerun viewer, or save it (--save FILE.rrd)."""
     from .pipeline import AnalyzeOptions, analyze_log
-    from .report import build_report
+    from .report.analysis import build_report
 
     _check_rrd(save, "--save")
     _check_output(log, save, "--save")
@@ -363,7 +363,7 @@ def view(
     report = build_report(analysis, signals, vehicle_from)
     rp = None
     if with_replay:
-        from .replay import replay as run_replay
+        from .replay.replay import replay as run_replay
 
         rp = run_replay(analysis.flight, analysis.vehicle, analysis.segmentation.sign)
     impacts = f"{len(analysis.impacts)} impact" + ("" if len(analysis.impacts) == 1 else "s")
@@ -390,7 +390,7 @@ LogOptionsOpt = Annotated[Path | None, typer.Option(
 
 def _checked_analysis(*args: Any) -> tuple[Any, Any]:
     """A batch's analysis options (every log's), checked once before any log is read, and its library."""
-    from .materials import load_library
+    from .config.materials import load_library
     from .pipeline import AnalyzeOptions, check_options
 
     analyze = AnalyzeOptions(*args)
@@ -573,7 +573,7 @@ def materials_cmd(
     format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
 ) -> None:
     """List the material library (the default one, or yours)."""
-    from .materials import load_library
+    from .config.materials import load_library
 
     library = load_library(materials)
     if format is TextOrJson.json:

@@ -10,12 +10,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .analysis import Analysis, analyze_flight
+from .analysis.analyze import Analysis, analyze_flight
+from .config.materials import load_library
+from .config.vehicle import find_vehicle_file, resolve_vehicle
 from .defaults import BOUNCE_GAP_S
 from .errors import UsageError
 from .io import RoleReport, choose_signals, open_log, read_flight
-from .materials import load_library
-from .vehicle import find_vehicle_file, resolve_vehicle
 
 
 @dataclass

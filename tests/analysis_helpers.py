@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from inspectfly_logs.analysis import Analysis, analyze_flight
-from inspectfly_logs.materials import load_library
+from inspectfly_logs.analysis.analyze import Analysis, analyze_flight
+from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.sim import scenario_from_dict, simulate
 
 

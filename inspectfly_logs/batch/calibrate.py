@@ -19,9 +19,9 @@ import statistics
 from dataclasses import dataclass
 from typing import Any
 
-from ..classify import COR_SIGMA_FLOOR, LOG_K_SIGMA_FLOOR, classify
-from ..estimate import Estimate, SurfaceEstimate
-from ..materials import Material
+from ..analysis.classify import COR_SIGMA_FLOOR, LOG_K_SIGMA_FLOOR, classify
+from ..analysis.estimate import Estimate, SurfaceEstimate
+from ..config.materials import Material
 from . import summary as sm
 
 Z95 = 1.959963984540054

@@ -17,12 +17,12 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from ..config.materials import Material
+from ..config.vehicle import find_vehicle_file
 from ..errors import UsageError
 from ..io.atomic import atomic_write_text, writes_into
-from ..materials import Material
 from ..pipeline import AnalyzeOptions
-from ..report import write_report_dir
-from ..vehicle import find_vehicle_file
+from ..report.analysis import write_report_dir
 from . import summary as sm
 from .logs import LogTable, find_logs, log_names
 from .runner import Job, Outcome, run_jobs

@@ -29,7 +29,7 @@ from typing import Any
 
 from ..errors import InspectflyError
 from ..pipeline import AnalyzeOptions, analyze_log
-from ..report import build_report
+from ..report.analysis import build_report
 
 
 @dataclass(frozen=True)

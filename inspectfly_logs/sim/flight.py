@@ -16,9 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..contact import damping, series_stiffness, zeta_from_cor
-from ..control import HOVER, HybridController, operational_inertia, position_hold
-from ..dynamics import JF, JO, N_STATE, ONE, A, AxisModel, D, Event, ExactAxis, Trajectory, U, V, Y
+from ..core.contact import damping, series_stiffness, zeta_from_cor
+from ..core.control import HOVER, HybridController, operational_inertia, position_hold
+from ..core.dynamics import JF, JO, N_STATE, ONE, A, AxisModel, D, Event, ExactAxis, Trajectory, U, V, Y
 from ..flight import STATE_NAMES, Flight, Signal, SourceInfo
 from .scenario import ResolvedSurface, Scenario, resolve_surface
 from .truth import ground_truth

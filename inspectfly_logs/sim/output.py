@@ -6,10 +6,10 @@ import json
 import math
 from pathlib import Path
 
+from ..config.vehicle import vehicle_to_toml
 from ..errors import UsageError
 from ..io import write_flight
 from ..io.atomic import atomic_write_text
-from ..vehicle import vehicle_to_toml
 from .flight import SimResult
 
 

@@ -10,10 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from ..config.materials import Material, load_library
+from ..config.vehicle import SECTIONS as VEHICLE_SECTIONS
+from ..config.vehicle import Vehicle, _p, update_params, vehicle_from_dict
 from ..errors import UsageError
-from ..materials import Material, load_library
-from ..vehicle import SECTIONS as VEHICLE_SECTIONS
-from ..vehicle import Vehicle, _p, update_params, vehicle_from_dict
 
 NOMINAL_MASS_KG = 2.5
 

@@ -16,9 +16,9 @@ import math
 
 import numpy as np
 
-from ..contact import free_collision
+from ..core.contact import free_collision
+from ..core.dynamics import JF, JO, A, Event, Trajectory, V
 from ..defaults import BOUNCE_GAP_S
-from ..dynamics import JF, JO, A, Event, Trajectory, V
 from ..flight import STATE_NAMES
 
 CONTACT_MIN_S = 0.5

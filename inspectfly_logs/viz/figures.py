@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..analysis import Analysis
-from ..estimate import fitted_force
+from ..analysis.analyze import Analysis
+from ..analysis.estimate import fitted_force
 from ..io.atomic import atomic_write
 from ..parallel import fork_map
-from ..report import pulse_summary, verdict_text
+from ..report.analysis import pulse_summary, verdict_text
 
 PHASE_COLORS = {"free": "#969696", "approach": "#1f77b4", "impact": "#d62728", "contact": "#2ca02c",
                 "retreat": "#ff7f0e"}

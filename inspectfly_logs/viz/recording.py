@@ -34,11 +34,11 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ..analysis import Analysis
+from ..analysis.analyze import Analysis
+from ..analysis.estimate import fitted_force
 from ..errors import UsageError
-from ..estimate import fitted_force
 from ..flight import STATE_NAMES, Signal
-from ..report import pulse_summary, verdict_text
+from ..report.analysis import pulse_summary, verdict_text
 from . import check_rrd_target
 
 APPLICATION_ID = "inspectfly"

@@ -9,7 +9,7 @@ import pytest
 from conftest import run_cli, write_flight
 
 from inspectfly_logs.batch.calibrate import _region, split
-from inspectfly_logs.materials import load_library
+from inspectfly_logs.config.materials import load_library
 
 MATERIALS = ("foam", "cardboard", "wood")
 PER_MATERIAL = 7

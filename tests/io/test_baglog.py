@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from conftest import CORPUS, FIXTURES
 
-from inspectfly_logs.analysis import analyze_flight
+from inspectfly_logs.analysis.analyze import analyze_flight
+from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.io import choose_signals, open_log, read_flight, write_flight
-from inspectfly_logs.materials import load_library
 from inspectfly_logs.sim import scenario_from_dict, simulate
 
 

@@ -38,8 +38,8 @@ def test_round_trip_is_exact(simulated, mcap_path):
 
 
 def test_same_impacts_as_csv(simulated, mcap_path, tmp_path):
-    from inspectfly_logs.analysis import analyze_flight
-    from inspectfly_logs.materials import load_library
+    from inspectfly_logs.analysis.analyze import analyze_flight
+    from inspectfly_logs.config.materials import load_library
 
     csv_path = tmp_path / "flight.csv"
     write_flight(simulated.flight, csv_path)

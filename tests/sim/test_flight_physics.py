@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from inspectfly_logs.contact import damping, zeta_from_cor
-from inspectfly_logs.dynamics import N_STATE, ONE, A, AxisModel, D, ExactAxis, V, Y
+from inspectfly_logs.core.contact import damping, zeta_from_cor
+from inspectfly_logs.core.dynamics import N_STATE, ONE, A, AxisModel, D, ExactAxis, V, Y
 from inspectfly_logs.sim import scenario_from_dict, simulate
 
 M = 2.5

@@ -251,7 +251,7 @@ def test_open_viewer_streams_the_same_recording(tmp_path, monkeypatch):
     import rerun as rr
 
     from inspectfly_logs.pipeline import AnalyzeOptions, analyze_log
-    from inspectfly_logs.report import build_report
+    from inspectfly_logs.report.analysis import build_report
     from inspectfly_logs.viz import recording
 
     target = tmp_path / "spawned.rrd"

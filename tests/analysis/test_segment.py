@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from analysis_helpers import sim_and_analyze, simulated
 
-from inspectfly_logs.segment import SegmentParams, group_impacts, noise_sigma, segment
+from inspectfly_logs.analysis.segment import SegmentParams, group_impacts, noise_sigma, segment
 
 
 def _onsets(truth):

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 from scipy.stats import norm
 
+from ..config.materials import Material
 from .estimate import SurfaceEstimate
-from .materials import Material
 
 UNKNOWN_SIGMAS = 4.0
 COR_SIGMA_FLOOR = 0.01  # the model's own error on e_s, beyond the fit's

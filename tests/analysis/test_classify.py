@@ -2,10 +2,10 @@ import math
 
 import pytest
 
-from inspectfly_logs.classify import classify
+from inspectfly_logs.analysis.classify import classify
+from inspectfly_logs.analysis.estimate import Estimate, SurfaceEstimate
+from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.errors import UsageError
-from inspectfly_logs.estimate import Estimate, SurfaceEstimate
-from inspectfly_logs.materials import load_library
 
 
 def surface(e_s: float, k_e: float | None, lower: float | None = None, sigma_e=0.005, rel_k=0.05):

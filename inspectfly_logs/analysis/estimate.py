@@ -27,8 +27,8 @@ import numpy as np
 from scipy.linalg import expm
 from scipy.optimize import OptimizeResult, brentq, least_squares
 
-from .contact import cor_from_zeta, damping, free_collision, surface_stiffness
-from .dynamics import (
+from ..core.contact import cor_from_zeta, damping, free_collision, surface_stiffness
+from ..core.dynamics import (
     JF,
     N_STATE,
     ONE,
@@ -44,7 +44,7 @@ from .dynamics import (
     Y,
     mode_matrix,
 )
-from .flight import Flight, Signal
+from ..flight import Flight, Signal
 from .segment import ContactSpan, Pulse, Segmentation
 
 Z95 = 1.959963984540054

@@ -8,10 +8,11 @@ import sys
 import pytest
 from conftest import FIXTURES
 
-from inspectfly_logs import analysis, parallel
+from inspectfly_logs import parallel
+from inspectfly_logs.analysis import analyze as analysis
+from inspectfly_logs.config.materials import load_library
+from inspectfly_logs.config.vehicle import load_vehicle
 from inspectfly_logs.io import choose_signals, open_log, read_flight
-from inspectfly_logs.materials import load_library
-from inspectfly_logs.vehicle import load_vehicle
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the pool forks (Linux only)")

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from .errors import UsageError
+from ..errors import UsageError
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ def parse_library(text: str, where: str) -> dict[str, Material]:
 def load_library(path: Path | None = None) -> dict[str, Material]:
     """The user's library, or the default one shipped in the package."""
     if path is None:
-        text = resources.files("inspectfly_logs").joinpath("materials.toml").read_text("utf-8")
+        text = resources.files("inspectfly_logs.config").joinpath("materials.toml").read_text("utf-8")
         return parse_library(text, "(default library)")
     if not path.is_file():
         raise UsageError(f"material library not found: {path}")

@@ -1,7 +1,6 @@
 import pytest
 
-from inspectfly_logs.errors import UsageError
-from inspectfly_logs.vehicle import (
+from inspectfly_logs.config.vehicle import (
     Vehicle,
     find_vehicle_file,
     load_vehicle,
@@ -9,6 +8,7 @@ from inspectfly_logs.vehicle import (
     vehicle_from_dict,
     vehicle_to_toml,
 )
+from inspectfly_logs.errors import UsageError
 
 
 def test_defaults_are_the_contract_and_mass_has_none():

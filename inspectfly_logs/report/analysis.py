@@ -10,9 +10,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from .analysis import Analysis
-from .estimate import Estimate, PulseEstimate
-from .io.atomic import atomic_write_text
+from ..analysis.analyze import Analysis
+from ..analysis.estimate import Estimate, PulseEstimate
+from ..io.atomic import atomic_write_text
 
 SCHEMA_VERSION = "1"
 

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from analysis_helpers import sim_and_analyze, simulated
 
-from inspectfly_logs.analysis import analyze_flight
-from inspectfly_logs.materials import load_library
+from inspectfly_logs.analysis.analyze import analyze_flight
+from inspectfly_logs.config.materials import load_library
 
 
 def _check_pulse(est, truth, tol_cor=0.03, tol_es=0.03, tol_k=0.05):
@@ -185,7 +185,8 @@ def test_a_degenerate_pulse_gives_null_estimates_with_reasons(degenerate, case):
 def test_each_estimator_is_guarded(monkeypatch):
     """A fit that raises fails its own estimates only, with a note; a failure of the
     whole estimation fails that pulse only."""
-    from inspectfly_logs import analysis, estimate
+    from inspectfly_logs.analysis import analyze as analysis
+    from inspectfly_logs.analysis import estimate
 
     res = simulated({"surface": {"material": "wood"}, "flight": {"seed": 21}})
 
@@ -218,7 +219,7 @@ def test_a_contacts_force_error_covers_its_steady_part_only():
 
 
 def test_a_contact_that_never_steadies_has_no_mean_or_error():
-    from inspectfly_logs.estimate import contact_metrics
+    from inspectfly_logs.analysis.estimate import contact_metrics
 
     res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
     cm = contact_metrics(an.segmentation, an.contacts[0].span, desired=50.0)  # a force it never reaches

@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from inspectfly_logs.control import (
+from inspectfly_logs.config.vehicle import ControllerParams
+from inspectfly_logs.core.control import (
     APPROACH,
     CONTACT,
     HOVER,
@@ -14,7 +15,6 @@ from inspectfly_logs.control import (
     operational_inertia,
     rotor_speeds,
 )
-from inspectfly_logs.vehicle import ControllerParams
 
 P = ControllerParams(hover_time_s=0.01, hits_per_approach=2, contact_time_s=0.1)
 DT = 1.0 / P.rate_hz

@@ -24,14 +24,14 @@ from typing import Any
 
 import numpy as np
 
-from .analysis import Analysis, analyze_flight
-from .contact import surface_stiffness
-from .control import APPROACH, HOVER, HybridController, allocation_matrix, operational_inertia, rotor_speeds
-from .errors import UsageError
-from .flight import STATE_NAMES, ControllerState, Flight, Signal
-from .materials import Material
-from .segment import noise_sigma, orient
-from .vehicle import Vehicle
+from ..analysis.analyze import Analysis, analyze_flight
+from ..analysis.segment import noise_sigma, orient
+from ..config.materials import Material
+from ..config.vehicle import Vehicle
+from ..core.contact import surface_stiffness
+from ..core.control import APPROACH, HOVER, HybridController, allocation_matrix, operational_inertia, rotor_speeds
+from ..errors import UsageError
+from ..flight import STATE_NAMES, ControllerState, Flight, Signal
 
 GRAVITY = 9.81
 NS = 1_000_000_000
@@ -220,7 +220,7 @@ def _surface_from(analysis: Analysis) -> dict[str, Any]:
 
 def scenario_like(flight: Flight, analysis: Analysis, overrides: dict[str, dict[str, Any]]) -> dict:
     """A simulator scenario that flies the logged flight again (module doc)."""
-    from .vehicle import SECTIONS
+    from ..config.vehicle import SECTIONS
 
     veh = analysis.vehicle
     data: dict[str, dict[str, Any]] = {}
@@ -297,7 +297,7 @@ def _trace_comparison(log_an: Analysis, sim_an: Analysis) -> dict[str, Any] | No
 
 def what_if(flight: Flight, analysis: Analysis, overrides: dict[str, dict[str, Any]],
             library: dict[str, Material]) -> dict[str, Any]:
-    from .sim import scenario_from_dict, simulate
+    from ..sim import scenario_from_dict, simulate
 
     spec = scenario_like(flight, analysis, overrides)
     result = simulate(scenario_from_dict(spec))

@@ -7,9 +7,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..config.materials import Material
+from ..config.vehicle import Vehicle
+from ..core.control import operational_inertia
+from ..defaults import BOUNCE_GAP_S
+from ..flight import Flight
+from ..parallel import fork_map
 from .classify import Classification, classify
-from .control import operational_inertia
-from .defaults import BOUNCE_GAP_S
 from .estimate import (
     MIN_SAMPLES,
     NUMERIC_ERRORS,
@@ -22,11 +26,7 @@ from .estimate import (
     estimate_pulse,
     failed_estimate,
 )
-from .flight import Flight
-from .materials import Material
-from .parallel import fork_map
 from .segment import Segmentation, SegmentParams, segment
-from .vehicle import Vehicle
 
 
 @dataclass

@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .defaults import BOUNCE_GAP_S
-from .flight import STATE_NAMES, ControllerState, Flight, Signal
+from ..defaults import BOUNCE_GAP_S
+from ..flight import STATE_NAMES, ControllerState, Flight, Signal
 
 CONTACT_MIN_S = 0.5
 PHASE_NAMES = ("free", "approach", "impact", "contact", "retreat")

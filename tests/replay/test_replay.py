@@ -10,10 +10,10 @@ import pytest
 from analysis_helpers import sim_and_analyze
 from conftest import FIXTURES
 
-from inspectfly_logs.analysis import analyze_flight
-from inspectfly_logs.materials import load_library
-from inspectfly_logs.replay import replay, what_if
-from inspectfly_logs.vehicle import vehicle_from_dict
+from inspectfly_logs.analysis.analyze import analyze_flight
+from inspectfly_logs.config.materials import load_library
+from inspectfly_logs.config.vehicle import vehicle_from_dict
+from inspectfly_logs.replay.replay import replay, what_if
 
 
 @pytest.mark.parametrize("spec", [

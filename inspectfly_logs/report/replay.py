@@ -9,11 +9,11 @@ from typing import Any
 
 import numpy as np
 
-from .analysis import Analysis
-from .flight import STATE_NAMES
-from .io.atomic import atomic_write_text
-from .replay import Replay
-from .report import SCHEMA_VERSION, to_json
+from ..analysis.analyze import Analysis
+from ..flight import STATE_NAMES
+from ..io.atomic import atomic_write_text
+from ..replay.replay import Replay
+from .analysis import SCHEMA_VERSION, to_json
 
 
 def _runs(t: np.ndarray, codes: np.ndarray, t_end: float) -> list[dict[str, Any]]:

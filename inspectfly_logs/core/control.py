@@ -34,8 +34,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .flight import ControllerState
-from .vehicle import ControllerParams
+from ..config.vehicle import ControllerParams
+from ..flight import ControllerState
 
 HOVER, APPROACH, IMPACT, CONTACT, RETREAT = (ControllerState.HOVER, ControllerState.APPROACH, ControllerState.IMPACT,
                                              ControllerState.CONTACT, ControllerState.RETREAT)

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from inspectfly_logs.contact import (
+from inspectfly_logs.core.contact import (
     cor_from_zeta,
     free_collision,
     series_stiffness,

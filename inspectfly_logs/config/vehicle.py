@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from .errors import UsageError
+from ..errors import UsageError
 
 
 def _p(default: Any, minimum: float | None = 0.0, strict: bool = True, doc: str = "") -> Any:

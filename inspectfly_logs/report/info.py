@@ -5,10 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .errors import MissingSignal
-from .flight import ROLES
-from .io import choose_signals, open_log
-from .vehicle import find_vehicle_file, load_vehicle
+from ..config.vehicle import find_vehicle_file, load_vehicle
+from ..errors import MissingSignal
+from ..flight import ROLES
+from ..io import choose_signals, open_log
 
 
 def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | None,

@@ -1,0 +1,57 @@
+"""The layers' import direction: the pure layers import nothing above them.
+
+Every import in a module is read from its source (top-level and inside functions,
+where the lazy imports are), so a lazy import cannot hide a wrong direction."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "inspectfly_logs"
+#: layer → the packages it must never import
+FORBIDDEN = {
+    "core": ("io", "viz", "report", "cli", "analysis", "replay", "sim", "batch", "pipeline"),
+    "analysis": ("io", "viz", "report", "cli", "replay", "sim", "batch", "pipeline"),
+    "config": ("io", "viz", "report", "cli", "analysis", "replay", "sim", "batch", "pipeline"),
+}
+
+
+def _imports(path: Path, module: str) -> set[str]:
+    """The absolute names of the package's modules a file (module `module`) imports."""
+    package = module if path.name == "__init__.py" else module.rsplit(".", 1)[0]
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            out.add(target)
+            out.update(f"{target}.{alias.name}" for alias in node.names)
+        elif isinstance(node, ast.Import):
+            out.update(alias.name for alias in node.names)
+    return {name for name in out if name.startswith("inspectfly_logs")}
+
+
+@pytest.mark.parametrize("layer", sorted(FORBIDDEN))
+def test_a_pure_layer_imports_nothing_above_it(layer: str) -> None:
+    files = sorted((PACKAGE / layer).rglob("*.py"))
+    assert files, f"no modules in {layer}/"
+    wrong = []
+    for path in files:
+        for name in _imports(path, ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts)):
+            parts = name.split(".")
+            if len(parts) > 1 and parts[1] in FORBIDDEN[layer]:
+                wrong.append(f"{path.relative_to(PACKAGE)} imports {name}")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_the_checker_sees_lazy_imports(tmp_path: Path) -> None:
+    """A function-level import of a forbidden layer is found (the test can fail)."""
+    probe = tmp_path / "probe.py"
+    probe.write_text("def f():\n    from ..io import open_log\n    return open_log\n", encoding="utf-8")
+    assert "inspectfly_logs.io.open_log" in _imports(probe, "inspectfly_logs.core.probe")
