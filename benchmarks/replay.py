@@ -45,7 +45,7 @@ from accuracy import draw_scenario
 
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
-from inspectfly_logs.config.vehicle import vehicle_from_dict
+from inspectfly_logs.config.params import vehicle_from_dict
 from inspectfly_logs.flight import Flight, Signal
 from inspectfly_logs.replay.replay import replay, what_if
 from inspectfly_logs.sim import scenario_from_dict, simulate

@@ -37,6 +37,14 @@ def _imports(path: Path, module: str) -> set[str]:
     return {name for name in out if name.startswith("inspectfly_logs")}
 
 
+def test_core_takes_only_the_parameter_schema_from_config() -> None:
+    """The controller needs its parameters' types, not the file that holds them."""
+    wrong = [f"{path.name} imports {name}" for path in sorted((PACKAGE / "core").rglob("*.py"))
+             for name in _imports(path, ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts))
+             if name.startswith("inspectfly_logs.config") and not name.startswith("inspectfly_logs.config.params")]
+    assert not wrong, "\n".join(wrong)
+
+
 @pytest.mark.parametrize("layer", sorted(FORBIDDEN))
 def test_a_pure_layer_imports_nothing_above_it(layer: str) -> None:
     files = sorted((PACKAGE / layer).rglob("*.py"))

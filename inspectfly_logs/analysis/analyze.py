@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ..config.materials import Material
-from ..config.vehicle import Vehicle
+from ..config.params import Vehicle
 from ..core.control import operational_inertia
 from ..defaults import BOUNCE_GAP_S
 from ..flight import Flight

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config.vehicle import ControllerParams
+from ..config.params import ControllerParams
 from ..flight import ControllerState
 
 HOVER, APPROACH, IMPACT, CONTACT, RETREAT = (ControllerState.HOVER, ControllerState.APPROACH, ControllerState.IMPACT,

@@ -27,7 +27,7 @@ import numpy as np
 from ..analysis.analyze import Analysis, analyze_flight
 from ..analysis.segment import noise_sigma, orient
 from ..config.materials import Material
-from ..config.vehicle import Vehicle
+from ..config.params import Vehicle
 from ..core.contact import surface_stiffness
 from ..core.control import APPROACH, HOVER, HybridController, allocation_matrix, operational_inertia, rotor_speeds
 from ..errors import UsageError
@@ -220,7 +220,7 @@ def _surface_from(analysis: Analysis) -> dict[str, Any]:
 
 def scenario_like(flight: Flight, analysis: Analysis, overrides: dict[str, dict[str, Any]]) -> dict:
     """A simulator scenario that flies the logged flight again (module doc)."""
-    from ..config.vehicle import SECTIONS
+    from ..config.params import SECTIONS
 
     veh = analysis.vehicle
     data: dict[str, dict[str, Any]] = {}

@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 
 from ..config.materials import Material, load_library
-from ..config.vehicle import SECTIONS as VEHICLE_SECTIONS
-from ..config.vehicle import Vehicle, _p, update_params, vehicle_from_dict
+from ..config.params import SECTIONS as VEHICLE_SECTIONS
+from ..config.params import Vehicle, param, update_params, vehicle_from_dict
 from ..errors import UsageError
 
 NOMINAL_MASS_KG = 2.5
@@ -21,42 +21,42 @@ NOMINAL_MASS_KG = 2.5
 @dataclass(frozen=True)
 class SurfaceSpec:
     material: str = field(default="wood", metadata={"doc": "a library material, or 'custom'"})
-    surface_stiffness_n_per_m: float | None = _p(None, doc="K_e; drawn from the material if unset")
-    cor_surface: float | None = _p(None, doc="e_s; drawn from the material if unset")
+    surface_stiffness_n_per_m: float | None = param(None, doc="K_e; drawn from the material if unset")
+    cor_surface: float | None = param(None, doc="e_s; drawn from the material if unset")
     draw: str = field(default="nominal", metadata={"choices": ("nominal", "random"),
                                                    "doc": "material middle, or a seeded draw"})
-    distance_m: float = _p(0.15, doc="from the start position to the surface")
+    distance_m: float = param(0.15, doc="from the start position to the surface")
 
 
 @dataclass(frozen=True)
 class SensorSpec:
-    force_rate_hz: float = _p(1000.0)
-    force_noise_n: float = _p(0.03, strict=False)
-    force_bias_n: float = _p(0.2, minimum=None)
-    force_drift_n_per_s: float = _p(0.0, minimum=None)
-    force_lowpass_hz: float = _p(0.0, strict=False, doc="0: no low-pass")
-    force_lag_s: float = _p(0.0, strict=False, doc="log time minus measurement time")
+    force_rate_hz: float = param(1000.0)
+    force_noise_n: float = param(0.03, strict=False)
+    force_bias_n: float = param(0.2, minimum=None)
+    force_drift_n_per_s: float = param(0.0, minimum=None)
+    force_lowpass_hz: float = param(0.0, strict=False, doc="0: no low-pass")
+    force_lag_s: float = param(0.0, strict=False, doc="log time minus measurement time")
     force_sign: float = field(default=1.0, metadata={"doc": "-1: sensor mounted reversed"})
-    velocity_rate_hz: float = _p(200.0)
-    velocity_noise_mps: float = _p(0.005, strict=False)
-    velocity_lag_s: float = _p(0.010, strict=False)
-    position_rate_hz: float = _p(100.0)
-    position_noise_m: float = _p(0.002, strict=False)
+    velocity_rate_hz: float = param(200.0)
+    velocity_noise_mps: float = param(0.005, strict=False)
+    velocity_lag_s: float = param(0.010, strict=False)
+    position_rate_hz: float = param(100.0)
+    position_noise_m: float = param(0.002, strict=False)
 
 
 @dataclass(frozen=True)
 class DisturbanceSpec:
-    sigma_n: float = _p(0.05, strict=False, doc="std of the slow force disturbance")
-    tau_s: float = _p(1.0, doc="its correlation time")
+    sigma_n: float = param(0.05, strict=False, doc="std of the slow force disturbance")
+    tau_s: float = param(1.0, doc="its correlation time")
 
 
 @dataclass(frozen=True)
 class FlightSpec:
     mode: str = field(default="exploratory", metadata={"choices": ("exploratory", "contact")})
-    altitude_m: float = _p(1.5, minimum=None)
-    end_hover_s: float = _p(0.5, strict=False)
-    max_duration_s: float = _p(120.0)
-    seed: int = _p(0, minimum=None)
+    altitude_m: float = param(1.5, minimum=None)
+    end_hover_s: float = param(0.5, strict=False)
+    max_duration_s: float = param(120.0)
+    seed: int = param(0, minimum=None)
 
 
 #: Controller defaults per mode, applied under what the user sets.

@@ -1,13 +1,7 @@
 import pytest
 
-from inspectfly_logs.config.vehicle import (
-    Vehicle,
-    find_vehicle_file,
-    load_vehicle,
-    resolve_vehicle,
-    vehicle_from_dict,
-    vehicle_to_toml,
-)
+from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
+from inspectfly_logs.config.vehicle import find_vehicle_file, load_vehicle, resolve_vehicle, vehicle_to_toml
 from inspectfly_logs.errors import UsageError
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from inspectfly_logs.config.vehicle import ControllerParams
+from inspectfly_logs.config.params import ControllerParams
 from inspectfly_logs.core.control import (
     APPROACH,
     CONTACT,

@@ -12,7 +12,7 @@ from conftest import FIXTURES
 
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
-from inspectfly_logs.config.vehicle import vehicle_from_dict
+from inspectfly_logs.config.params import vehicle_from_dict
 from inspectfly_logs.replay.replay import replay, what_if
 
 
