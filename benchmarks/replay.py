@@ -111,7 +111,7 @@ def run_one(args: tuple[int, int]) -> dict:
                "rig_state_agreement": rig.agreement["state_agreement"],
                "rig_transitions_unmatched": len(rig.agreement["transitions"]["unmatched"])}
         if an.impacts:
-            wi = what_if(res.flight, an, {}, library)
+            wi = what_if(res.flight, an, {}, library).report
             out.update(logged=wi["logged"], simulated=wi["simulated"])
         return out
     except Exception as exc:  # a crash is a finding

@@ -309,14 +309,15 @@ def replay(
         from .config.materials import load_library
 
         wi = run_what_if(analysis.flight, analysis, overrides, load_library(materials))
-    report = build_replay_report(analysis, rp, wi, vehicle_from)
+    report = build_replay_report(analysis, rp, wi.report if wi is not None else None, vehicle_from)
     if out is not None:
         write_replay_dir(report, analysis, rp, out)
     if rerun is not None:
         from .report.analysis import build_report
         from .viz.recording import write_recording
 
-        write_recording(rerun, analysis, build_report(analysis, {}, vehicle_from), rp, wi)
+        write_recording(rerun, analysis, build_report(analysis, {}, vehicle_from), rp,
+                        wi.simulated if wi is not None else None)
     if format is TextOrJson.json:
         typer.echo(to_json(report), nl=False)
     else:

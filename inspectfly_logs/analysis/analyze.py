@@ -69,7 +69,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel) -> l
     worker processes; the results are the same as one by one."""
     done = fork_map(_estimate, list(range(len(seg.pulses))), (flight, seg, model), PARALLEL_MIN_PULSES)
     for pulse, est in zip(seg.pulses, done):
-        est.pulse = pulse  # the segmentation's own object (a worker's is a copy): impacts refer to it
+        est.pulse = pulse  # the segmentation's own object, not a worker's copy
     return done
 
 
@@ -85,8 +85,10 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
     pulses = estimate_pulses(flight, seg, model)
     for p in pulses:
         warnings += p.notes
-    by_pulse = {id(p.pulse): p for p in pulses}
-    impacts = [[by_pulse[id(q)] for q in imp.pulses] for imp in seg.impacts]
+    # Joined by the pulse's place in the force (its samples), not by object identity:
+    # the estimates come back from worker processes.
+    by_pulse = {(p.pulse.i0, p.pulse.i1): p for p in pulses}
+    impacts = [[by_pulse[(q.i0, q.i1)] for q in imp.pulses] for imp in seg.impacts]
     if not impacts:
         warnings.append("no impact was found in the log")
     if flight.get("velocity") is None:

@@ -295,8 +295,16 @@ def _trace_comparison(log_an: Analysis, sim_an: Analysis) -> dict[str, Any] | No
             "window_s": [t0a - 0.05, t0a + 0.5]}
 
 
+@dataclass
+class WhatIf:
+    """The flight flown again: its report section (JSON-ready) and its own analysis."""
+
+    report: dict[str, Any]
+    simulated: Analysis
+
+
 def what_if(flight: Flight, analysis: Analysis, overrides: dict[str, dict[str, Any]],
-            library: dict[str, Material]) -> dict[str, Any]:
+            library: dict[str, Material]) -> WhatIf:
     from ..sim import scenario_from_dict, simulate
 
     spec = scenario_like(flight, analysis, overrides)
@@ -309,5 +317,4 @@ def what_if(flight: Flight, analysis: Analysis, overrides: dict[str, dict[str, A
         "logged": logged, "simulated": simulated}
     if not overrides:
         out["validation"] = _trace_comparison(analysis, sim_an)
-    out["simulated_analysis"] = sim_an  # for the recording; not part of the JSON
-    return out
+    return WhatIf(out, sim_an)

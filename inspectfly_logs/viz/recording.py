@@ -286,15 +286,15 @@ def _log_world(rec: rr.RecordingStream, w: _Writer, an: Analysis) -> None:
 
 
 def log_replay(rec: rr.RecordingStream, an: Analysis, replay: Any = None,
-               what_if: dict[str, Any] | None = None) -> None:
+               what_if: Analysis | None = None) -> None:
     """The replayed controller and a what-if flight, beside the logged signals."""
     w = _Writer(rec, an.flight.source.start_time_ns)
     if replay is not None:
         t_ns = _ns(replay.t)
         w.series("/force/replay_command", t_ns, replay.command, "replayed command", SERIES_COLORS["replay_command"])
         w.states("/phases/replay", *_changes(t_ns, replay.state))
-    if what_if is not None and what_if.get("simulated_analysis") is not None:
-        sim: Analysis = what_if["simulated_analysis"]
+    if what_if is not None:  # the what-if flight's own analysis
+        sim = what_if
         s = sim.segmentation
         w.series("/force/what_if", _ns(s.t), s.corrected, "what-if force", SERIES_COLORS["what_if"])
         vel = sim.flight.get("velocity")
@@ -312,7 +312,7 @@ def _new_stream() -> rr.RecordingStream:
 
 
 def _send(rec: rr.RecordingStream, an: Analysis, report: dict[str, Any], replay: Any,
-          what_if: dict[str, Any] | None) -> None:
+          what_if: Analysis | None) -> None:
     """Everything, to whichever sink the stream has (a file, or the viewer)."""
     rec.send_recording_name(Path(an.flight.source.path).name)
     if an.flight.source.start_time_ns is not None:
@@ -323,7 +323,7 @@ def _send(rec: rr.RecordingStream, an: Analysis, report: dict[str, Any], replay:
 
 
 def write_recording(path: Path, an: Analysis, report: dict[str, Any], replay: Any = None,
-                    what_if: dict[str, Any] | None = None) -> Path:
+                    what_if: Analysis | None = None) -> Path:
     """The recording written to `path` whole, or not at all (a temporary file beside it, renamed)."""
     check_rrd_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -352,7 +352,7 @@ def check_display() -> None:
 
 
 def open_viewer(an: Analysis, report: dict[str, Any], replay: Any = None,
-                what_if: dict[str, Any] | None = None) -> None:
+                what_if: Analysis | None = None) -> None:
     """Spawn the Rerun viewer and stream the recording to it."""
     check_display()
     rec = _new_stream()

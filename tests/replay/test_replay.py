@@ -53,7 +53,7 @@ def test_replay_with_wrong_gains_finds_the_divergence_where_it_is():
 
 def test_what_if_without_overrides_reproduces_the_flight():
     res, an = sim_and_analyze({"surface": {"material": "wood"}, "flight": {"seed": 21}})
-    wi = what_if(res.flight, an, {}, load_library())
+    wi = what_if(res.flight, an, {}, load_library()).report
     assert wi["simulated"]["bounces"] == wi["logged"]["bounces"]
     assert wi["simulated"]["peak_force_n"] == pytest.approx(wi["logged"]["peak_force_n"], rel=0.1)
     val = wi["validation"]
@@ -67,7 +67,7 @@ def test_what_if_a_higher_impact_gain_holds_the_contact():
                            "impact_window_s": 0.08, "expected_cor": 0.34}}
     res, an = sim_and_analyze(spec)
     assert not an.contacts
-    wi = what_if(res.flight, an, {"controller": {"impact_gain": 1.0}}, load_library())
+    wi = what_if(res.flight, an, {"controller": {"impact_gain": 1.0}}, load_library()).report
     assert wi["logged"]["contact"] is False
     assert wi["simulated"]["contact"] is True
 
