@@ -75,7 +75,7 @@ def make_flight(minutes: float, roles: tuple[str, ...] = ("force", "velocity", "
     """One simulated approach, repeated to fill the time (by default force, velocity, position)."""
     import numpy as np
 
-    from inspectfly_logs.flight import Flight, Signal, SourceInfo
+    from inspectfly_logs.flight import Flight, LogFormat, Signal, SourceInfo
     from inspectfly_logs.sim import scenario_from_dict, simulate
 
     res = simulate(scenario_from_dict({"surface": {"material": "wood"}, "flight": {"seed": 1, "end_hover_s": 0.2}}))
@@ -87,7 +87,7 @@ def make_flight(minutes: float, roles: tuple[str, ...] = ("force", "velocity", "
         s = base[role]
         t = np.concatenate([s.t_ns + k * period for k in range(reps)])
         signals[role] = Signal(t, np.tile(s.values, reps), s.unit, s.selector)
-    return Flight(SourceInfo("(benchmark)", "sim", None, reps * period * 1e-9), signals), res, reps
+    return Flight(SourceInfo("(benchmark)", LogFormat.SIM, None, reps * period * 1e-9), signals), res, reps
 
 
 def run(kind: str, path: Path, *extra: str) -> dict:

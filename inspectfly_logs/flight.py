@@ -7,7 +7,7 @@ SI units; nothing here knows which file format a flight came from.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import IntEnum
+from enum import IntEnum, StrEnum
 
 import numpy as np
 
@@ -20,6 +20,24 @@ class ControllerState(IntEnum):
     IMPACT = 2
     CONTACT = 3
     RETREAT = 4
+
+
+class LogFormat(StrEnum):
+    """What a flight was read from (`source.format` in the report: these strings)."""
+
+    MCAP = "mcap"
+    CSV = "csv"
+    CSV_SIM = "csv (inspectfly sim)"
+    ROS1_BAG = "ROS 1 bag"
+    ROS1_BAG_SCANNED = "ROS 1 bag (no index: its chunks scanned)"
+    ROS2_BAG = "ROS 2 bag"
+    ROS2_BAG_DIR = "ROS 2 bag directory"
+    ROS2_BAG_FILES = "ROS 2 bag directory (its storage files)"
+    SIM = "sim"  # in memory, from the simulator
+
+    @property
+    def is_csv(self) -> bool:
+        return self in (LogFormat.CSV, LogFormat.CSV_SIM)
 
 
 STATE_NAMES: tuple[str, ...] = tuple(s.name.lower() for s in ControllerState)
@@ -85,7 +103,7 @@ class SourceInfo:
     """Where a flight came from: format, origin and what was recovered."""
 
     path: str
-    format: str
+    format: LogFormat
     start_time_ns: int | None  # the origin in ns since the epoch; None for CSV
     duration_s: float
     topics: list[TopicInfo] = field(default_factory=list)

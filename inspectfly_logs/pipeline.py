@@ -58,7 +58,7 @@ def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, di
     reader = open_log(log, opts.time)
     reports = choose_signals(reader, opts.selectors)
     flight = read_flight(reader, reports)
-    if opts.time == "header" and flight.source.format.startswith("csv"):
+    if opts.time == "header" and flight.source.format.is_csv:
         flight.source.warnings.append("a CSV has one clock: --time header makes no difference")
     found = None if opts.vehicle_file else find_vehicle_file(log)
     vehicle = resolve_vehicle(log, opts.vehicle_file or found, opts.mass_kg, opts.tool_stiffness)

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import MissingSignal, UnreadableLog
-from ..flight import Flight, SourceInfo, TopicInfo
+from ..flight import Flight, LogFormat, SourceInfo, TopicInfo
 from .base import Choice
 from .rosbase import (
     Collector,
@@ -58,15 +58,15 @@ class BagLog:
             return
         try:
             with AnyReader([path], default_typestore=typestore()) as reader:
-                self.format = "ROS 1 bag" if reader.is2 is False else "ROS 2 bag"
+                self.format = LogFormat.ROS1_BAG if reader.is2 is False else LogFormat.ROS2_BAG
                 self._connections = [(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
                 self._start, self._end = reader.start_time, reader.end_time
         except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds; all mean "cannot open"
             why = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}" if str(exc) else type(exc).__name__
             if not (path.is_file() and self._open_damaged_sqlite(why)):  # a directory: its files, by open_bag
                 raise UnreadableLog(f"{path}: not a readable bag ({why})") from None
-        if self.format == "ROS 2 bag" and path.is_dir():
-            self.format = "ROS 2 bag directory"
+        if self.format == LogFormat.ROS2_BAG and path.is_dir():
+            self.format = LogFormat.ROS2_BAG_DIR
 
     def _open_sqlite_metadata(self) -> bool:
         """A ROS 2 SQLite3 bag directory's topics, counts and span from its metadata.yaml
@@ -86,7 +86,7 @@ class BagLog:
                            for t in info["topics_with_message_count"]]
         except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError):
             return False
-        self.format = "ROS 2 bag directory"
+        self.format = LogFormat.ROS2_BAG_DIR
         self._connections = connections
         self._start, self._end = start, end
         return True
@@ -123,7 +123,7 @@ class BagLog:
                 connections.setdefault(name, [name, type_name, 0])
         if start is None or end is None:
             return False
-        self.format = "ROS 2 bag"
+        self.format = LogFormat.ROS2_BAG
         self._connections = [tuple(c) for c in connections.values()]
         self._start, self._end = start, end
         self._damaged = True
@@ -144,7 +144,7 @@ class BagLog:
         except (BagFormatError, OSError, KeyError, struct.error, ValueError):
             return False
         counts = index.counts()
-        self.format = "ROS 1 bag"
+        self.format = LogFormat.ROS1_BAG
         self._ros1_index = index
         self._connections = [(c.topic, ros2_type_name(c.type), counts.get(cid, 0))
                              for cid, c in sorted(index.connections.items())]
@@ -191,7 +191,7 @@ class BagLog:
     def _read_fast(self, collector: Collector) -> set[str]:
         """Bulk-decode the fixed-layout topics (SQLite3 storage, or a ROS 1 bag through its
         index records); return the topics left over for rosbags."""
-        if self.format == "ROS 1 bag":
+        if self.format == LogFormat.ROS1_BAG:
             return self._read_fast_ros1(collector)
         from .layouts import supports
 
@@ -415,7 +415,7 @@ def open_bag(path: Path, time: str = "log") -> Any:
 class SplitLog:
     """A bag split over several storage files, read file by file and joined on one clock."""
 
-    format = "ROS 2 bag directory (its storage files)"
+    format = LogFormat.ROS2_BAG_FILES
 
     def __init__(self, path: Path, parts: list, why: str) -> None:
         self.path = path

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
-from ..flight import Flight, TopicInfo
+from ..flight import Flight, LogFormat, TopicInfo
 
 
 @dataclass(frozen=True)
@@ -40,7 +40,8 @@ class LogReader(Protocol):
     """Reads one log: what it holds, and the chosen signals as a Flight."""
 
     path: Path
-    format: str
+    format: LogFormat
+    warnings: list[str]  # what reading found wrong and got past
 
     def topics(self) -> list[TopicInfo]:
         """Every topic (or column), with type, count, first and last time and rate."""

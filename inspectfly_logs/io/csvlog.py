@@ -15,7 +15,7 @@ from typing import IO
 import numpy as np
 
 from ..errors import MissingSignal, UnreadableLog
-from ..flight import STATE_CODES, STATE_NAMES, Flight, Signal, SourceInfo, TopicInfo, median_rate_hz
+from ..flight import STATE_CODES, STATE_NAMES, Flight, LogFormat, Signal, SourceInfo, TopicInfo, median_rate_hz
 from .atomic import atomic_write
 from .base import Choice, Selector
 
@@ -67,7 +67,7 @@ def times_ns(values: np.ndarray) -> tuple[np.ndarray, str]:
 class CsvLog:
     """A CSV log behind the reader interface."""
 
-    format = "csv"
+    format = LogFormat.CSV
 
     def __init__(self, path: Path) -> None:
         import pandas as pd
@@ -126,7 +126,7 @@ class CsvLog:
         signals = {role: self._signal(role, choice.selector) for role, choice in choices.items()}
         t_all = self._t_ns
         source = SourceInfo(
-            path=str(self.path), format="csv (inspectfly sim)" if self.is_sim else "csv",
+            path=str(self.path), format=LogFormat.CSV_SIM if self.is_sim else LogFormat.CSV,
             start_time_ns=None, duration_s=float(t_all[-1] - t_all[0]) * 1e-9 if t_all.size else 0.0,
             topics=self.topics(), warnings=list(self.warnings))
         return Flight(source, signals)

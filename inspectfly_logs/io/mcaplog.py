@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import MissingSignal, UnreadableLog
-from ..flight import STATE_NAMES, Flight, SourceInfo, TopicInfo
+from ..flight import STATE_NAMES, Flight, LogFormat, SourceInfo, TopicInfo
 from .base import Choice
 from .rosbase import (
     Collector,
@@ -39,7 +39,7 @@ def _errors() -> tuple[type[BaseException], ...]:
 class McapLog:
     """An MCAP file behind the reader interface."""
 
-    format = "mcap"
+    format = LogFormat.MCAP
 
     def __init__(self, path: Path, time: str = "log") -> None:
         self.path = path
@@ -185,7 +185,7 @@ class McapLog:
             frame = (self._first_frame(topic), topic)
         signals = collector.signals(self.warnings, frame)
         span = self._span
-        source = SourceInfo(str(self.path), "mcap", self.origin, (span[1] - span[0]) * 1e-9, self.topics(),
+        source = SourceInfo(str(self.path), LogFormat.MCAP, self.origin, (span[1] - span[0]) * 1e-9, self.topics(),
                             self.recovered, list(self.warnings), collector.clock_offsets)
         return Flight(source, signals)
 

@@ -21,7 +21,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
-from ..flight import Flight, SourceInfo, TopicInfo
+from ..flight import Flight, LogFormat, SourceInfo, TopicInfo
 from .base import Choice
 from .layouts import decode_in_buffer, decode_payloads, join_blocks
 from .rosbase import Collector, add_columns, candidates, expand, header_stamp, stamp_columns
@@ -314,7 +314,7 @@ class ScannedBag:
     """A ROS 1 bag whose index is missing or damaged (rosbags will not open it), read
     by walking its chunks record by record, up to any damage."""
 
-    format = "ROS 1 bag (no index: its chunks scanned)"
+    format = LogFormat.ROS1_BAG_SCANNED
 
     def __init__(self, path: Path, time: str = "log", why: str = "") -> None:
         self.path = path

@@ -7,7 +7,7 @@ from typing import Any
 
 from ..config.vehicle import find_vehicle_file, load_vehicle
 from ..errors import MissingSignal
-from ..flight import ROLES
+from ..flight import ROLES, LogFormat
 from ..io import choose_signals, open_log
 
 
@@ -30,7 +30,7 @@ def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | N
             ("several candidates: choose one with --" + role if rep.candidates else "none found"),
             "candidates": [{"selector": str(c.selector), "reason": c.reason} for c in rep.candidates],
         }
-    warnings = list(getattr(reader, "warnings", []))
+    warnings = list(reader.warnings)
     force_choice = reports["force"].choice
     if force_choice is None:
         warnings.append("no force signal: analyze needs one (name it with --force)")
@@ -55,7 +55,7 @@ def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | N
             warnings.append(str(exc))
             signals["force"]["selector"] = None
             signals["force"]["reason"] = "selector names nothing in the log"
-    if reader.format == "mcap" and signals["position"]["selector"]:
+    if reader.format == LogFormat.MCAP and signals["position"]["selector"]:
         for role in ("x", "z"):
             signals[role]["reason"] = "the position's pose: its other two axes"
     path = vehicle_file or find_vehicle_file(log)
@@ -66,8 +66,8 @@ def describe(log: Path, selectors: dict[str, str | None], vehicle_file: Path | N
                    "mass_kg": v.vehicle.mass_kg, "tool_stiffness_n_per_m": v.vehicle.tool_stiffness_n_per_m}
     return {
         "path": str(log),
-        "format": reader.format if not getattr(reader, "is_sim", False) else "csv (inspectfly sim)",
-        "start_time_ns": None if reader.format == "csv" else origin,
+        "format": str(reader.format) if not getattr(reader, "is_sim", False) else str(LogFormat.CSV_SIM),
+        "start_time_ns": None if reader.format.is_csv else origin,
         "duration_s": (max(lasts) - origin) * 1e-9 if origin is not None and lasts else 0.0,
         "topics": [{"name": t.name, "type": t.type, "count": t.count, "rate_hz": t.rate_hz,
                     "t_first": (t.first_ns - origin) * 1e-9 if t.first_ns is not None and origin is not None else None,

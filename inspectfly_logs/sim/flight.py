@@ -19,7 +19,7 @@ import numpy as np
 from ..core.contact import damping, series_stiffness, zeta_from_cor
 from ..core.control import HOVER, HybridController, operational_inertia, position_hold
 from ..core.dynamics import JF, JO, N_STATE, ONE, A, AxisModel, D, Event, ExactAxis, Trajectory, U, V, Y
-from ..flight import STATE_NAMES, Flight, Signal, SourceInfo
+from ..flight import STATE_NAMES, Flight, LogFormat, Signal, SourceInfo
 from .scenario import ResolvedSurface, Scenario, resolve_surface
 from .truth import ground_truth
 
@@ -199,7 +199,7 @@ def simulate(scenario: Scenario) -> SimResult:
         "state": rec["state"].signal("", "state", np.uint8),
         "command": rec["command"].signal("N", "force_cmd_n"),
     }
-    source = SourceInfo(path="(simulated)", format="sim", start_time_ns=None, duration_s=t_last)
+    source = SourceInfo(path="(simulated)", format=LogFormat.SIM, start_time_ns=None, duration_s=t_last)
     if truncated:
         source.warnings.append(f"flight stopped at max_duration_s={scenario.flight.max_duration_s:g}")
     flight = Flight(source, signals)

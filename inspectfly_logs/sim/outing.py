@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..flight import Flight, Signal, SourceInfo
+from ..flight import Flight, LogFormat, Signal, SourceInfo
 from .flight import SimResult, V, simulate
 from .scenario import scenario_from_dict
 
@@ -138,7 +138,7 @@ def simulate_outing(spec: OutingSpec) -> Outing:
     pulses = [{"t_onset": start + p["t_onset"], "t_separation": start + p["t_separation"]}
               for start, res in blocks for p in res.truth["pulses"]]
     truth = {"duration_s": duration, "impacts": impacts, "pulses": pulses, "contacts": []}
-    source = SourceInfo("(simulated outing)", "sim", None, duration)
+    source = SourceInfo("(simulated outing)", LogFormat.SIM, None, duration)
     return Outing(Flight(source, signals), truth, blocks)
 
 
