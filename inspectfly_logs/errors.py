@@ -16,9 +16,14 @@ class UsageError(InspectflyError):
 
 
 class UnreadableLog(InspectflyError):
-    """Not a single valid record could be parsed."""
+    """Not a single valid record could be parsed. `reason`: why, without the path (what
+    a caller trying another way reports)."""
 
     exit_code = 3
+
+    def __init__(self, message: str, reason: str | None = None) -> None:
+        super().__init__(message)
+        self.reason = reason if reason is not None else message
 
 
 class MissingSignal(InspectflyError):

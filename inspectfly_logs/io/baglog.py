@@ -19,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import MissingSignal, UnreadableLog
+from ..errors import UnreadableLog
 from ..flight import Flight, LogFormat, SourceInfo, TopicInfo
 from .base import Choice
+from .families import rosbags_errors
 from .rosbase import (
     Collector,
     add_columns,
@@ -61,10 +62,10 @@ class BagLog:
                 self.format = LogFormat.ROS1_BAG if reader.is2 is False else LogFormat.ROS2_BAG
                 self._connections = [(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
                 self._start, self._end = reader.start_time, reader.end_time
-        except Exception as exc:  # noqa: BLE001 - rosbags raises many kinds; all mean "cannot open"
+        except rosbags_errors() as exc:  # rosbags raises many kinds; all mean "cannot open"
             why = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}" if str(exc) else type(exc).__name__
             if not (path.is_file() and self._open_damaged_sqlite(why)):  # a directory: its files, by open_bag
-                raise UnreadableLog(f"{path}: not a readable bag ({why})") from None
+                raise UnreadableLog(f"{path}: not a readable bag ({why})", reason=why) from None
         if self.format == LogFormat.ROS2_BAG and path.is_dir():
             self.format = LogFormat.ROS2_BAG_DIR
 
@@ -178,7 +179,7 @@ class BagLog:
                     con.close()
                 if row is not None:
                     return frame_id(row[0])
-        except Exception:  # noqa: BLE001 - no frame to be had this way
+        except rosbags_errors():  # no frame to be had this way
             return None
         return None
 
@@ -213,7 +214,7 @@ class BagLog:
                         blocks.append(b)
             except DamagedPage as exc:  # what came before the damaged page is kept, and said below
                 damage.append(str(exc))
-            except Exception:  # noqa: BLE001 - any other surprise in the file: rosbags reads this topic instead
+            except rosbags_errors():  # any other surprise in the file: rosbags reads this topic instead
                 continue
             if blocks:  # in time order, as rosbags gives them (a stable sort: ties stay in table order)
                 t = np.concatenate([b[0] for b in blocks])
@@ -252,7 +253,7 @@ class BagLog:
                 cols = {cid: [n for _, f, _ in wanted[c.topic] for n in expand(f)] + stamp_columns(c.type)
                         for cid, c in conns.items() if c.topic in topics}
                 decoded = ros1bag.read_connections(fh, index, cols)
-        except Exception:  # noqa: BLE001 - any surprise in the file: rosbags reads it instead
+        except rosbags_errors():  # any surprise in the file: rosbags reads it instead
             return set(wanted)
         for cid in cols:
             if cid in decoded:
@@ -319,7 +320,7 @@ class BagLog:
                         continue
                     try:
                         msg = reader.deserialize(raw, conn.msgtype)
-                    except Exception:  # noqa: BLE001 - one bad message is skipped, and counted
+                    except rosbags_errors():  # one bad message is skipped, and counted
                         undecodable += 1
                         continue
                     header = header_stamp(msg)
@@ -328,9 +329,7 @@ class BagLog:
                     if frame is None and conn.topic == velocity_topic:
                         frame = frame_of(msg) or ""
                     collector.add(conn.topic, msg, stamp - self.origin)
-        except MissingSignal:
-            raise
-        except Exception as exc:  # noqa: BLE001 - damage: keep what was read, and say so
+        except rosbags_errors() as exc:  # damage: keep what was read, and say so
             self._stopped(f"{type(exc).__name__}: {exc}".splitlines()[0][:200])
         return frame, undecodable
 
@@ -395,7 +394,7 @@ def open_bag(path: Path, time: str = "log") -> Any:
             from .ros1bag import BagFormatError, ScannedBag
 
             try:
-                return ScannedBag(path, time, str(first).partition("(")[2].rstrip(")"))
+                return ScannedBag(path, time, first.reason)
             except (BagFormatError, OSError):
                 raise first from None
         if not path.is_dir():

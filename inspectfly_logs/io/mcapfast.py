@@ -15,6 +15,7 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
+from .families import codec_errors
 from .layouts import LayoutError, decode_in_buffer, join_blocks
 
 
@@ -46,7 +47,7 @@ def _chunk_records(fh: BinaryIO, index: Any) -> np.ndarray:
             raise LayoutError(f"unknown compression {index.compression!r}")
     except LayoutError:
         raise
-    except Exception as exc:  # noqa: BLE001 - the codecs' own errors: a damaged chunk
+    except codec_errors() as exc:  # the codecs' own errors: a damaged chunk
         raise BadChunk(f"chunk at byte {index.chunk_start_offset} does not decompress ({exc})") from None
     if crc and zlib.crc32(data) != crc:
         raise BadChunk(f"chunk at byte {index.chunk_start_offset} fails its CRC")

@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import MissingSignal, UnreadableLog
+from ..errors import UnreadableLog
 from ..flight import STATE_NAMES, Flight, LogFormat, SourceInfo, TopicInfo
 from .base import Choice
+from .families import mcap_errors
 from .rosbase import (
     Collector,
     add_columns,
@@ -28,12 +29,6 @@ from .rosbase import (
     stamp_columns,
 )
 from .rosmsg import DEFINITIONS
-
-
-def _errors() -> tuple[type[BaseException], ...]:
-    """What the library raises on a damaged file: its own errors, the codecs' (zstd, lz4),
-    and plain ones from bad lengths. Any of them means damage, never a traceback."""
-    return (Exception,)
 
 
 class McapLog:
@@ -69,7 +64,7 @@ class McapLog:
         try:
             with self.path.open("rb") as fh:
                 summary = make_reader(fh).get_summary()
-        except _errors():
+        except mcap_errors():
             return False
         if summary is None or summary.statistics is None:
             return False
@@ -102,7 +97,7 @@ class McapLog:
                 if isinstance(outer, Chunk):
                     try:
                         inner = breakup_chunk(outer, validate_crc=True)
-                    except Exception as exc:  # noqa: BLE001 - the codecs' and the CRC's errors alike
+                    except mcap_errors() as exc:  # the codecs' and the CRC's errors alike
                         self.bad_chunks.append(f"a chunk of {outer.message_start_time}–{outer.message_end_time} ns "
                                                f"({type(exc).__name__})")
                         continue
@@ -133,7 +128,7 @@ class McapLog:
                 self.first.setdefault(cid, message.log_time)
                 self.last[cid] = message.log_time
                 n += 1
-        except _errors() as exc:
+        except mcap_errors() as exc:
             stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
         times = list(self.first.values()) + list(self.last.values())
         self._span = (min(times), max(times)) if times else (0, 0)
@@ -212,7 +207,7 @@ class McapLog:
             with self.path.open("rb") as fh:
                 decoded = mcapfast.read_channels(fh, self._summary, {c: self.channels[c][1:] for c in fast}, columns,
                                                  bad)
-        except Exception:  # noqa: BLE001 - any surprise in the file: the library reads it instead
+        except mcap_errors():  # any surprise in the file: the library reads it instead
             return set(wanted)
         self.bad_chunks += [b for b in bad if b not in self.bad_chunks]
         for cid, topic in fast.items():
@@ -251,17 +246,13 @@ class McapLog:
                 try:
                     with self.path.open("rb") as fh:
                         take(make_reader(fh).iter_messages(topics=list(wanted)))
-                except MissingSignal:
-                    raise
-                except _errors():  # ... and on a damaged chunk, the walk below from the start
+                except mcap_errors():  # ... and on a damaged chunk, the walk below from the start
                     collector.reset(set(wanted))
                     counted["undecodable"] = 0
                     indexed = False
             if not indexed:  # the same in-order walk as the scan: past bad chunks, up to the damage
                 take(self._in_order())
-        except MissingSignal:
-            raise
-        except _errors() as exc:
+        except mcap_errors() as exc:
             stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
             self.warnings.append(f"reading stopped at damage in the file ({stop})")
             got = [times[-1] for times, _, _ in collector.acc.values() if times]
@@ -281,7 +272,7 @@ class McapLog:
                 for schema, channel, message in make_reader(fh).iter_messages(topics=[topic]):
                     msg = self._decoded(factory, {}, schema, channel, message)
                     return frame_of(msg) if msg is not None else None
-        except Exception:  # noqa: BLE001 - damage: no frame to report
+        except mcap_errors():  # damage: no frame to report
             return None
         return None
 
@@ -295,14 +286,14 @@ class McapLog:
         if channel.id not in decoders:
             try:
                 decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
-            except Exception:  # noqa: BLE001 - a schema the library cannot parse: skip its messages
+            except mcap_errors():  # a schema the library cannot parse: skip its messages
                 decoders[channel.id] = None
         decoder = decoders[channel.id]
         if decoder is None:
             return None
         try:
             return decoder(message.data)
-        except Exception:  # noqa: BLE001 - one bad message is skipped, and counted
+        except mcap_errors():  # one bad message is skipped, and counted
             return None
 
 

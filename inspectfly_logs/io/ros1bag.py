@@ -23,6 +23,7 @@ import numpy as np
 
 from ..flight import Flight, LogFormat, SourceInfo, TopicInfo
 from .base import Choice
+from .families import rosbags_errors
 from .layouts import decode_in_buffer, decode_payloads, join_blocks
 from .rosbase import Collector, add_columns, candidates, expand, header_stamp, stamp_columns
 
@@ -380,7 +381,7 @@ class ScannedBag:
             for stamp, data in zip(times, payloads):
                 try:
                     msg = store.deserialize_ros1(data, msgtype)
-                except Exception:  # noqa: BLE001 - one bad message is skipped
+                except rosbags_errors():  # one bad message is skipped
                     continue
                 header = header_stamp(msg)
                 collector.note_offset(conn.topic, stamp, header)
@@ -409,6 +410,6 @@ def _typestore_for(connections) -> Any:
         if conn.definition:
             try:
                 store.register(get_types_from_msg(conn.definition, ros2_type_name(conn.type)))
-            except Exception:  # noqa: BLE001 - a definition rosbags cannot parse: its messages are skipped
+            except rosbags_errors():  # a definition rosbags cannot parse: its messages are skipped
                 continue
     return store

@@ -1,0 +1,48 @@
+"""The exception families the readers catch, named once.
+
+A damaged or unexpected file makes the libraries raise their own errors and plain
+Python ones (a bad length is an IndexError or a struct.error, a bad string a
+UnicodeError). The readers turn those into damage, a fallback or a skipped message,
+and nothing else: the project's own errors (errors.py: InspectflyError) are none of
+these families, so a MissingSignal or a UsageError raised inside a reader reaches the
+CLI as itself, never as "damage".
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import struct
+import zlib
+
+#: what decoding bytes raises in Python and numpy (lz4 raises RuntimeError; a length
+#: read from damage can ask for more memory than there is)
+DECODE = (ValueError, KeyError, IndexError, TypeError, AttributeError, struct.error, UnicodeError, EOFError,
+          OverflowError, NotImplementedError, AssertionError, RuntimeError, MemoryError, zlib.error)
+#: reading the file itself (bz2 also raises OSError on bad data)
+FILE = (OSError,)
+
+
+def mcap_errors() -> tuple[type[Exception], ...]:
+    """The mcap library's, its ROS decoders' and the codecs' errors (zstd's own, lz4's RuntimeError)."""
+    from mcap.exceptions import McapError
+    from zstandard import ZstdError
+
+    return (*DECODE, *FILE, McapError, ZstdError)
+
+
+def rosbags_errors() -> tuple[type[Exception], ...]:
+    """rosbags' readers', deserialiser's and type system's errors, and SQLite's."""
+    from rosbags.highlevel import AnyReaderError
+    from rosbags.rosbag1 import ReaderError as Ros1ReaderError
+    from rosbags.rosbag2 import ReaderError as Ros2ReaderError
+    from rosbags.serde import SerdeError
+    from rosbags.typesys import TypesysError
+
+    return (*DECODE, *FILE, AnyReaderError, Ros1ReaderError, Ros2ReaderError, SerdeError, TypesysError, sqlite3.Error)
+
+
+def codec_errors() -> tuple[type[Exception], ...]:
+    """A chunk's decompression (zstd, lz4, zlib, bz2) and its bytes."""
+    from zstandard import ZstdError
+
+    return (*DECODE, *FILE, ZstdError)
