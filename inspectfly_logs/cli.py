@@ -11,7 +11,7 @@ from typing import Annotated, Any
 
 import typer
 
-from .defaults import BOUNCE_GAP_S
+from .defaults import BOUNCE_GAP_S, TimeBase
 
 app = typer.Typer(
     name="inspectfly",
@@ -63,7 +63,7 @@ ImuOpt = Annotated[str | None, typer.Option("--imu", help="An Imu's acceleration
 VehicleOpt = Annotated[Path | None, typer.Option("--vehicle", help="Vehicle file (TOML).")]
 MassOpt = Annotated[float | None, typer.Option("--mass", help="Vehicle mass, kg (wins over the file).")]
 ToolOpt = Annotated[float | None, typer.Option("--tool-stiffness", help="Tool spring K_u, N/m.")]
-TimeOpt = Annotated[str, typer.Option("--time", help="log (receive time, the default) or header stamps.")]
+TimeOpt = Annotated[TimeBase, typer.Option("--time", help="log (receive time, the default) or header stamps.")]
 MaterialsOpt = Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")]
 RerunOpt = Annotated[Path | None, typer.Option("--rerun", help="Write a Rerun recording of the flight (FILE.rrd).")]
 BounceGapOpt = Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
@@ -180,14 +180,11 @@ def info(
     pose: PoseOpt = None,
     imu: ImuOpt = None,
     vehicle: VehicleOpt = None,
-    time: TimeOpt = "log",
+    time: TimeOpt = TimeBase.log,
 ) -> None:
     """Format, duration, signals with counts and rates, and which would be used."""
-    from .errors import UsageError
     from .report.info import describe, render_text
 
-    if time not in ("log", "header"):
-        raise UsageError("--time takes 'log' or 'header'")
     selectors = _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
                    pose=pose, imu=imu)
     summary = describe(log, selectors, vehicle, time)
@@ -219,7 +216,7 @@ def analyze(
     tool_stiffness: ToolOpt = None,
     materials: MaterialsOpt = None,
     bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
-    time: TimeOpt = "log",
+    time: TimeOpt = TimeBase.log,
 ) -> None:
     """Segment a flight, estimate CoR and stiffness per impact, classify the surface."""
     from .pipeline import AnalyzeOptions, analyze_log
@@ -280,7 +277,7 @@ def replay(
     mass: MassOpt = None,
     tool_stiffness: ToolOpt = None,
     materials: MaterialsOpt = None,
-    time: TimeOpt = "log",
+    time: TimeOpt = TimeBase.log,
 ) -> None:
     """Replay the hybrid controller over the log; compare it with the logged one; what-if flights."""
     from .pipeline import AnalyzeOptions, analyze_log
@@ -344,7 +341,7 @@ def view(
     tool_stiffness: ToolOpt = None,
     materials: MaterialsOpt = None,
     bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
-    time: TimeOpt = "log",
+    time: TimeOpt = TimeBase.log,
 ) -> None:
     """Open the segmented flight in the Rerun viewer, or save it (--save FILE.rrd)."""
     from .pipeline import AnalyzeOptions, analyze_log
@@ -452,7 +449,7 @@ def batch(
     tool_stiffness: ToolOpt = None,
     materials: MaterialsOpt = None,
     bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
-    time: TimeOpt = "log",
+    time: TimeOpt = TimeBase.log,
 ) -> None:
     """Analyse many logs in parallel: a report per log, one summary, a confusion matrix with labels."""
     from .batch.run import run_batch
@@ -506,7 +503,7 @@ def calibrate(
         "--materials", help="The library the flights are analysed with (the held-out flights are also "
                             "classified with it, for comparison).")] = None,
     bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
-    time: TimeOpt = "log",
+    time: TimeOpt = TimeBase.log,
 ) -> None:
     """Build a material library from labelled flights, and test it on held-out ones."""
     from .batch.calibrate import calibrate as make_library

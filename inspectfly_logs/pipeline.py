@@ -13,7 +13,7 @@ from typing import Any
 from .analysis.analyze import Analysis, analyze_flight
 from .config.materials import load_library
 from .config.vehicle import find_vehicle_file, resolve_vehicle
-from .defaults import BOUNCE_GAP_S
+from .defaults import BOUNCE_GAP_S, TimeBase
 from .errors import UsageError
 from .io import RoleReport, choose_signals, open_log, read_flight
 
@@ -26,7 +26,7 @@ class AnalyzeOptions:
     tool_stiffness: float | None = None
     materials: Path | None = None
     bounce_gap_s: float = BOUNCE_GAP_S
-    time: str = "log"
+    time: str = TimeBase.log
 
 
 def signals_section(reports: dict[str, RoleReport], flight) -> dict[str, dict[str, Any]]:
@@ -44,8 +44,8 @@ def check_options(opts: AnalyzeOptions) -> None:
     """The arguments' own checks, before any log is read (a batch checks them once)."""
     if opts.bounce_gap_s <= 0:
         raise UsageError("--bounce-gap must be positive")
-    if opts.time not in ("log", "header"):
-        raise UsageError("--time takes 'log' or 'header'")
+    if opts.time not in tuple(TimeBase):
+        raise UsageError("--time takes 'log' or 'header'")  # (the CLI's choices; this for other callers)
     for name, value in (("--mass", opts.mass_kg), ("--tool-stiffness", opts.tool_stiffness)):
         if value is not None and not value > 0:
             raise UsageError(f"{name} must be positive")

@@ -105,3 +105,11 @@ def test_help_is_light():
             "print('HEAVY', sorted(heavy))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert "HEAVY []" in result.stdout, result.stdout + result.stderr
+
+
+def test_time_takes_log_or_header_only(cli):
+    bad = cli("info", str(FIXTURES / "wood_bounce.mcap"), "--time", "bogus")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "'log', 'header'" in bad.stderr
+    good = cli("info", str(FIXTURES / "wood_bounce.mcap"), "--time", "header")
+    assert good.returncode == 0
