@@ -132,30 +132,17 @@ def sim(
     """Simulate a flight exactly and write the log, its truth and its vehicle file."""
     from .sim import scenario_from_dict, simulate
     from .sim.output import write_simulation
-    from .sim.scenario import load_scenario_file, merge, parse_assignment
+    from .sim.scenario import load_scenario_file, scenario_data
 
-    data: dict[str, dict[str, Any]] = load_scenario_file(scenario) if scenario else {}
-    flags: dict[str, dict[str, Any]] = {
-        "surface": {"material": material, "surface_stiffness_n_per_m": surface_stiffness,
-                    "cor_surface": surface_cor, "draw": "random" if random_surface else None},
-        "flight": {"mode": mode.value if mode else None, "seed": seed},
-        "controller": {"approaches": approaches, "hits_per_approach": hits_per_approach,
-                       "approach_velocity_mps": approach_speed},
-        "vehicle": {"mass_kg": mass, "tool_stiffness_n_per_m": tool_stiffness,
-                    "actuator_lag_s": actuator_lag},
-        "sensors": {"force_rate_hz": force_rate, "force_noise_n": force_noise,
-                    "force_bias_n": force_bias, "force_drift_n_per_s": force_drift,
-                    "force_lowpass_hz": force_lowpass, "force_sign": -1.0 if reversed_force else None,
-                    "velocity_rate_hz": velocity_rate, "velocity_noise_mps": velocity_noise,
-                    "velocity_lag_s": velocity_lag, "position_rate_hz": position_rate,
-                    "position_noise_m": position_noise},
-        "disturbance": {"sigma_n": disturbance},
-    }
-    if surface_stiffness is not None and surface_cor is not None and material is None:
-        flags["surface"]["material"] = "custom"
-    data = merge(data, {s: {k: v for k, v in kv.items() if v is not None} for s, kv in flags.items()})
-    for assignment in set_ or []:
-        data = merge(data, parse_assignment(assignment))
+    flags = dict(material=material, surface_stiffness=surface_stiffness, surface_cor=surface_cor,
+                 random_surface=random_surface, mode=mode.value if mode else None, seed=seed, approaches=approaches,
+                 hits_per_approach=hits_per_approach, approach_speed=approach_speed, mass=mass,
+                 tool_stiffness=tool_stiffness, actuator_lag=actuator_lag, force_rate=force_rate,
+                 force_noise=force_noise, force_bias=force_bias, force_drift=force_drift, force_lowpass=force_lowpass,
+                 reversed_force=reversed_force, velocity_rate=velocity_rate, velocity_noise=velocity_noise,
+                 velocity_lag=velocity_lag, position_rate=position_rate, position_noise=position_noise,
+                 disturbance=disturbance)
+    data = scenario_data(load_scenario_file(scenario) if scenario else {}, flags, set_ or [])
     result = simulate(scenario_from_dict(data))
     written = write_simulation(result, out, storage)
     truth = result.truth

@@ -115,6 +115,48 @@ def parse_assignment(text: str) -> dict[str, dict[str, Any]]:
     return {section: {name: value}}
 
 
+#: `inspectfly sim`'s flags → (section, key) of the scenario they set
+FLAG_KEYS: dict[str, tuple[str, str]] = {
+    "material": ("surface", "material"), "surface_stiffness": ("surface", "surface_stiffness_n_per_m"),
+    "surface_cor": ("surface", "cor_surface"), "mode": ("flight", "mode"), "seed": ("flight", "seed"),
+    "approaches": ("controller", "approaches"), "hits_per_approach": ("controller", "hits_per_approach"),
+    "approach_speed": ("controller", "approach_velocity_mps"), "mass": ("vehicle", "mass_kg"),
+    "tool_stiffness": ("vehicle", "tool_stiffness_n_per_m"), "actuator_lag": ("vehicle", "actuator_lag_s"),
+    "force_rate": ("sensors", "force_rate_hz"), "force_noise": ("sensors", "force_noise_n"),
+    "force_bias": ("sensors", "force_bias_n"), "force_drift": ("sensors", "force_drift_n_per_s"),
+    "force_lowpass": ("sensors", "force_lowpass_hz"), "velocity_rate": ("sensors", "velocity_rate_hz"),
+    "velocity_noise": ("sensors", "velocity_noise_mps"), "velocity_lag": ("sensors", "velocity_lag_s"),
+    "position_rate": ("sensors", "position_rate_hz"), "position_noise": ("sensors", "position_noise_m"),
+    "disturbance": ("disturbance", "sigma_n"),
+}
+
+
+def scenario_data(base: dict[str, dict[str, Any]], flags: dict[str, Any],
+                  assignments: list[str]) -> dict[str, dict[str, Any]]:
+    """A scenario file's tables, then the flags that were given (None: not given; the
+    switches `random_surface` and `reversed_force`), then the `--set` assignments."""
+    given: dict[str, dict[str, Any]] = {}
+    for flag, value in flags.items():
+        if flag in ("random_surface", "reversed_force"):
+            continue
+        if flag not in FLAG_KEYS:
+            raise UsageError(f"unknown simulator flag '{flag}'")
+        if value is not None:
+            section, key = FLAG_KEYS[flag]
+            given.setdefault(section, {})[key] = value
+    if flags.get("random_surface"):
+        given.setdefault("surface", {})["draw"] = "random"
+    if flags.get("reversed_force"):
+        given.setdefault("sensors", {})["force_sign"] = -1.0
+    if (flags.get("surface_stiffness") is not None and flags.get("surface_cor") is not None
+            and flags.get("material") is None):
+        given.setdefault("surface", {})["material"] = "custom"
+    data = merge(base, given)
+    for assignment in assignments:
+        data = merge(data, parse_assignment(assignment))
+    return data
+
+
 def load_scenario_file(path: Path) -> dict[str, dict[str, Any]]:
     if not path.is_file():
         raise UsageError(f"scenario file not found: {path}")
