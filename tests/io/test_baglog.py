@@ -7,18 +7,18 @@ import shutil
 
 import numpy as np
 import pytest
+from analysis_helpers import simulated as simulate_spec
 from conftest import CORPUS, FIXTURES
 
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.io import choose_signals, open_log, read_flight, write_flight
-from inspectfly_logs.sim import scenario_from_dict, simulate
 
 
 @pytest.fixture(scope="module")
 def simulated():
-    return simulate(scenario_from_dict({"surface": {"material": "cardboard"}, "flight": {"seed": 12},
-                                        "sensors": {"force_rate_hz": 577}}))
+    return simulate_spec({"surface": {"material": "cardboard"}, "flight": {"seed": 12},
+                                        "sensors": {"force_rate_hz": 577}})
 
 
 @pytest.fixture(scope="module")

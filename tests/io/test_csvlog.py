@@ -2,16 +2,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from analysis_helpers import simulated as simulate_spec
 
 from inspectfly_logs.errors import MissingSignal, UnreadableLog, UsageError
 from inspectfly_logs.io import choose_signals, open_log, read_flight, write_flight
-from inspectfly_logs.sim import scenario_from_dict, simulate
 
 
 @pytest.fixture(scope="module")
 def simulated():
     spec = {"surface": {"material": "drywall"}, "sensors": {"force_rate_hz": 733}, "flight": {"seed": 5}}
-    return simulate(scenario_from_dict(spec))
+    return simulate_spec(spec)
 
 
 def test_csv_round_trip_is_exact(simulated, tmp_path):

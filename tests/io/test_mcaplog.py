@@ -6,17 +6,17 @@ import json
 
 import numpy as np
 import pytest
+from analysis_helpers import simulated as simulate_spec
 from conftest import CORPUS, FIXTURES
 
 from inspectfly_logs.errors import MissingSignal, UnreadableLog
 from inspectfly_logs.io import choose_signals, open_log, read_flight, write_flight
-from inspectfly_logs.sim import scenario_from_dict, simulate
 
 
 @pytest.fixture(scope="module")
 def simulated():
-    return simulate(scenario_from_dict({"surface": {"material": "drywall"}, "flight": {"seed": 7},
-                                        "sensors": {"force_rate_hz": 611}}))
+    return simulate_spec({"surface": {"material": "drywall"}, "flight": {"seed": 7},
+                                        "sensors": {"force_rate_hz": 611}})
 
 
 @pytest.fixture(scope="module")
