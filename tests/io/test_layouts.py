@@ -69,15 +69,20 @@ def _walk(msg, path: str):
     return msg
 
 
+def _serialised(ros1: bool, kind: str, n: int):
+    """(messages, their payloads, the library's deserialiser) of one kind, in one encoding."""
+    ts = _typestore(ros1)
+    msgs = _messages(ts, n)[kind]
+    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    de = ts.deserialize_ros1 if ros1 else ts.deserialize_cdr
+    return msgs, [bytes(ser(m, TYPES[kind])) for m in msgs], de
+
+
 @pytest.mark.parametrize("ros1", [False, True])
 @pytest.mark.parametrize("kind", ["imu", "odom", "cmd"])
 def test_numbers_equal_rosbags_message_by_message(ros1, kind):
-    ts = _typestore(ros1)
     msgtype = TYPES[kind]
-    msgs = _messages(ts, 40)[kind]
-    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
-    de = ts.deserialize_ros1 if ros1 else ts.deserialize_cdr
-    payloads = [bytes(ser(m, msgtype)) for m in msgs]
+    msgs, payloads, de = _serialised(ros1, kind, 40)
     names = list(layouts.LAYOUTS[msgtype.rsplit("/", 1)[-1]][1])
     cols = layouts.decode_payloads(msgtype, payloads, names, "ros1" if ros1 else "cdr")
     for i, raw in enumerate(payloads):
@@ -94,12 +99,8 @@ def test_numbers_equal_rosbags_message_by_message(ros1, kind):
 def test_states_equal_rosbags_message_by_message(ros1, kind):
     from inspectfly_logs.io.rosbase import state_codes
 
-    ts = _typestore(ros1)
     msgtype = TYPES[kind]
-    msgs = _messages(ts, 30)[kind]
-    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
-    de = ts.deserialize_ros1 if ros1 else ts.deserialize_cdr
-    payloads = [bytes(ser(m, msgtype)) for m in msgs]
+    _, payloads, de = _serialised(ros1, kind, 30)
     codes = layouts.decode_payloads(msgtype, payloads, ["data"], "ros1" if ros1 else "cdr")["data"]
     library = state_codes([de(raw, msgtype).data for raw in payloads])  # what the slow path makes of them
     np.testing.assert_array_equal(state_codes(codes), library)
