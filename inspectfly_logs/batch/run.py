@@ -15,14 +15,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from ..config.materials import Material
 from ..config.vehicle import find_vehicle_file
 from ..errors import UsageError
 from ..io.atomic import atomic_write_text, writes_into
 from ..pipeline import AnalyzeOptions
-from ..report.analysis import write_report_dir
+from ..report.analysis import Report, write_report_dir
 from . import summary as sm
 from .logs import LogTable, find_logs, log_names
 from .runner import Job, Outcome, run_jobs
@@ -239,7 +239,7 @@ def _resumed(job: Job, opts: BatchOptions) -> Outcome | None:
         return None  # unreadable: analysed again
     if not isinstance(report, dict) or report.get("schema_version") != "1":
         return None
-    return Outcome(job.name, str(job.log), "ok", None, 0, None, report, None, resumed=True)
+    return Outcome(job.name, str(job.log), "ok", None, 0, None, cast(Report, report), None, resumed=True)
 
 
 def _executor(opts: BatchOptions) -> Callable[..., None]:

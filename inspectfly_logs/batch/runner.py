@@ -29,7 +29,7 @@ from typing import Any
 
 from ..errors import InspectflyError
 from ..pipeline import AnalyzeOptions, analyze_log
-from ..report.analysis import build_report
+from ..report.analysis import Report, build_report
 
 
 @dataclass(frozen=True)
@@ -50,7 +50,7 @@ class Outcome:
     reason: str | None
     exit_code: int  # the exit code `analyze` would have given
     time_s: float | None
-    report: dict[str, Any] | None = None
+    report: Report | None = None
     rrd_part: str | None = None
     resumed: bool = False
     worker_rss_mb: float | None = None  # the worker's size after this log: when to retire it

@@ -8,6 +8,7 @@ import io
 import json
 import math
 import statistics
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,7 +34,7 @@ ROW_FIELDS = (
 
 
 def row_from(name: str, log: str, status: str, reason: str | None, exit_code: int, time_s: float | None,
-             report: dict[str, Any] | None, resumed: bool = False) -> dict[str, Any]:
+             report: Mapping[str, Any] | None, resumed: bool = False) -> dict[str, Any]:
     """The summary's row of one log: its identity and status, and what its report says."""
     row: dict[str, Any] = dict.fromkeys(ROW_FIELDS)
     row.update(log=log, name=name, status=status, reason=reason, exit_code=exit_code,

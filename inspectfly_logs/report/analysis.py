@@ -7,8 +7,9 @@ import csv
 import io
 import json
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Required, TypedDict
 
 from ..analysis.analyze import Analysis
 from ..analysis.estimate import Estimate, PulseEstimate
@@ -58,10 +59,48 @@ def pulse_dict(p: PulseEstimate) -> dict[str, Any]:
     return d
 
 
-def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from: str) -> dict[str, Any]:
+class SourceSection(TypedDict, total=False):
+    path: Required[str]
+    format: Required[str]
+    start_time_ns: Required[int | None]
+    duration_s: Required[float | None]
+    recovered: dict[str, Any]
+    header_lag_s: dict[str, float | None]
+
+
+class PhaseRow(TypedDict):
+    phase: str
+    t_start: float  # phases' bounds are always finite (sample times)
+    t_end: float
+
+
+class ForceSection(TypedDict):
+    sign: float
+    noise_floor_n: float | None
+
+
+#: The analysis report (contract.md's JSON keys), as `build_report` makes it. An
+#: impact (`pulse_dict`) and the surface keep open dicts: each estimate adds its
+#: `_ci`, `_method` or `_reason` keys.
+class Report(TypedDict):
+    schema_version: str
+    source: SourceSection
+    vehicle: dict[str, Any]
+    signals: dict[str, dict[str, Any]]
+    phases: list[PhaseRow]
+    phase_source: str
+    impacts: list[dict[str, Any]]
+    surface: dict[str, Any]
+    contacts: list[dict[str, Any]]
+    contact: dict[str, Any] | None
+    force: ForceSection
+    warnings: list[str]
+
+
+def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from: str) -> Report:
     src = an.flight.source
-    source: dict[str, Any] = {"path": src.path, "format": src.format, "start_time_ns": src.start_time_ns,
-                              "duration_s": _num(src.duration_s)}
+    source: SourceSection = {"path": src.path, "format": str(src.format), "start_time_ns": src.start_time_ns,
+                             "duration_s": _num(src.duration_s)}
     if src.recovered is not None:
         source["recovered"] = src.recovered
     if src.clock_offsets:  # median log (receive) time − header stamp, per topic
@@ -108,7 +147,7 @@ def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from:
                     "tool_stiffness_n_per_m": an.vehicle.vehicle.tool_stiffness_n_per_m,
                     "from": vehicle_from, "operational_inertia_kg": _num(an.model.mass)},
         "signals": signals,
-        "phases": [{"phase": p.phase, "t_start": _num(p.t_start, 9), "t_end": _num(p.t_end, 9)}
+        "phases": [{"phase": p.phase, "t_start": float(f"{p.t_start:.9g}"), "t_end": float(f"{p.t_end:.9g}")}
                    for p in an.segmentation.phases],
         "phase_source": an.segmentation.phase_source,
         "impacts": impacts,
@@ -166,7 +205,7 @@ def _stiff(d: dict[str, Any], key: str) -> str:
     return f"≥ {lower:.3g}" if lower else "-"
 
 
-def _rows(report: dict[str, Any]) -> list[list[str]]:
+def _rows(report: Report) -> list[list[str]]:
     rows = []
     for k, imp in enumerate(report["impacts"], 1):
         for b, p in enumerate([imp] + imp["bounces"]):
@@ -201,7 +240,7 @@ def pulse_summary(p: dict[str, Any]) -> str:
     return ", ".join(parts)
 
 
-def verdict_text(report: dict[str, Any]) -> str:
+def verdict_text(report: Report) -> str:
     s = report["surface"]
     if s["material"] is None:
         return "no surface estimate"
@@ -211,7 +250,7 @@ def verdict_text(report: dict[str, Any]) -> str:
             f"K_t {_stiff(s, 'contact_stiffness_n_per_m')} N/m, apparent CoR {_pm(s['cor'], s.get('cor_ci'))}")
 
 
-def render_text(report: dict[str, Any]) -> str:
+def render_text(report: Report) -> str:
     src, veh = report["source"], report["vehicle"]
     out = [f"{src['path']}  ({src['format']}, {src['duration_s']:.2f} s)",
            f"vehicle  {veh['mass_kg']:g} kg, K_u {veh['tool_stiffness_n_per_m']:g} N/m  (from {veh['from']})", ""]
@@ -238,7 +277,7 @@ def render_text(report: dict[str, Any]) -> str:
     return "\n".join(out)
 
 
-def render_markdown(report: dict[str, Any], figures: dict[str, Any] | None = None) -> str:
+def render_markdown(report: Report, figures: dict[str, Any] | None = None) -> str:
     """The report as Markdown; `figures` (paths relative to report.md, by kind) are embedded."""
     figures = figures or {}
     src, veh = report["source"], report["vehicle"]
@@ -286,7 +325,7 @@ CSV_FIELDS = ["impact", "bounce", "t_onset", "t_separation", "duration_s", "appr
               "paper_energy_index_j", "force_samples", "held"]
 
 
-def impacts_csv(report: dict[str, Any]) -> str:
+def impacts_csv(report: Report) -> str:
     buf = io.StringIO()
     writer = csv.DictWriter(buf, CSV_FIELDS, lineterminator="\n")
     writer.writeheader()
@@ -302,11 +341,11 @@ def impacts_csv(report: dict[str, Any]) -> str:
     return buf.getvalue()
 
 
-def to_json(report: dict[str, Any]) -> str:
+def to_json(report: Mapping[str, Any]) -> str:
     return json.dumps(report, indent=2, ensure_ascii=False) + "\n"
 
 
-def write_report_dir(report: dict[str, Any], out: Path, figures: dict[str, Any] | None = None) -> list[Path]:
+def write_report_dir(report: Report, out: Path, figures: dict[str, Any] | None = None) -> list[Path]:
     """`report.json`, `report.md` and `impacts.csv` in `out`, each whole or not at all;
     `figures` (paths already written, by kind) are linked from report.md."""
     out.mkdir(parents=True, exist_ok=True)

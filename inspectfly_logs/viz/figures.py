@@ -19,7 +19,7 @@ from ..analysis.analyze import Analysis
 from ..analysis.estimate import fitted_force
 from ..io.atomic import atomic_write
 from ..parallel import fork_map
-from ..report.analysis import pulse_summary, verdict_text
+from ..report.analysis import PhaseRow, Report, pulse_summary, verdict_text
 
 PHASE_COLORS = {"free": "#969696", "approach": "#1f77b4", "impact": "#d62728", "contact": "#2ca02c",
                 "retreat": "#ff7f0e"}
@@ -54,7 +54,7 @@ def _title(lines: list[str], width: int = 120) -> str:
     return "\n".join(textwrap.fill(line, width, subsequent_indent="    ") for line in lines)
 
 
-def _phase_marks(ax, phases: list[dict[str, Any]], labels: bool = False) -> None:
+def _phase_marks(ax, phases: list[PhaseRow], labels: bool = False) -> None:
     total = max((p["t_end"] for p in phases), default=1.0) - min((p["t_start"] for p in phases), default=0.0)
     for p in phases:
         ax.axvspan(p["t_start"], p["t_end"], color=PHASE_COLORS.get(p["phase"], "#999999"), alpha=0.08, lw=0)
@@ -64,7 +64,7 @@ def _phase_marks(ax, phases: list[dict[str, Any]], labels: bool = False) -> None
                     ha="center", va="bottom", fontsize=7, color=PHASE_COLORS.get(p["phase"], "0.3"))
 
 
-def flight_figure(an: Analysis, report: dict[str, Any], path: Path) -> Path:
+def flight_figure(an: Analysis, report: Report, path: Path) -> Path:
     """Position, velocity and force against time, the phase boundaries dashed."""
     fl, seg = an.flight, an.segmentation
     fig = Figure(figsize=(10, 7), layout="constrained")
@@ -92,7 +92,7 @@ def flight_figure(an: Analysis, report: dict[str, Any], path: Path) -> Path:
     return _save(fig, path)
 
 
-def impact_figure(an: Analysis, report: dict[str, Any], k: int, path: Path) -> Path:
+def impact_figure(an: Analysis, report: Report, k: int, path: Path) -> Path:
     """Impact k (from 0): the measured force with the fitted model, and the velocity."""
     seg, imp, rep = an.segmentation, an.impacts[k], report["impacts"][k]
     t0 = imp[0].t_onset
@@ -167,12 +167,12 @@ def bounces_figure(an: Analysis, path: Path) -> Path | None:
 PARALLEL_MIN_IMPACTS = 24
 
 
-def _impact(shared: tuple[Analysis, dict[str, Any], Path], k: int) -> Path:
+def _impact(shared: tuple[Analysis, Report, Path], k: int) -> Path:
     an, report, folder = shared
     return impact_figure(an, report, k, folder / f"impact_{k + 1:03d}.png")
 
 
-def write_figures(an: Analysis, report: dict[str, Any], folder: Path) -> dict[str, Any]:
+def write_figures(an: Analysis, report: Report, folder: Path) -> dict[str, Any]:
     """Every figure into `folder`; returns what was written, by kind, for report.md to link."""
     folder.mkdir(parents=True, exist_ok=True)
     written: dict[str, Any] = {"flight": flight_figure(an, report, folder / "flight.png")}

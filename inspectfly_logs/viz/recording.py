@@ -38,7 +38,7 @@ from ..analysis.analyze import Analysis
 from ..analysis.estimate import fitted_force
 from ..errors import UsageError
 from ..flight import STATE_NAMES, Signal
-from ..report.analysis import pulse_summary, verdict_text
+from ..report.analysis import Report, pulse_summary, verdict_text
 from . import check_rrd_target
 
 APPLICATION_ID = "inspectfly"
@@ -134,7 +134,7 @@ def blueprint(has_imu: bool = False) -> rrb.Blueprint:
     )
 
 
-def log_analysis(rec: rr.RecordingStream, an: Analysis, report: dict[str, Any]) -> None:
+def log_analysis(rec: rr.RecordingStream, an: Analysis, report: Report) -> None:
     """The segmented flight: signals, phases, impacts with their fits, the surface, the 3-D path."""
     flight, seg = an.flight, an.segmentation
     w = _Writer(rec, flight.source.start_time_ns)
@@ -166,7 +166,7 @@ def log_analysis(rec: rr.RecordingStream, an: Analysis, report: dict[str, Any]) 
     _log_world(rec, w, an)
 
 
-def _log_phases(w: _Writer, report: dict[str, Any]) -> None:
+def _log_phases(w: _Writer, report: Report) -> None:
     phases = report["phases"]
     t = _ns([p["t_start"] for p in phases])
     w.states("/phases", t, [p["phase"] for p in phases])
@@ -174,7 +174,7 @@ def _log_phases(w: _Writer, report: dict[str, Any]) -> None:
            ["DEBUG"] * len(phases))
 
 
-def _log_impacts(w: _Writer, an: Analysis, report: dict[str, Any]) -> None:
+def _log_impacts(w: _Writer, an: Analysis, report: Report) -> None:
     seg = an.segmentation
     onsets, separations, peaks, peak_values = [], [], [], []
     times, texts, levels = [], [], []
@@ -218,7 +218,7 @@ def _log_impacts(w: _Writer, an: Analysis, report: dict[str, Any]) -> None:
     w.text("/events/surface", _ns([0.0]), [f"surface: {verdict_text(report)}"], ["INFO"])
 
 
-def _surface_markdown(report: dict[str, Any]) -> str:
+def _surface_markdown(report: Report) -> str:
     s = report["surface"]
     lines = [f"**{verdict_text(report)}**", "", f"{len(report['impacts'])} impacts, {s['pulses_used']} pulses used."]
     if s.get("probabilities"):
@@ -311,7 +311,7 @@ def _new_stream() -> rr.RecordingStream:
     return rec
 
 
-def _send(rec: rr.RecordingStream, an: Analysis, report: dict[str, Any], replay: Any,
+def _send(rec: rr.RecordingStream, an: Analysis, report: Report, replay: Any,
           what_if: Analysis | None) -> None:
     """Everything, to whichever sink the stream has (a file, or the viewer)."""
     rec.send_recording_name(Path(an.flight.source.path).name)
@@ -322,7 +322,7 @@ def _send(rec: rr.RecordingStream, an: Analysis, report: dict[str, Any], replay:
     rec.flush()
 
 
-def write_recording(path: Path, an: Analysis, report: dict[str, Any], replay: Any = None,
+def write_recording(path: Path, an: Analysis, report: Report, replay: Any = None,
                     what_if: Analysis | None = None) -> Path:
     """The recording written to `path` whole, or not at all (a temporary file beside it, renamed)."""
     check_rrd_target(path)
@@ -351,7 +351,7 @@ def check_display() -> None:
                          "then open it with 'rerun FILE.rrd' where there is a screen")
 
 
-def open_viewer(an: Analysis, report: dict[str, Any], replay: Any = None,
+def open_viewer(an: Analysis, report: Report, replay: Any = None,
                 what_if: Analysis | None = None) -> None:
     """Spawn the Rerun viewer and stream the recording to it."""
     check_display()
