@@ -286,10 +286,15 @@ def find_pulses(t: np.ndarray, f: np.ndarray, p: SegmentParams) -> tuple[list[Pu
     return pulses, base, float(quiet_noise)
 
 
-def group_impacts(pulses: list[Pulse], gap: float) -> list[Impact]:
+def group_impacts(pulses: list[Pulse], gap: float, held_by_controller: np.ndarray | None = None) -> list[Impact]:
+    """Pulses no more than `gap` apart form one impact. `held_by_controller` (one flag a
+    pulse): the logged state says `contact` all through the drop before the pulse, so
+    the controller kept pushing and the pulse continues its impact's contact (a loss
+    of contact, not a new impact), however long the drop."""
     impacts: list[Impact] = []
-    for pulse in pulses:
-        if impacts and pulse.t_onset - impacts[-1].pulses[-1].t_separation <= gap:
+    for k, pulse in enumerate(pulses):
+        near = impacts and pulse.t_onset - impacts[-1].pulses[-1].t_separation <= gap
+        if impacts and (near or (held_by_controller is not None and held_by_controller[k])):
             impacts[-1].pulses.append(pulse)
         else:
             impacts.append(Impact([pulse]))
@@ -448,6 +453,15 @@ def _in_hover(state: Signal, pulse: Pulse) -> bool:
     return codes.size > 0 and bool(np.all(codes == ControllerState.HOVER))
 
 
+def _held_through(state: Signal, t0: float, t1: float) -> bool:
+    """Whether the logged state is `contact` from `t0` to `t1` (the sample before `t0` on)."""
+    t = state.t
+    lo = max(int(np.searchsorted(t, t0, side="right")) - 1, 0)
+    hi = int(np.searchsorted(t, t1, side="right"))
+    codes = state.values[lo:hi]
+    return codes.size > 0 and bool(np.all(codes == ControllerState.CONTACT))
+
+
 def _touch_in_hover(t: np.ndarray, corrected: np.ndarray, pulse: Pulse) -> bool:
     """The stronger case a pulse in an unreacting hover must make: a clear peak, reached fast."""
     if pulse.peak_force_n < HOVER_FACTOR * pulse.on_n:
@@ -478,7 +492,11 @@ def segment(flight: Flight, params: SegmentParams, sign: float | None = None) ->
                             "controller never reacted to, too weak or too slow to be a touch, "
                             f"{'were' if len(weak) > 1 else 'was'} left out (largest "
                             f"{max(p.peak_force_n for p in weak):.2f} N)")
-    impacts = group_impacts(pulses, params.bounce_gap_s)
+    held = None
+    if state is not None and len(state) and pulses:
+        held = np.array([k > 0 and _held_through(state, pulses[k - 1].t_separation, p.t_onset)
+                         for k, p in enumerate(pulses)])
+    impacts = group_impacts(pulses, params.bounce_gap_s, held)
     contacts = find_contacts(t, corrected, impacts, params)
     t_start, t_end = 0.0, max(flight.source.duration_s, float(t[-1]) if t.size else 0.0)
     if state is not None and len(state):

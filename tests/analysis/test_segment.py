@@ -148,3 +148,25 @@ def test_a_slow_bias_bump_is_not_a_pulse():
     outing = _outing()
     seg = segment(_with_bump(outing, 20.0, 0.8, 2.0), SegmentParams())
     assert len(seg.pulses) == 2
+
+
+def test_a_drop_the_controller_holds_through_is_a_loss_of_contact_not_an_impact():
+    # The sweep's flight 29: soft foam, contact mode; the held force dips to the noise for
+    # 70 ms while the logged state stays `contact`.
+    spec = {"surface": {"material": "foam", "surface_stiffness_n_per_m": 541.25, "cor_surface": 0.2413},
+            "flight": {"mode": "contact", "seed": 800748225},
+            "vehicle": {"mass_kg": 2.4584, "tool_stiffness_n_per_m": 128396.0, "actuator_lag_s": 0.008836},
+            "controller": {"approach_velocity_mps": 0.19278, "force_on_n": 1.1909, "force_off_n": 0.35904,
+                           "desired_force_n": 1.39136, "hover_time_s": 1.2925, "hover_between_s": 0.92029,
+                           "approaches": 2, "contact_time_s": 1.5},
+            "sensors": {"force_rate_hz": 639.42, "force_noise_n": 0.05445, "force_bias_n": 0.0845,
+                        "force_drift_n_per_s": 0.014125, "force_lowpass_hz": 0.0, "velocity_rate_hz": 173.16,
+                        "velocity_noise_mps": 0.0065144, "velocity_lag_s": 0.011642, "position_rate_hz": 83.317,
+                        "position_noise_m": 0.0026724}}
+    res = simulated(spec)
+    seg = segment(res.flight, SegmentParams())
+    onsets = [imp.pulses[0].t_onset for imp in seg.impacts]
+    truth = [imp["t_onset"] for imp in res.truth["impacts"]]
+    assert len(onsets) == len(truth)
+    assert all(abs(a - b) < 5e-3 for a, b in zip(onsets, truth))
+    assert any(len(imp.pulses) > 1 for imp in seg.impacts)  # the dip's re-rise joined its contact
