@@ -241,10 +241,12 @@ def find_pulses(t: np.ndarray, f: np.ndarray, p: SegmentParams) -> tuple[list[Pu
     The bias is tracked locally (bins of quiet samples), and a pulse is judged against
     the local noise, so that a long log's wandering bias and its temperature steps are
     not taken for touches."""
-    grow_kernel = np.ones(11, dtype=np.int8)
-
-    def grown(mask: np.ndarray) -> np.ndarray:  # so that the quiet samples are really quiet
-        return np.convolve(mask.astype(np.int8), grow_kernel, mode="same") > 0
+    def grown(mask: np.ndarray, radius: int = 5) -> np.ndarray:
+        """Each active sample widened by `radius` samples a side (so that the quiet
+        samples are really quiet); a running sum, right for a force of any length."""
+        c = np.concatenate([[0], np.cumsum(mask, dtype=np.int64)])
+        idx = np.arange(mask.size)
+        return (c[np.minimum(idx + radius + 1, mask.size)] - c[np.maximum(idx - radius, 0)]) > 0
 
     levels = bin_medians(t, f, LEVEL_BIN_S)
     sigma = local_noise(t, f, np.ones(f.size, dtype=bool), levels)

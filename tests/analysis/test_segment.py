@@ -170,3 +170,16 @@ def test_a_drop_the_controller_holds_through_is_a_loss_of_contact_not_an_impact(
     assert len(onsets) == len(truth)
     assert all(abs(a - b) < 5e-3 for a, b in zip(onsets, truth))
     assert any(len(imp.pulses) > 1 for imp in seg.impacts)  # the dip's re-rise joined its contact
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 10])
+def test_a_force_of_a_few_samples_is_segmented(n):
+    """Fewer samples than the quiet mask's widening (11) once made the masks' lengths differ."""
+    from inspectfly_logs.flight import Flight, LogFormat, Signal, SourceInfo
+
+    t = np.arange(n, dtype=np.int64) * 1_000_000
+    values = np.zeros(n)
+    values[n // 2] = 3.0
+    flight = Flight(SourceInfo("(tiny)", LogFormat.SIM, None, n * 1e-3), {"force": Signal(t, values, "N", "f")})
+    seg = segment(flight, SegmentParams())
+    assert seg.baseline.shape == values.shape
