@@ -125,19 +125,25 @@ def bin_medians(t: np.ndarray, f: np.ndarray, bin_s: float) -> tuple[np.ndarray,
     return med, idx
 
 
+def binned(t: np.ndarray, values: np.ndarray, bin_s: float, min_count: int) -> tuple[np.ndarray, np.ndarray]:
+    """(centre times, medians) of the bins holding at least `min_count` samples."""
+    med, idx = bin_medians(t, values, bin_s)
+    counts = np.bincount(idx, minlength=med.size)
+    centres = np.bincount(idx, weights=t, minlength=med.size) / np.maximum(counts, 1)
+    keep = counts >= min_count
+    return centres[keep], med[keep]
+
+
 def _baseline(t: np.ndarray, f: np.ndarray, active: np.ndarray, bin_s: float = 0.5) -> np.ndarray:
     """The slowly drifting bias: medians of quiet samples in bins, interpolated."""
     quiet = ~active
     if not quiet.any():
         return np.full_like(f, np.median(f))
-    tq, fq = t[quiet], f[quiet]
-    med, idx = bin_medians(tq, fq, bin_s)
-    counts = np.bincount(idx, minlength=med.size)
-    centres = np.bincount(idx, weights=tq, minlength=med.size) / np.maximum(counts, 1)
-    keep = counts >= 5
-    if not keep.any():
+    fq = f[quiet]
+    centres, levels = binned(t[quiet], fq, bin_s, 5)
+    if centres.size == 0:
         return np.full_like(f, np.median(fq))
-    return np.interp(t, centres[keep], med[keep])
+    return np.interp(t, centres, levels)
 
 
 def sustained_runs(t: np.ndarray, f: np.ndarray, level: float, merge_gap: float,
@@ -192,16 +198,13 @@ def local_noise(t: np.ndarray, f: np.ndarray, quiet: np.ndarray, levels: tuple[n
     floor = noise_sigma(f[quiet]) if quiet.sum() > 2 else noise_sigma(f)
     if resid.size < 20:
         return np.full(f.size, floor)
-    spread, nidx = bin_medians(t[quiet], resid, NOISE_BIN_S)
-    counts = np.bincount(nidx, minlength=spread.size)
-    centres = np.bincount(nidx, weights=t[quiet], minlength=spread.size) / np.maximum(counts, 1)
-    keep = counts >= 20
-    if not keep.any():
+    centres, spread = binned(t[quiet], resid, NOISE_BIN_S, 20)
+    if centres.size == 0:
         return np.full(f.size, floor)
     # The MAD about a median of n samples reads low by about √((n−1)/n); n is the bin's size.
     n = max(2.0, LEVEL_BIN_S * f.size / max(float(t[-1] - t[0]), 1e-9))
-    sigma = 1.4826 * spread[keep] * np.sqrt(n / (n - 1.0))
-    return np.maximum(np.interp(t, centres[keep], sigma), floor)
+    sigma = 1.4826 * spread * np.sqrt(n / (n - 1.0))
+    return np.maximum(np.interp(t, centres, sigma), floor)
 
 
 CHAIN_S = 0.25  # a rise this soon after a pulse's end is judged against that pulse's level
@@ -446,22 +449,13 @@ HOVER_FACTOR = 2.0  # in a hover the controller never reacted to, a pulse needs 
 MAX_RISE_S = 0.05  # ... and to pass the threshold this soon after its onset (a touch rises in ms)
 
 
-def _in_hover(state: Signal, pulse: Pulse) -> bool:
-    """Whether the logged state is `hover` all through the pulse and just after it."""
-    t = state.t
-    lo = max(int(np.searchsorted(t, pulse.t_onset - HOVER_MARGIN_S[0], side="right")) - 1, 0)
-    hi = int(np.searchsorted(t, pulse.t_separation + HOVER_MARGIN_S[1], side="right"))
-    codes = state.values[lo:hi]
-    return codes.size > 0 and bool(np.all(codes == ControllerState.HOVER))
-
-
-def _held_through(state: Signal, t0: float, t1: float) -> bool:
-    """Whether the logged state is `contact` from `t0` to `t1` (the sample before `t0` on)."""
+def _state_through(state: Signal, t0: float, t1: float, code: ControllerState) -> bool:
+    """Whether the logged state is `code` from `t0` (the sample before it on) to `t1`."""
     t = state.t
     lo = max(int(np.searchsorted(t, t0, side="right")) - 1, 0)
     hi = int(np.searchsorted(t, t1, side="right"))
     codes = state.values[lo:hi]
-    return codes.size > 0 and bool(np.all(codes == ControllerState.CONTACT))
+    return codes.size > 0 and bool(np.all(codes == code))
 
 
 def _touch_in_hover(t: np.ndarray, corrected: np.ndarray, pulse: Pulse) -> bool:
@@ -487,7 +481,8 @@ def segment(flight: Flight, params: SegmentParams, sign: float | None = None) ->
     corrected = f - base
     state = flight.get("state")
     if state is not None and len(state):
-        weak = [p for p in pulses if _in_hover(state, p) and not _touch_in_hover(t, corrected, p)]
+        weak = [p for p in pulses if not _touch_in_hover(t, corrected, p) and _state_through(
+            state, p.t_onset - HOVER_MARGIN_S[0], p.t_separation + HOVER_MARGIN_S[1], ControllerState.HOVER)]
         if weak:
             pulses = [p for p in pulses if p not in weak]
             warnings.append(f"{len(weak)} force pulse{'s' if len(weak) > 1 else ''} during a logged hover that the "
@@ -496,7 +491,8 @@ def segment(flight: Flight, params: SegmentParams, sign: float | None = None) ->
                             f"{max(p.peak_force_n for p in weak):.2f} N)")
     held = None
     if state is not None and len(state) and pulses:
-        held = np.array([k > 0 and _held_through(state, pulses[k - 1].t_separation, p.t_onset)
+        held = np.array([k > 0 and _state_through(state, pulses[k - 1].t_separation, p.t_onset,
+                                                  ControllerState.CONTACT)
                          for k, p in enumerate(pulses)])
     impacts = group_impacts(pulses, params.bounce_gap_s, held)
     contacts = find_contacts(t, corrected, impacts, params)
