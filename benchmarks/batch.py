@@ -136,7 +136,8 @@ def single_analyses(logs: list[Path]) -> tuple[float, dict[str, str | None]]:
     """The same analysis one log after another in this process: time per log and verdicts."""
     from threadpoolctl import threadpool_limits
 
-    from inspectfly_logs.pipeline import AnalyzeOptions, analyze_log
+    from inspectfly_logs.options import AnalyzeOptions
+    from inspectfly_logs.pipeline import analyze_log
     from inspectfly_logs.report.analysis import build_report
 
     verdicts: dict[str, str | None] = {}

@@ -3,8 +3,11 @@ exit code here, in one place; heavy packages are imported only inside commands."
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import sys
+from collections.abc import Callable
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
@@ -12,6 +15,7 @@ from typing import Annotated, Any
 import typer
 
 from .defaults import BOUNCE_GAP_S, TimeBase
+from .options import AnalyzeOptions
 
 app = typer.Typer(
     name="inspectfly",
@@ -86,8 +90,41 @@ def _check_rrd(path: Path | None, option: str) -> None:
         check_rrd_target(path, option)
 
 
-def _selectors(**given: str | None) -> dict[str, str | None]:
-    return dict(given)
+_SELECTORS = {"force": ForceOpt, "velocity": VelocityOpt, "position": PositionOpt, "state": StateOpt,
+              "command": CommandOpt, "pose": PoseOpt, "imu": ImuOpt}
+
+
+def reads_log(*, analysis: bool = True, bounce_gap: bool = True, vehicle: Any = VehicleOpt,
+              materials: Any = MaterialsOpt) -> Callable[[Callable[..., None]], Callable[..., None]]:
+    """The options of every command that reads a log, declared once: the decorated command
+    takes them as one `opts: AnalyzeOptions` (typer reads the options from the signature)."""
+    shared: dict[str, tuple[Any, Any]] = {name: (opt, None) for name, opt in _SELECTORS.items()}
+    shared["vehicle"] = (vehicle, None)
+    if analysis:
+        shared |= {"mass": (MassOpt, None), "tool_stiffness": (ToolOpt, None), "materials": (materials, None)}
+    if bounce_gap:
+        shared["bounce_gap"] = (BounceGapOpt, BOUNCE_GAP_S)
+    shared["time"] = (TimeOpt, TimeBase.log)
+
+    def decorate(command: Callable[..., None]) -> Callable[..., None]:
+        own = [p for p in inspect.signature(command, eval_str=True).parameters.values() if p.name != "opts"]
+        added = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, annotation=opt, default=default)
+                 for name, (opt, default) in shared.items()]
+
+        @functools.wraps(command)
+        def run(**given: Any) -> None:
+            from .pipeline import AnalyzeOptions
+
+            values = {name: given.pop(name, default) for name, (_, default) in shared.items()}
+            opts = AnalyzeOptions({name: values[name] for name in _SELECTORS}, values["vehicle"],
+                                  values.get("mass"), values.get("tool_stiffness"), values.get("materials"),
+                                  values.get("bounce_gap", BOUNCE_GAP_S), values["time"])
+            command(**given, opts=opts)
+
+        run.__signature__ = inspect.Signature(own + added)  # type: ignore[attr-defined]
+        return run
+
+    return decorate
 
 
 # -- sim ------------------------------------------------------------------------
@@ -156,25 +193,17 @@ def sim(
 
 # -- info -----------------------------------------------------------------------
 @app.command()
+@reads_log(analysis=False, bounce_gap=False)
 def info(
     log: Annotated[Path, typer.Argument(help="The log: .csv, .mcap, .bag, .db3 or a ROS 2 bag directory.")],
     format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
-    force: ForceOpt = None,
-    velocity: VelocityOpt = None,
-    position: PositionOpt = None,
-    state: StateOpt = None,
-    command: CommandOpt = None,
-    pose: PoseOpt = None,
-    imu: ImuOpt = None,
-    vehicle: VehicleOpt = None,
-    time: TimeOpt = TimeBase.log,
+    *,
+    opts: AnalyzeOptions,
 ) -> None:
     """Format, duration, signals with counts and rates, and which would be used."""
     from .report.info import describe, render_text
 
-    selectors = _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
-                   pose=pose, imu=imu)
-    summary = describe(log, selectors, vehicle, time)
+    summary = describe(log, opts.selectors, opts.vehicle_file, opts.time)
     if format is TextOrJson.json:
         typer.echo(json.dumps(summary, indent=2))
     else:
@@ -183,6 +212,7 @@ def info(
 
 # -- analyze ----------------------------------------------------------------------
 @app.command()
+@reads_log()
 def analyze(
     log: Annotated[Path, typer.Argument(help="The log: .csv, .mcap, .bag, .db3 or a ROS 2 bag directory.")],
     format: Annotated[ReportFormat, typer.Option("--format", help="text, json or markdown.")] = ReportFormat.text,
@@ -191,31 +221,16 @@ def analyze(
     figures: Annotated[bool, typer.Option(
         "--figures/--no-figures", help="With --out: the PNG figures report.md shows.")] = True,
     rerun: RerunOpt = None,
-    force: ForceOpt = None,
-    velocity: VelocityOpt = None,
-    position: PositionOpt = None,
-    state: StateOpt = None,
-    command: CommandOpt = None,
-    pose: PoseOpt = None,
-    imu: ImuOpt = None,
-    vehicle: VehicleOpt = None,
-    mass: MassOpt = None,
-    tool_stiffness: ToolOpt = None,
-    materials: MaterialsOpt = None,
-    bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
-    time: TimeOpt = TimeBase.log,
+    *,
+    opts: AnalyzeOptions,
 ) -> None:
     """Segment a flight, estimate CoR and stiffness per impact, classify the surface."""
-    from .pipeline import AnalyzeOptions, analyze_log
+    from .pipeline import analyze_log
     from .report.analysis import build_report, render_markdown, render_text, to_json, write_report_dir
 
     _check_rrd(rerun, "--rerun")
     _check_output(log, out, "--out")
     _check_output(log, rerun, "--rerun")
-    opts = AnalyzeOptions(
-        _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
-                   pose=pose, imu=imu),
-        vehicle, mass, tool_stiffness, materials, bounce_gap, time)
     analysis, signals, vehicle_from = analyze_log(log, opts)
     report = build_report(analysis, signals, vehicle_from)
     written: list[Path] = []
@@ -244,6 +259,7 @@ def analyze(
 
 # -- replay -----------------------------------------------------------------------
 @app.command()
+@reads_log(bounce_gap=False)
 def replay(
     log: Annotated[Path, typer.Argument(help="The log: .csv, .mcap, .bag, .db3 or a ROS 2 bag directory.")],
     what_if: Annotated[bool, typer.Option("--what-if", help="Fly the flight again in the simulator.")] = False,
@@ -253,21 +269,11 @@ def replay(
     format: Annotated[TextOrJson, typer.Option("--format", help="text or json.")] = TextOrJson.text,
     out: Annotated[Path | None, typer.Option("--out", help="Write replay.json and replay.csv here.")] = None,
     rerun: RerunOpt = None,
-    force: ForceOpt = None,
-    velocity: VelocityOpt = None,
-    position: PositionOpt = None,
-    state: StateOpt = None,
-    command: CommandOpt = None,
-    pose: PoseOpt = None,
-    imu: ImuOpt = None,
-    vehicle: VehicleOpt = None,
-    mass: MassOpt = None,
-    tool_stiffness: ToolOpt = None,
-    materials: MaterialsOpt = None,
-    time: TimeOpt = TimeBase.log,
+    *,
+    opts: AnalyzeOptions,
 ) -> None:
     """Replay the hybrid controller over the log; compare it with the logged one; what-if flights."""
-    from .pipeline import AnalyzeOptions, analyze_log
+    from .pipeline import analyze_log
     from .replay.replay import replay as run_replay
     from .replay.replay import what_if as run_what_if
     from .report.analysis import to_json
@@ -282,17 +288,13 @@ def replay(
     _check_rrd(rerun, "--rerun")
     _check_output(log, out, "--out")
     _check_output(log, rerun, "--rerun")
-    opts = AnalyzeOptions(
-        _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
-                   pose=pose, imu=imu),
-        vehicle, mass, tool_stiffness, materials, time=time)
     analysis, _, vehicle_from = analyze_log(log, opts)
     rp = run_replay(analysis.flight, analysis.vehicle, analysis.segmentation.sign)
     wi = None
     if what_if:
         from .config.materials import load_library
 
-        wi = run_what_if(analysis.flight, analysis, overrides, load_library(materials))
+        wi = run_what_if(analysis.flight, analysis, overrides, load_library(opts.materials))
     report = build_replay_report(analysis, rp, wi.report if wi is not None else None, vehicle_from)
     if out is not None:
         write_replay_dir(report, analysis, rp, out)
@@ -310,28 +312,18 @@ def replay(
 
 # -- view -------------------------------------------------------------------------
 @app.command()
+@reads_log()
 def view(
     log: Annotated[Path, typer.Argument(help="The log: .csv, .mcap, .bag, .db3 or a ROS 2 bag directory.")],
     save: Annotated[Path | None, typer.Option(
         "--save", help="Write the recording to FILE.rrd instead of opening the viewer (headless).")] = None,
     with_replay: Annotated[bool, typer.Option(
         "--replay", help="Add the replayed controller's state and command.")] = False,
-    force: ForceOpt = None,
-    velocity: VelocityOpt = None,
-    position: PositionOpt = None,
-    state: StateOpt = None,
-    command: CommandOpt = None,
-    pose: PoseOpt = None,
-    imu: ImuOpt = None,
-    vehicle: VehicleOpt = None,
-    mass: MassOpt = None,
-    tool_stiffness: ToolOpt = None,
-    materials: MaterialsOpt = None,
-    bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
-    time: TimeOpt = TimeBase.log,
+    *,
+    opts: AnalyzeOptions,
 ) -> None:
     """Open the segmented flight in the Rerun viewer, or save it (--save FILE.rrd)."""
-    from .pipeline import AnalyzeOptions, analyze_log
+    from .pipeline import analyze_log
     from .report.analysis import build_report
 
     _check_rrd(save, "--save")
@@ -340,10 +332,6 @@ def view(
 
     if save is None:
         recording.check_display()
-    opts = AnalyzeOptions(
-        _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
-                   pose=pose, imu=imu),
-        vehicle, mass, tool_stiffness, materials, bounce_gap, time)
     analysis, signals, vehicle_from = analyze_log(log, opts)
     report = build_report(analysis, signals, vehicle_from)
     rp = None
@@ -373,14 +361,13 @@ LogOptionsOpt = Annotated[Path | None, typer.Option(
                           "position, pose, state, command, imu: per-log values that win over the flags.")]
 
 
-def _checked_analysis(*args: Any) -> tuple[Any, Any]:
+def _checked_library(analyze: AnalyzeOptions) -> Any:
     """A batch's analysis options (every log's), checked once before any log is read, and its library."""
     from .config.materials import load_library
-    from .pipeline import AnalyzeOptions, check_options
+    from .options import check_options
 
-    analyze = AnalyzeOptions(*args)
     check_options(analyze)
-    return analyze, load_library(analyze.materials)
+    return load_library(analyze.materials)
 
 
 def _batch_options(out: Path | None, jobs: int | None, timeout: float | None, log_options: Path | None,
@@ -401,6 +388,7 @@ def _batch_options(out: Path | None, jobs: int | None, timeout: float | None, lo
 
 
 @app.command()
+@reads_log(vehicle=BatchVehicleOpt)
 def batch(
     paths: PathsArg,
     out: Annotated[Path | None, typer.Option(
@@ -424,33 +412,19 @@ def batch(
     = True,
     progress: Annotated[bool | None, typer.Option(
         "--progress/--no-progress", help="A progress bar on stderr (default: when stderr is a terminal).")] = None,
-    force: ForceOpt = None,
-    velocity: VelocityOpt = None,
-    position: PositionOpt = None,
-    state: StateOpt = None,
-    command: CommandOpt = None,
-    pose: PoseOpt = None,
-    imu: ImuOpt = None,
-    vehicle: BatchVehicleOpt = None,
-    mass: MassOpt = None,
-    tool_stiffness: ToolOpt = None,
-    materials: MaterialsOpt = None,
-    bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
-    time: TimeOpt = TimeBase.log,
+    *,
+    opts: AnalyzeOptions,
 ) -> None:
     """Analyse many logs in parallel: a report per log, one summary, a confusion matrix with labels."""
     from .batch.run import run_batch
     from .batch.summary import render, summary_json
 
     _check_rrd(rerun, "--rerun")
-    analyze, library = _checked_analysis(
-        _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
-                   pose=pose, imu=imu),
-        vehicle, mass, tool_stiffness, materials, bounce_gap, time)
-    opts = _batch_options(out, jobs, timeout, log_options, analyze, resume=resume, labels=labels,
-                          scheduler=scheduler, rerun=rerun, figures=figures,
-                          progress=sys.stderr.isatty() if progress is None else progress)
-    result = run_batch(paths, opts, library)
+    library = _checked_library(opts)
+    batch_opts = _batch_options(out, jobs, timeout, log_options, opts, resume=resume, labels=labels,
+                                scheduler=scheduler, rerun=rerun, figures=figures,
+                                progress=sys.stderr.isatty() if progress is None else progress)
+    result = run_batch(paths, batch_opts, library)
     if format is TextOrJson.json:
         typer.echo(summary_json(result.summary), nl=False)
     else:
@@ -463,6 +437,9 @@ def batch(
 
 
 @app.command()
+@reads_log(vehicle=BatchVehicleOpt, materials=Annotated[Path | None, typer.Option(
+    "--materials", help="The library the flights are analysed with (the held-out flights are also "
+                        "classified with it, for comparison).")])
 def calibrate(
     paths: PathsArg,
     labels: Annotated[Path, typer.Option("--labels", help="CSV with columns log,material.")],
@@ -476,21 +453,8 @@ def calibrate(
     jobs: JobsOpt = None,
     timeout: TimeoutOpt = None,
     log_options: LogOptionsOpt = None,
-    force: ForceOpt = None,
-    velocity: VelocityOpt = None,
-    position: PositionOpt = None,
-    state: StateOpt = None,
-    command: CommandOpt = None,
-    pose: PoseOpt = None,
-    imu: ImuOpt = None,
-    vehicle: BatchVehicleOpt = None,
-    mass: MassOpt = None,
-    tool_stiffness: ToolOpt = None,
-    materials: Annotated[Path | None, typer.Option(
-        "--materials", help="The library the flights are analysed with (the held-out flights are also "
-                            "classified with it, for comparison).")] = None,
-    bounce_gap: BounceGapOpt = BOUNCE_GAP_S,
-    time: TimeOpt = TimeBase.log,
+    *,
+    opts: AnalyzeOptions,
 ) -> None:
     """Build a material library from labelled flights, and test it on held-out ones."""
     from .batch.calibrate import calibrate as make_library
@@ -503,13 +467,10 @@ def calibrate(
         raise UsageError("--test-fraction takes a share from 0 up to (not including) 1")
     if out.suffix != ".toml" or out.is_dir():
         raise UsageError(f"--out takes a .toml file, not '{out}'")
-    analyze, library = _checked_analysis(
-        _selectors(force=force, velocity=velocity, position=position, state=state, command=command,
-                   pose=pose, imu=imu),
-        vehicle, mass, tool_stiffness, materials, bounce_gap, time)
-    opts = _batch_options(reports, jobs, timeout, log_options, analyze, labels=labels,
-                          progress=sys.stderr.isatty())
-    result = run_batch(paths, opts, library)
+    library = _checked_library(opts)
+    batch_opts = _batch_options(reports, jobs, timeout, log_options, opts, labels=labels,
+                                progress=sys.stderr.isatty())
+    result = run_batch(paths, batch_opts, library)
     if result.interrupted:
         raise KeyboardInterrupt
     train, test = split(result.rows, test_fraction, seed)

@@ -6,27 +6,15 @@ then finding the signals (exit 4), then the vehicle (exit 2).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .analysis.analyze import Analysis, analyze_flight
 from .config.materials import load_library
 from .config.vehicle import find_vehicle_file, resolve_vehicle
-from .defaults import BOUNCE_GAP_S, TimeBase
 from .errors import UsageError
 from .io import RoleReport, choose_signals, open_log, read_flight
-
-
-@dataclass
-class AnalyzeOptions:
-    selectors: dict[str, str | None]
-    vehicle_file: Path | None = None
-    mass_kg: float | None = None
-    tool_stiffness: float | None = None
-    materials: Path | None = None
-    bounce_gap_s: float = BOUNCE_GAP_S
-    time: str = TimeBase.log
+from .options import AnalyzeOptions, check_options
 
 
 def signals_section(reports: dict[str, RoleReport], flight) -> dict[str, dict[str, Any]]:
@@ -38,17 +26,6 @@ def signals_section(reports: dict[str, RoleReport], flight) -> dict[str, dict[st
         out[role] = {"selector": str(rep.choice.selector), "rate_hz": sig.rate_hz, "reason": rep.choice.reason,
                      "samples": len(sig)}
     return out
-
-
-def check_options(opts: AnalyzeOptions) -> None:
-    """The arguments' own checks, before any log is read (a batch checks them once)."""
-    if opts.bounce_gap_s <= 0:
-        raise UsageError("--bounce-gap must be positive")
-    if opts.time not in tuple(TimeBase):
-        raise UsageError("--time takes 'log' or 'header'")  # (the CLI's choices; this for other callers)
-    for name, value in (("--mass", opts.mass_kg), ("--tool-stiffness", opts.tool_stiffness)):
-        if value is not None and not value > 0:
-            raise UsageError(f"{name} must be positive")
 
 
 def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, dict[str, Any]], str]:

@@ -113,3 +113,24 @@ def test_time_takes_log_or_header_only(cli):
     assert "'log', 'header'" in bad.stderr
     good = cli("info", str(FIXTURES / "wood_bounce.mcap"), "--time", "header")
     assert good.returncode == 0
+
+
+def test_commands_that_read_a_log_share_one_set_of_options():
+    import typer
+
+    from inspectfly_logs.cli import app
+
+    commands = typer.main.get_command(app).commands  # type: ignore[attr-defined]
+    selectors = {"--force", "--velocity", "--position", "--state", "--command", "--pose", "--imu", "--vehicle",
+                 "--time"}
+    analysis = selectors | {"--mass", "--tool-stiffness", "--materials"}
+    expected = {"info": selectors, "analyze": analysis | {"--bounce-gap"}, "replay": analysis,
+                "view": analysis | {"--bounce-gap"}, "batch": analysis | {"--bounce-gap"},
+                "calibrate": analysis | {"--bounce-gap"}}
+    for name, options in expected.items():
+        given = {opt for p in commands[name].params for opt in p.opts}
+        assert options <= given, (name, options - given)
+        assert "--opts" not in given
+    helps = {name: {p.opts[0]: p.help for p in commands[name].params} for name in expected}
+    assert len({helps[name]["--force"] for name in expected}) == 1
+    assert helps["batch"]["--vehicle"] != helps["analyze"]["--vehicle"]  # a batch's own wording

@@ -63,3 +63,31 @@ def test_the_checker_sees_lazy_imports(tmp_path: Path) -> None:
     probe = tmp_path / "probe.py"
     probe.write_text("def f():\n    from ..io import open_log\n    return open_log\n", encoding="utf-8")
     assert "inspectfly_logs.io.open_log" in _imports(probe, "inspectfly_logs.core.probe")
+
+
+#: Where an unknown error may be caught whole: the boundaries that turn it into one
+#: line (the CLI) or into one failed row (a batch's log, a lost Dask worker).
+CATCH_ALL_BOUNDARIES = {"cli.py": 1, "batch/runner.py": 1, "batch/cluster.py": 1}
+
+
+def _catch_alls(path: Path) -> int:
+    """`except:`, `except Exception` and `except BaseException` handlers that do not re-raise."""
+    count = 0
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ExceptHandler):
+            names = [n.id for n in ast.walk(node.type) if isinstance(n, ast.Name)] if node.type else ["bare"]
+            reraises = any(isinstance(n, ast.Raise) and n.exc is None for n in node.body)
+            if any(name in ("bare", "Exception", "BaseException") for name in names) and not reraises:
+                count += 1
+    return count
+
+
+def test_unknown_errors_are_caught_only_at_the_boundaries() -> None:
+    found = {str(path.relative_to(PACKAGE)): n for path in sorted(PACKAGE.rglob("*.py")) if (n := _catch_alls(path))}
+    assert found == CATCH_ALL_BOUNDARIES
+
+
+def test_the_catch_all_checker_sees_one(tmp_path: Path) -> None:
+    probe = tmp_path / "probe.py"
+    probe.write_text("try:\n    pass\nexcept Exception:\n    pass\ntry:\n    pass\nexcept BaseException:\n    raise\n")
+    assert _catch_alls(probe) == 1

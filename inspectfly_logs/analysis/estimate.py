@@ -126,7 +126,7 @@ class Thrust:
         return self.tk[(self.tk > t0) & (self.tk < t1)]
 
 
-@dataclass
+@dataclass(kw_only=True)
 class PulseFit:
     k_contact: float
     zeta: float
@@ -377,10 +377,12 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         if v_sep is not None and vsp is not None:
             grads[2, i] = ((xp[2] - vsp) - (x[2] - v_sep)) / step
     full = grads @ cov @ grads.T
-    return PulseFit(math.exp(x[0]), math.exp(x[1]), float(x[2]), float(x[3]), float(x[4]),
-                    (vm.drag * float(x[2]), float(x[5])) if thrust is None else None, cov, t_sep, v_sep, impulse,
-                    float(math.sqrt(max(full[0, 0], 0.0))), full[1:, 1:],
-                    float(s * math.sqrt(2 * cost / n)), n, traj)
+    return PulseFit(k_contact=math.exp(x[0]), zeta=math.exp(x[1]), v_in=float(x[2]), t0=float(x[3]),
+                    lowpass_beta=float(x[4]),
+                    preload=(vm.drag * float(x[2]), float(x[5])) if thrust is None else None, cov=cov,
+                    t_separation=t_sep, v_out=v_sep, impulse=impulse,
+                    impulse_sigma=float(math.sqrt(max(full[0, 0], 0.0))), dv_cov=full[1:, 1:],
+                    rms_n=float(s * math.sqrt(2 * cost / n)), n=n, trajectory=traj)
 
 
 def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray, n: int) -> np.ndarray:
@@ -541,7 +543,7 @@ def _line_at(t: np.ndarray, v: np.ndarray, at: float) -> tuple[float, float] | N
     return float(coef[0]), math.sqrt(max(var, 0.0))
 
 
-@dataclass
+@dataclass(kw_only=True)
 class PulseEstimate:
     pulse: Pulse
     t_onset: float
@@ -609,8 +611,10 @@ def _physical_cor(est: Estimate) -> Estimate:
 def failed_estimate(pulse: Pulse, reason: str) -> PulseEstimate:
     """A pulse whose estimation failed as a whole: every estimate null with the reason."""
     absent = Estimate.absent(reason)
-    return PulseEstimate(pulse, pulse.t_onset, None if pulse.held else pulse.t_separation, pulse.peak_force_n,
-                         absent, absent, absent, absent, absent, absent, None, None,
+    return PulseEstimate(pulse=pulse, t_onset=pulse.t_onset,
+                         t_separation=None if pulse.held else pulse.t_separation, peak_force_n=pulse.peak_force_n,
+                         approach_velocity=absent, rebound_velocity=absent, cor=absent, cor_surface=absent,
+                         k_contact=absent, k_surface=absent, k_surface_lower=None, paper_energy_index_j=None,
                          notes=[f"pulse at {pulse.t_onset:.3f} s: {reason}"])
 
 
@@ -673,71 +677,9 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         notes.append(f"pulse at {pulse.t_onset:.3f} s: the contact model fits poorly (residual {fit.rms_n:.3f} N RMS "
                      f"against a noise floor of {seg.noise_n:.3f} N); its estimates are doubtful"
                      + ("" if thrust is not None else " (no command logged: the thrust is a guess)"))
-    if fit is None:
-        k_est = Estimate.absent("the contact model could not be fitted to this pulse")
-        es_est = Estimate.absent("the contact model could not be fitted to this pulse")
-        t_onset, t_sep = pulse.t_onset, (None if pulse.held else pulse.t_separation)
-    else:
-        t_onset = fit.t0
-        t_sep = None if pulse.held else (fit.t_separation if fit.separated else pulse.t_separation)
-        sd = np.sqrt(np.clip(np.diag(fit.cov), 0, None))
-        k = fit.k_contact
-        spread = math.exp(min(Z95 * sd[0], 50.0))
-        k_est = Estimate(k, (k / spread, k * spread),
-                         "whole-pulse least-squares fit of the no-tension Kelvin–Voigt model"
-                         + (" (thrust from the logged command)" if thrust is not None
-                            else " (no command logged: thrust fitted as a lagged step at the touch)"))
-        zspread = math.exp(min(Z95 * sd[1], 50.0))
-        zl, zh = fit.zeta / zspread, fit.zeta * zspread
-        es_est = Estimate(cor_from_zeta(fit.zeta), (cor_from_zeta(zh), cor_from_zeta(zl)),
-                          "e(ζ) of the fitted model: a free collision without preload")
-        # Cross-checks: duration and peak force, damping-corrected with the fitted ζ
-        # (a unit-stiffness, unit-speed free collision scales as T ∝ K^-½, F_pk ∝ v·K^½).
-        unit = free_collision(1.0, fit.zeta, vm.mass, 1.0)
-        if not pulse.held and pulse.duration_s > 0:
-            checks["k_from_duration_n_per_m"] = (unit.duration_s / pulse.duration_s) ** 2
-        if fit.v_in > 0:
-            checks["k_from_peak_n_per_m"] = (pulse.peak_force_n / (fit.v_in * unit.peak_force_n)) ** 2
-        if fit.separated and fit.v_out is not None and fit.v_in > 0:
-            checks["cor_model"] = -fit.v_out / fit.v_in
+    k_est, es_est, t_onset, t_sep = _stiffness_and_surface_cor(pulse, fit, thrust, vm, checks)
     k_surf, k_lower = _surface_stiffness(k_est, vm.tool_stiffness)
-    # Apparent CoR.
-    v_in_est = v_out_est = cor_est = None
-    if pulse.held:
-        reason = f"the vehicle stayed in contact ({pulse.duration_s:.2f} s): no rebound, so no CoR"
-        cor_est = Estimate.absent(reason)
-        v_out_est = Estimate.absent(reason)
-    if vel is None or len(vel) < 4:
-        cor_est = cor_est or Estimate.absent("no velocity signal")
-        v_in_est = Estimate.absent("no velocity signal")
-        v_out_est = v_out_est or Estimate.absent("no velocity signal")
-    if fit is not None and vfit is not None:
-        # Two independent measures of v⁻: the velocity signal's level and the force
-        # fit's amplitude; Δv from the fitted impulse and thrust.
-        v_fit, var_fit = fit.v_in, float(fit.dv_cov[0, 0])
-        v_vel, var_vel = vfit.v_in, float(vfit.cov[0, 0])
-        w_fit, w_vel = 1.0 / max(var_fit, 1e-12), 1.0 / max(var_vel, 1e-12)
-        v_in = (w_fit * v_fit + w_vel * v_vel) / (w_fit + w_vel)
-        var_in = 1.0 / (w_fit + w_vel)
-        birge = (v_fit - v_vel) ** 2 / (var_fit + var_vel)
-        var_in *= max(birge, 1.0)
-        checks["approach_velocity_from_velocity_mps"] = v_vel
-        checks["approach_velocity_from_force_fit_mps"] = v_fit
-        method = "velocity signal (lag-corrected) and force fit combined"
-        v_in_est = Estimate.normal(v_in, math.sqrt(var_in), method)
-        if fit.separated and fit.v_out is not None and not pulse.held:
-            dv, var_dv = fit.v_in - fit.v_out, float(fit.dv_cov[1, 1])
-            v_out = v_in - dv
-            v_out_est = Estimate.normal(v_out, math.sqrt(var_in + var_dv),
-                                        "v⁻ less the fitted change of velocity (force impulse and thrust)")
-            e = dv / v_in - 1.0
-            var_e = var_dv / v_in**2 + (dv / v_in**2) ** 2 * var_in
-            cor_est = Estimate.normal(e, math.sqrt(max(var_e, 0.0)),
-                                      "−v⁺/v⁻ at the fitted onset and separation: v⁻ from the velocity "
-                                      "signal and the force fit, Δv from the force impulse and the thrust")
-        checks["velocity_lag_s"] = vfit.lag
-        if vfit.v_out is not None:
-            checks["cor_velocity_level"] = -vfit.v_out / vfit.v_in
+    v_in_est, v_out_est, cor_est = _apparent_cor(pulse, fit, vfit, vel, checks)
     if vel is not None and len(vel) >= 4:
         before = _guarded("velocity-level check", pulse, notes, _velocity_checks, vel, vfit, fit, thrust, vm,
                           t_onset, t_sep, checks)
@@ -758,8 +700,83 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             cor_est = Estimate.absent("no rebound velocity could be estimated")
     cor_est = _physical_cor(cor_est)
     energy = (0.5 * vm.mass * v_out_est.value**2) if v_out_est.value is not None else None
-    return PulseEstimate(pulse, t_onset, t_sep, pulse.peak_force_n, v_in_est, v_out_est, cor_est, es_est,
-                         k_est, k_surf, k_lower, energy, checks, fit, vfit, notes)
+    return PulseEstimate(pulse=pulse, t_onset=t_onset, t_separation=t_sep, peak_force_n=pulse.peak_force_n,
+                         approach_velocity=v_in_est, rebound_velocity=v_out_est, cor=cor_est, cor_surface=es_est,
+                         k_contact=k_est, k_surface=k_surf, k_surface_lower=k_lower, paper_energy_index_j=energy,
+                         checks=checks, fit=fit, velocity_fit=vfit, notes=notes)
+
+
+def _stiffness_and_surface_cor(pulse: Pulse, fit: PulseFit | None, thrust: Thrust | None, vm: VehicleModel,
+                               checks: dict[str, float | None]) -> tuple[Estimate, Estimate, float, float | None]:
+    """`K_t` and `e_s = e(ζ)` from the whole-pulse fit, the fitted onset and separation,
+    and the duration and peak-force cross-checks (added to `checks`)."""
+    if fit is None:
+        why = "the contact model could not be fitted to this pulse"
+        return (Estimate.absent(why), Estimate.absent(why), pulse.t_onset,
+                None if pulse.held else pulse.t_separation)
+    t_sep = None if pulse.held else (fit.t_separation if fit.separated else pulse.t_separation)
+    sd = np.sqrt(np.clip(np.diag(fit.cov), 0, None))
+    k = fit.k_contact
+    spread = math.exp(min(Z95 * sd[0], 50.0))
+    k_est = Estimate(k, (k / spread, k * spread),
+                     "whole-pulse least-squares fit of the no-tension Kelvin–Voigt model"
+                     + (" (thrust from the logged command)" if thrust is not None
+                        else " (no command logged: thrust fitted as a lagged step at the touch)"))
+    zspread = math.exp(min(Z95 * sd[1], 50.0))
+    zl, zh = fit.zeta / zspread, fit.zeta * zspread
+    es_est = Estimate(cor_from_zeta(fit.zeta), (cor_from_zeta(zh), cor_from_zeta(zl)),
+                      "e(ζ) of the fitted model: a free collision without preload")
+    # Cross-checks: duration and peak force, damping-corrected with the fitted ζ
+    # (a unit-stiffness, unit-speed free collision scales as T ∝ K^-½, F_pk ∝ v·K^½).
+    unit = free_collision(1.0, fit.zeta, vm.mass, 1.0)
+    if not pulse.held and pulse.duration_s > 0:
+        checks["k_from_duration_n_per_m"] = (unit.duration_s / pulse.duration_s) ** 2
+    if fit.v_in > 0:
+        checks["k_from_peak_n_per_m"] = (pulse.peak_force_n / (fit.v_in * unit.peak_force_n)) ** 2
+    if fit.separated and fit.v_out is not None and fit.v_in > 0:
+        checks["cor_model"] = -fit.v_out / fit.v_in
+    return k_est, es_est, fit.t0, t_sep
+
+
+def _apparent_cor(pulse: Pulse, fit: PulseFit | None, vfit: VelocityFit | None, vel: Signal | None,
+                  checks: dict[str, float | None]) -> tuple[Estimate | None, Estimate | None, Estimate | None]:
+    """The apparent CoR `−v⁺/v⁻` and its two velocities (None: left to the fallbacks).
+    Two independent measures of v⁻, the velocity signal's level and the force fit's
+    amplitude, combined; Δv from the fitted impulse and thrust."""
+    v_in_est = v_out_est = cor_est = None
+    if pulse.held:
+        reason = f"the vehicle stayed in contact ({pulse.duration_s:.2f} s): no rebound, so no CoR"
+        cor_est = Estimate.absent(reason)
+        v_out_est = Estimate.absent(reason)
+    if vel is None or len(vel) < 4:
+        cor_est = cor_est or Estimate.absent("no velocity signal")
+        v_in_est = Estimate.absent("no velocity signal")
+        v_out_est = v_out_est or Estimate.absent("no velocity signal")
+    if fit is None or vfit is None:
+        return v_in_est, v_out_est, cor_est
+    v_fit, var_fit = fit.v_in, float(fit.dv_cov[0, 0])
+    v_vel, var_vel = vfit.v_in, float(vfit.cov[0, 0])
+    w_fit, w_vel = 1.0 / max(var_fit, 1e-12), 1.0 / max(var_vel, 1e-12)
+    v_in = (w_fit * v_fit + w_vel * v_vel) / (w_fit + w_vel)
+    var_in = 1.0 / (w_fit + w_vel)
+    birge = (v_fit - v_vel) ** 2 / (var_fit + var_vel)
+    var_in *= max(birge, 1.0)
+    checks["approach_velocity_from_velocity_mps"] = v_vel
+    checks["approach_velocity_from_force_fit_mps"] = v_fit
+    v_in_est = Estimate.normal(v_in, math.sqrt(var_in), "velocity signal (lag-corrected) and force fit combined")
+    if fit.separated and fit.v_out is not None and not pulse.held:
+        dv, var_dv = fit.v_in - fit.v_out, float(fit.dv_cov[1, 1])
+        v_out_est = Estimate.normal(v_in - dv, math.sqrt(var_in + var_dv),
+                                    "v⁻ less the fitted change of velocity (force impulse and thrust)")
+        e = dv / v_in - 1.0
+        var_e = var_dv / v_in**2 + (dv / v_in**2) ** 2 * var_in
+        cor_est = Estimate.normal(e, math.sqrt(max(var_e, 0.0)),
+                                  "−v⁺/v⁻ at the fitted onset and separation: v⁻ from the velocity "
+                                  "signal and the force fit, Δv from the force impulse and the thrust")
+    checks["velocity_lag_s"] = vfit.lag
+    if vfit.v_out is not None:
+        checks["cor_velocity_level"] = -vfit.v_out / vfit.v_in
+    return v_in_est, v_out_est, cor_est
 
 
 @dataclass

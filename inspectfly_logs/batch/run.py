@@ -21,7 +21,7 @@ from ..config.materials import Material
 from ..config.vehicle import find_vehicle_file
 from ..errors import UsageError
 from ..io.atomic import atomic_write_text, writes_into
-from ..pipeline import AnalyzeOptions
+from ..options import AnalyzeOptions
 from ..report.analysis import Report, write_report_dir
 from . import summary as sm
 from .logs import LogTable, find_logs, log_names

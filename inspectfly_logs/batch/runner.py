@@ -28,7 +28,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import InspectflyError
-from ..pipeline import AnalyzeOptions, analyze_log
+from ..options import AnalyzeOptions
+from ..pipeline import analyze_log
 from ..report.analysis import Report, build_report
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, cast
 
 import numpy as np
 
@@ -13,11 +13,41 @@ from ..analysis.analyze import Analysis
 from ..flight import STATE_NAMES
 from ..io.atomic import atomic_write_text
 from ..replay.replay import Replay
-from .analysis import SCHEMA_VERSION, to_json
+from .analysis import SCHEMA_VERSION, SourceSection, to_json
 
 
-def _runs(t: np.ndarray, codes: np.ndarray, t_end: float) -> list[dict[str, Any]]:
-    out: list[dict[str, Any]] = []
+class StateRun(TypedDict):
+    state: str
+    t_start: float
+    t_end: float | None
+
+
+TicksSection = TypedDict("TicksSection", {"count": int, "rate_hz": float | None, "from": str})
+
+
+class CommandSection(TypedDict):
+    min_n: float
+    max_n: float
+    rms_n: float
+
+
+#: The replay's report (contract.md's `replay --format json`), as `build_replay_report`
+#: makes it. `agreement`, `saturation` and `what_if` come from the replay as open dicts.
+class ReplayReport(TypedDict):
+    schema_version: str
+    source: SourceSection
+    vehicle: dict[str, Any]
+    ticks: TicksSection
+    states: list[StateRun]
+    command: CommandSection | None
+    agreement: dict[str, Any] | None
+    saturation: dict[str, Any]
+    what_if: dict[str, Any] | None
+    warnings: list[str]
+
+
+def _runs(t: np.ndarray, codes: np.ndarray, t_end: float | None) -> list[StateRun]:
+    out: list[StateRun] = []
     if t.size == 0:
         return out
     change = np.nonzero(np.diff(codes.astype(int)) != 0)[0] + 1
@@ -40,12 +70,13 @@ def _clean(value: Any) -> Any:
     return value
 
 
-def build_replay_report(an: Analysis, rp: Replay, what_if: dict[str, Any] | None, vehicle_from: str) -> dict:
+def build_replay_report(an: Analysis, rp: Replay, what_if: dict[str, Any] | None,
+                        vehicle_from: str) -> ReplayReport:
     src = an.flight.source
     rate = 1.0 / float(np.median(np.diff(rp.t))) if rp.t.size > 1 else None
-    return _clean({
+    report: ReplayReport = {
         "schema_version": SCHEMA_VERSION,
-        "source": {"path": src.path, "format": src.format, "start_time_ns": src.start_time_ns,
+        "source": {"path": src.path, "format": str(src.format), "start_time_ns": src.start_time_ns,
                    "duration_s": src.duration_s},
         "vehicle": {"mass_kg": an.vehicle.vehicle.mass_kg, "operational_inertia_kg": an.model.mass,
                     "from": vehicle_from},
@@ -57,10 +88,11 @@ def build_replay_report(an: Analysis, rp: Replay, what_if: dict[str, Any] | None
         "saturation": rp.saturation,
         "what_if": what_if,
         "warnings": list(an.warnings) + rp.warnings,
-    })
+    }
+    return cast(ReplayReport, _clean(report))  # the same keys, non-finite numbers as null
 
 
-def render_replay_text(rep: dict[str, Any]) -> str:
+def render_replay_text(rep: ReplayReport) -> str:
     out = [f"{rep['source']['path']}: replayed {rep['ticks']['count']} ticks "
            f"({rep['ticks']['rate_hz']:.1f} Hz, {rep['ticks']['from']})", "", "replayed states"]
     out += [f"  {s['state']:<9} {s['t_start']:8.3f} – {s['t_end']:8.3f} s" for s in rep["states"]]
@@ -134,7 +166,7 @@ def replay_csv(an: Analysis, rp: Replay) -> str:
     return buf.getvalue()
 
 
-def write_replay_dir(rep: dict, an: Analysis, rp: Replay, out: Path) -> None:
+def write_replay_dir(rep: ReplayReport, an: Analysis, rp: Replay, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "replay.json", to_json(rep))
     atomic_write_text(out / "replay.csv", replay_csv(an, rp))

@@ -10,7 +10,7 @@ from conftest import FIXTURES
 
 from inspectfly_logs.batch import runner
 from inspectfly_logs.batch.runner import Job, Outcome, run_jobs
-from inspectfly_logs.pipeline import AnalyzeOptions
+from inspectfly_logs.options import AnalyzeOptions
 
 
 def _job(log: Path, name: str | None = None) -> Job:

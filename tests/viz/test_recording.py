@@ -250,7 +250,8 @@ def test_open_viewer_streams_the_same_recording(tmp_path, monkeypatch):
     There is no screen here, so the spawn is redirected to a file and read back."""
     import rerun as rr
 
-    from inspectfly_logs.pipeline import AnalyzeOptions, analyze_log
+    from inspectfly_logs.options import AnalyzeOptions
+    from inspectfly_logs.pipeline import analyze_log
     from inspectfly_logs.report.analysis import build_report
     from inspectfly_logs.viz import recording
 
