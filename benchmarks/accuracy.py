@@ -10,6 +10,12 @@ same figures are printed for the paper's own method implemented literally
 `K_t = ½·m·v_f²`, material by the nearest CoR range) as the baseline to beat.
 
     python benchmarks/accuracy.py --flights 300 --jobs 2 [--json out.json]
+    python benchmarks/accuracy.py --validation ../shared/validation [--flights 300]
+
+`--validation DIR` first scores the independent validation flights in DIR through
+the CLI with DIR's own `score.py` (exactly as `python DIR/score.py --cmd inspectfly`
+does: the same arguments, rules and gates), then runs the sweep (`--flights 0` skips
+it), so both tables come from one command.
 
 Targets (issue 3) apply to pulses with at least 8 force samples.
 """
@@ -247,7 +253,16 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None, help="write every pulse's figures here")
     ap.add_argument("--from-json", type=Path, default=None, help="summarise a saved run instead of flying one")
+    ap.add_argument("--validation", type=Path, default=None,
+                    help="score the validation flights in this folder first, with its score.py")
+    ap.add_argument("--cmd", default="inspectfly", help="the command the validation flights are scored through")
     args = ap.parse_args()
+    passed = True
+    if args.validation is not None:
+        passed = score_validation(args.validation, args.cmd, args.jobs)
+        if args.flights == 0:
+            sys.exit(0 if passed else 1)
+        print()
     if args.from_json:
         print(summarise(json.loads(args.from_json.read_text())))
         return
@@ -259,6 +274,24 @@ def main() -> None:
     print(summarise(results))
     if args.json:
         args.json.write_text(json.dumps(results, default=lambda o: o.tolist() if hasattr(o, "tolist") else None))
+    sys.exit(0 if passed else 1)
+
+
+def score_validation(folder: Path, cmd: str, jobs: int) -> bool:
+    """The validation flights' table and gates, by the folder's own `score.py` (its
+    rules, not a copy of them); True when every gate passes."""
+    import importlib.util
+
+    script = folder / "score.py"
+    if not script.is_file():
+        sys.exit(f"accuracy: no score.py in {folder}")
+    spec = importlib.util.spec_from_file_location("validation_score", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    print(f"## Validation flights ({folder}), scored by its score.py through `{cmd}`\n", flush=True)
+    code = module.main(["--cmd", cmd, "--data", str(folder), "--jobs", str(jobs)])
+    return code == 0
 
 
 if __name__ == "__main__":

@@ -9,5 +9,6 @@ BOUNCE_GAP_S = 0.05  # pulses no more than this apart are one impact (contract.m
 class TimeBase(StrEnum):
     """Which clock a log's samples are placed on (contract.md's `--time`)."""
 
-    log = "log"  # the recorder's receive time
+    log = "log"  # the recorder's clock: at header stamps carried onto it where they are consistent
     header = "header"  # the messages' header stamps
+    receive = "receive"  # the recorder's receive times as logged

@@ -110,6 +110,7 @@ class SourceInfo:
     recovered: dict | None = None
     warnings: list[str] = field(default_factory=list)
     clock_offsets: dict[str, float] = field(default_factory=dict)  # topic → median log − header stamp, s
+    stamp_aligned: list[str] = field(default_factory=list)  # topics placed at their header stamps (`--time log`)
 
 
 @dataclass

@@ -15,6 +15,7 @@ from ..flight import Flight
 from ..parallel import fork_map
 from .classify import Classification, classify
 from .estimate import (
+    ACTUATOR_LAG_SIGMA_LN,
     MIN_SAMPLES,
     NUMERIC_ERRORS,
     ContactMetrics,
@@ -25,6 +26,7 @@ from .estimate import (
     contact_metrics,
     estimate_pulse,
     failed_estimate,
+    pooled_velocity_lag,
 )
 from .segment import Segmentation, SegmentParams, segment
 
@@ -43,13 +45,17 @@ class Analysis:
     warnings: list[str] = field(default_factory=list)
 
 
-def vehicle_model(vehicle: Vehicle) -> VehicleModel:
+def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
+    """The vehicle as the fits see it. An actuator lag from the user's vehicle file is
+    trusted to ±15%; the default's only to physics.md's range."""
     v = vehicle.vehicle
     if v.mass_kg is None:
         raise ValueError("the vehicle has no mass")  # the pipeline asks for one before analysing
     lam = operational_inertia(float(v.mass_kg), v.inertia_kg_m2, v.arm_offset_m)
-    return VehicleModel(lam, v.tool_stiffness_n_per_m, v.drag_n_s_per_m, v.actuator_lag_s,
-                        vehicle.controller.max_force_n)
+    c = vehicle.controller
+    return VehicleModel(lam, v.tool_stiffness_n_per_m, v.drag_n_s_per_m, v.actuator_lag_s, c.max_force_n,
+                        force_on=c.force_on_n, controller_rate=c.rate_hz, impact_window=c.impact_window_s,
+                        actuator_lag_sigma=0.15 if from_file else ACTUATOR_LAG_SIGMA_LN)
 
 
 PARALLEL_MIN_PULSES = 16  # below this a process pool costs more than it saves
@@ -68,6 +74,14 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel) -> l
     """Every pulse's estimates. The fits are independent, so a long flight's run in
     worker processes; the results are the same as one by one."""
     done = fork_map(_estimate, list(range(len(seg.pulses))), (flight, seg, model), PARALLEL_MIN_PULSES)
+    lag = pooled_velocity_lag(done)
+    if lag is not None:  # again with the log's velocity lag; the pulse fits are kept
+        for index, first in enumerate(done):
+            if first.velocity_fit is not None:
+                try:
+                    done[index] = estimate_pulse(flight, seg, index, model, lag, first)
+                except NUMERIC_ERRORS:
+                    pass  # the first estimate stands
     for pulse, est in zip(seg.pulses, done):
         est.pulse = pulse  # the segmentation's own object, not a worker's copy
     return done
@@ -81,7 +95,7 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
                            impact_window_s=c.impact_window_s)
     seg = segment(flight, params, sign=force_sign)
     warnings = list(flight.source.warnings) + list(seg.warnings)
-    model = vehicle_model(vehicle)
+    model = vehicle_model(vehicle, vehicle_from_file)
     pulses = estimate_pulses(flight, seg, model)
     for p in pulses:
         warnings += p.notes

@@ -21,7 +21,7 @@ Pure numerics on a Flight and its Segmentation. Per pulse:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.linalg import expm
@@ -44,12 +44,18 @@ from ..core.dynamics import (
     Y,
     mode_matrix,
 )
+from ..core.sensor import lowpass_samples
 from ..flight import Flight, Signal
 from .segment import ContactSpan, Pulse, Segmentation
 
 Z95 = 1.959963984540054
 MIN_SAMPLES = 8  # fewer force samples a pulse and the estimates degrade (see README)
 HELD_FIT_WINDOW_S = 0.15
+LAG_PARAM = 6  # the fit's ln τ_a
+MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
+ACTUATOR_LAG_SIGMA_LN = 0.35  # τ_a from defaults: 5–20 ms is within ±2σ of 10 ms
+MAX_LOWPASS_TAU_SAMPLES = 20.0  # a 100 Hz filter on a 2 kHz sensor is τ ≈ 3 samples
+LOWPASS_SUBSTEPS = 2  # the model force is linear between nodes half a sample apart (core/sensor.py)
 DISTURBANCE_PRIOR_N = 0.1  # a small slow force (wind, downwash): the prior on a pulse's disturbance
 
 
@@ -61,16 +67,19 @@ class Estimate:
     ci: tuple[float, float] | None = None
     method: str = ""
     reason: str | None = None
+    # The signed part of the sigma (in the interval's scale: log for K) that every pulse of
+    # the flight shares (the actuator lag's): it does not average down over pulses.
+    common: float = 0.0
 
     @classmethod
     def absent(cls, reason: str) -> Estimate:
         return cls(None, None, "", reason)
 
     @classmethod
-    def normal(cls, value: float, sigma: float, method: str) -> Estimate:
+    def normal(cls, value: float, sigma: float, method: str, common: float = 0.0) -> Estimate:
         if not (math.isfinite(value) and math.isfinite(sigma)):
             return cls.absent(f"{method}: not finite")
-        return cls(float(value), (float(value - Z95 * sigma), float(value + Z95 * sigma)), method)
+        return cls(float(value), (float(value - Z95 * sigma), float(value + Z95 * sigma)), method, common=common)
 
     @property
     def sigma(self) -> float | None:
@@ -86,6 +95,10 @@ class VehicleModel:
     drag: float
     actuator_lag: float
     max_force: float = 15.0  # the controller's u_max: bounds a fitted thrust
+    force_on: float = 0.8  # the controller's F_on: above it, it switches to `impact`
+    actuator_lag_sigma: float = ACTUATOR_LAG_SIGMA_LN  # of ln τ_a: the prior the fit's τ_a is held to
+    controller_rate: float = 500.0  # its ticks, Hz
+    impact_window: float = 0.03  # T_imp: how long it holds its impact feed-forward, s
 
 
 class Thrust:
@@ -93,17 +106,40 @@ class Thrust:
 
     def __init__(self, command: Signal, lag: float, t_lo: float, t_hi: float) -> None:
         t, u = command.t, command.values.astype(np.float64)
-        lo = max(int(np.searchsorted(t, t_lo - 10 * lag - 0.05)) - 1, 0)
+        lo = max(int(np.searchsorted(t, t_lo - 10 * MAX_ACTUATOR_LAG_S - 0.05)) - 1, 0)
         hi = min(int(np.searchsorted(t, t_hi)) + 1, t.size)
-        self.tk, self.uk = t[lo:hi], u[lo:hi]
+        self._lagged: dict[float, Thrust] = {}
+        self._set(t[lo:hi], u[lo:hi], lag)
+
+    def with_lag(self, lag: float) -> Thrust:
+        """The same commands through another actuator lag (the fit's τ_a), kept for reuse."""
+        if lag == self.lag:
+            return self
+        other = self._lagged.get(lag)
+        if other is None:
+            if len(self._lagged) > 64:
+                self._lagged.clear()
+            other = self._lagged[lag] = Thrust.__new__(Thrust)
+            other._lagged = {}
+            other._set(self.tk, self.uk, lag)
+        return other
+
+    def _set(self, tk: np.ndarray, uk: np.ndarray, lag: float) -> None:
+        self.tk, self.uk = tk, uk
         self.lag = lag
         ak = np.empty_like(self.uk)
         if self.uk.size:
             ak[0] = self.uk[0]
             if lag > 0:
                 rho = np.exp(-np.diff(self.tk) / lag)
-                for k in range(1, ak.size):
-                    ak[k] = self.uk[k - 1] + (ak[k - 1] - self.uk[k - 1]) * rho[k - 1]
+                if rho.size and np.ptp(rho) < 1e-12:  # regular ticks: the recurrence in one call
+                    from scipy.signal import lfilter
+
+                    r = float(rho[0])
+                    ak[1:], _ = lfilter([1.0 - r], [1.0, -r], self.uk[:-1], zi=[r * self.uk[0]])
+                else:
+                    for k in range(1, ak.size):
+                        ak[k] = self.uk[k - 1] + (ak[k - 1] - self.uk[k - 1]) * rho[k - 1]
             else:
                 ak[1:] = self.uk[:-1]
         self.ak = ak
@@ -132,14 +168,19 @@ class PulseFit:
     zeta: float
     v_in: float
     t0: float
-    lowpass_beta: float  # the sensor's low-pass, fitted (1: none)
+    lowpass_tau_s: float  # the sensor's low-pass time constant, fitted (0: none)
     preload: tuple[float, float] | None  # no command logged: the thrust's step (a₀, a₁)
+    t_switch: float | None  # no command logged: when the command stepped (the controller's `impact`)
+    actuator_lag_s: float  # τ_a, fitted (held to the vehicle's value by a prior)
     cov: np.ndarray  # of (ln K, ln ζ, v_in, t0, β[, preload or disturbance])
     t_separation: float | None
     v_out: float | None
     impulse: float
     impulse_sigma: float
-    dv_cov: np.ndarray  # covariance of (v_in, Δv = v_in − v_out) from the fit
+    dv_cov: np.ndarray  # covariance of (v_in, Δv = v_in − v_out) from the fit, the actuator lag's part included
+    dv_noise_cov: np.ndarray  # ... from the samples' noise alone
+    dv_lag: np.ndarray  # d(v_in, Δv)/d ln τ_a: the actuator lag's common part (σ: `lag_sigma`)
+    lag_sigma: float
     rms_n: float
     n: int
     trajectory: Trajectory
@@ -153,8 +194,8 @@ SUBSTEPS = 4  # separation searched on a grid of a quarter step, then refined to
 ROOT_TOL_S = 1e-10
 
 
-def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
-         t_end: float) -> tuple[Trajectory, float | None, float | None]:
+def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: float,
+         t_switch: float | None = None) -> tuple[Trajectory, float | None, float | None]:
     """The contact model flown from the touch; returns its trajectory and (t_sep, v_sep).
 
     Until the separation the motion is the contact mode's closed form, evaluated at a
@@ -162,6 +203,10 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
     it without a logged command), one a command otherwise. After it, the free motion
     (and any new touch) is stepped exactly by ExactAxis."""
     k, zeta, v_in, t0 = math.exp(theta[0]), math.exp(theta[1]), theta[2], theta[3]
+    if len(theta) > LAG_PARAM:  # the fitted actuator lag
+        lag = math.exp(theta[LAG_PARAM])
+        vm = replace(vm, actuator_lag=lag)
+        thrust = thrust.with_lag(lag) if thrust is not None else None
     step = thrust.period if thrust is not None else 1e-3
     model, matrices, contact = _contact_model(vm, k, zeta)
     traj = Trajectory(model, matrices)
@@ -171,15 +216,18 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None,
         z[A], z[U] = float(thrust.at(t0)[0]), float(thrust.command(t0)[0])
         breaks = thrust.breaks(t0, t_end)
     else:
-        # No command logged: the thrust steps at the touch from the steady approach's
-        # (drag·v⁻) toward a₁ through the actuator lag (the controller switching to its
-        # impact feed-forward).
-        z[A], z[U] = vm.drag * v_in, theta[5]
+        # No command logged: the command holds the steady approach's (drag·v⁻) until the
+        # controller switches to its impact feed-forward at `t_switch` (it saw the force
+        # pass F_on), then steps to a₁, reached through the actuator lag.
+        z[A] = z[U] = vm.drag * v_in
+        switch = t0 if t_switch is None else max(t_switch, t0)
         breaks = np.arange(t0 + step, t_end, step)
-    if thrust is not None and len(theta) > 5:
+        if t0 < switch < t_end:
+            breaks = np.sort(np.append(breaks, switch))
+    if thrust is not None:
         z[D] = theta[5]  # the fitted constant disturbance
     points = np.concatenate([[t0], breaks, [t_end]])
-    commands = thrust.command(points) if thrust is not None else np.full(points.size, z[U])
+    commands = thrust.command(points) if thrust is not None else np.where(points < switch, z[U], theta[5])
     traj._modal = contact.modal  # the force at the samples comes from the same closed form
     i, n = 0, points.size - 1
     while i < n:  # contact: runs of steps under one command
@@ -302,7 +350,20 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     if tt.size < 4:
         return None
     before = float(f[sel.start - 1]) if sel.start > 0 else 0.0
+    t_before = float(t[sel.start - 1]) if sel.start > 0 else float(2 * tt[0] - tt[1])
+    h = float(np.median(np.diff(tt)))  # the filter's constant is fitted in samples
+    t_switch = _impact_switch(t, f, pulse, vm) if thrust is None else None
+    lag_prior = math.log(min(max(vm.actuator_lag, MIN_ACTUATOR_LAG_S), MAX_ACTUATOR_LAG_S))
     s = max(sigma, 1e-3)
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        """Residuals of x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, ln τ_a]); the disturbance's prior."""
+        traj, _, _ = _fly(x, vm, thrust, t_end, t_switch)
+        r = (_sensed(traj, tt, x[3], x[4] * h, before, t_before) - ff) / s
+        if thrust is not None and not pulse.held:
+            return np.append(r, x[5] / DISTURBANCE_PRIOR_N)
+        return r
+
     t_end = float(tt[-1]) + 1e-6
     # Initial guesses from the pulse's duration and peak.
     peak_i = int(np.argmax(ff))
@@ -322,27 +383,19 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         if j - k_back < 0:
             continue
         t_lo, t_hi = float(t[j - k_back]), float(t[j - k_back + 1])
-        # x = (ln K, ln ζ, v⁻, t0, β of the sensor's low-pass [, thrust or disturbance])
-        x0 = [math.log(k0), math.log(zeta0), v0, 0.5 * (t_lo + t_hi), 0.999]
-        lb = [math.log(1.0), math.log(1e-3), 1e-3, t_lo, 0.01]
-        ub = [math.log(1e9), math.log(8.0), 10.0, t_hi, 1.0]
+        # x = (ln K, ln ζ, v⁻, t0, τ/h of the sensor's low-pass [, thrust or disturbance]);
+        # τ/h rather than a per-sample factor: the model tends smoothly to no filter at 0
+        x0 = [math.log(k0), math.log(zeta0), v0, 0.5 * (t_lo + t_hi), 0.1]
+        lb = [math.log(1.0), math.log(1e-3), 1e-3, t_lo, 0.0]
+        ub = [math.log(1e9), math.log(8.0), 10.0, t_hi, MAX_LOWPASS_TAU_SAMPLES]
         if thrust is None:  # the thrust the step tends to, without a command
             lb.append(-vm.max_force)
             ub.append(vm.max_force)
         else:  # the slow disturbance: a few percent of v⁻ over a slow hit, and it shifts a held force
             lb.append(-5.0)
             ub.append(5.0)
-        if len(x0) < len(lb):
-            x0.append(0.0)
+        x0.append(0.0)
         x0 = list(np.clip(x0, lb, ub))
-
-        def resid(x: np.ndarray) -> np.ndarray:
-            traj, _, _ = _fly(x, vm, thrust, t_end)
-            r = (_sensed(traj, tt, x[3], x[4], before) - ff) / s
-            if thrust is not None and not pulse.held:
-                return np.append(r, x[5] / DISTURBANCE_PRIOR_N)
-            return r
-
 
         try:
             res = least_squares(resid, x0, bounds=(lb, ub), x_scale="jac", max_nfev=150, xtol=1e-10)
@@ -354,16 +407,29 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             break  # a fit at the noise: no need for the other starting points
     if best is None:
         return None
-    cost, x, res = best
-    n, p = tt.size, x.size
+    cost, x_fit, res = best
+    n = tt.size
+    x = np.append(x_fit, lag_prior)  # + ln τ_a, held at the vehicle's value
+    p = x.size
     jac = res.jac
     try:
-        scale = max(2 * cost / max(n - p, 1), 1.0)
-        cov = np.linalg.pinv(jac.T @ jac) * scale
-        cov = _widened_for_correlation(cov, jac, res.fun, n)
+        scale = max(2 * cost / max(n - x_fit.size, 1), 1.0)
+        cov_fit = np.linalg.pinv(jac.T @ jac) * scale
+        cov_fit = _widened_for_correlation(cov_fit, jac, res.fun, n)
+        # The actuator lag is not known to better than its prior (physics.md: 5–20 ms) and a
+        # pulse barely tells it: it is held at the vehicle's value and its uncertainty is
+        # carried into the others (linearised: x̂ moves by s = dx̂/d ln τ_a).
+        step = 1e-3
+        r_lag = resid(np.append(x_fit, lag_prior + step)) - res.fun
+        sens = -np.linalg.pinv(jac.T @ jac) @ (jac.T @ (r_lag / step))
+        var_lag = vm.actuator_lag_sigma ** 2
+        cov = np.zeros((p, p))
+        cov[:-1, :-1] = cov_fit + np.outer(sens, sens) * var_lag
+        cov[:-1, -1] = cov[-1, :-1] = sens * var_lag
+        cov[-1, -1] = var_lag
     except np.linalg.LinAlgError:
         return None
-    traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])))
+    traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])), t_switch)
     impulse = _impulse(traj, x[3], t_sep if t_sep is not None else t_end)
     # Uncertainties of the impulse and of (v_in, Δv) through the fit's covariance.
     grads = np.zeros((3, p))  # rows: J, v_in, Δv
@@ -372,16 +438,20 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         step = 1e-6 * max(abs(x[i]), 1e-3) if i != 3 else 1e-7
         xp = x.copy()
         xp[i] += step
-        trp, tsp, vsp = _fly(xp, vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3))
+        trp, tsp, vsp = _fly(xp, vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3), t_switch)
         grads[0, i] = (_impulse(trp, xp[3], tsp if tsp is not None else t_end) - impulse) / step
         if v_sep is not None and vsp is not None:
             grads[2, i] = ((xp[2] - vsp) - (x[2] - v_sep)) / step
     full = grads @ cov @ grads.T
+    noise = grads[:, :-1] @ cov_fit @ grads[:, :-1].T
+    dv_lag = grads[1:, :-1] @ sens + grads[1:, -1]  # along the lag, x̂ moving with it
     return PulseFit(k_contact=math.exp(x[0]), zeta=math.exp(x[1]), v_in=float(x[2]), t0=float(x[3]),
-                    lowpass_beta=float(x[4]),
-                    preload=(vm.drag * float(x[2]), float(x[5])) if thrust is None else None, cov=cov,
+                    lowpass_tau_s=float(x[4] * h),
+                    preload=(vm.drag * float(x[2]), float(x[5])) if thrust is None else None,
+                    t_switch=t_switch, actuator_lag_s=math.exp(float(x[LAG_PARAM])), cov=cov,
                     t_separation=t_sep, v_out=v_sep, impulse=impulse,
                     impulse_sigma=float(math.sqrt(max(full[0, 0], 0.0))), dv_cov=full[1:, 1:],
+                    dv_noise_cov=noise[1:, 1:], dv_lag=dv_lag, lag_sigma=vm.actuator_lag_sigma,
                     rms_n=float(s * math.sqrt(2 * cost / n)), n=n, trajectory=traj)
 
 
@@ -412,18 +482,39 @@ def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray
     return cov * np.outer(widen, widen)
 
 
-def _sensed(traj: Trajectory, times: np.ndarray, t0: float, beta: float, before: float) -> np.ndarray:
-    """The model force as the sensor reports it: zero before the touch, then through
-    the sensor's first-order low-pass (`y ← y + β·(x − y)` per sample; β = 1: none),
-    which starts from the measured force just before the window (a previous pulse's
-    filtered tail may still be decaying there)."""
-    force = np.where(times >= t0, traj.force_at(np.maximum(times, t0)), 0.0)
-    if beta >= 1.0:
-        return force
-    from scipy.signal import lfilter
+def _fitted_step(fit: PulseFit, t: np.ndarray) -> np.ndarray:
+    """The no-command thrust the pulse fit found: a₀, then toward a₁ from `t_switch`."""
+    if fit.preload is None:
+        return np.zeros(t.size)
+    a0, a1 = fit.preload
+    since = t - (fit.t_switch if fit.t_switch is not None else fit.t0)
+    lagged = a1 + (a0 - a1) * np.exp(-np.maximum(since, 0.0) / fit.actuator_lag_s)
+    return np.where(since < 0.0, a0, lagged)
 
-    out, _ = lfilter([beta], [1.0, beta - 1.0], force, zi=[(1.0 - beta) * before])
-    return out
+
+def _impact_switch(t: np.ndarray, f: np.ndarray, pulse: Pulse, vm: VehicleModel) -> float | None:
+    """When the controller (physics.md §4) most likely switched to `impact`: its first
+    tick after the first force sample above F_on, half a tick later on average."""
+    above = np.nonzero(f[pulse.i0 : pulse.i1 + 1] > vm.force_on)[0]
+    if above.size == 0:
+        return None
+    return float(t[pulse.i0 + int(above[0])]) + 0.5 / vm.controller_rate
+
+
+def _sensed(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: float,
+            t_before: float) -> np.ndarray:
+    """The model force as the sensor reports it: zero before the touch, then through
+    the sensor's first-order low-pass (time constant `tau`, 0: none), in continuous
+    time (core/sensor.py; the touch's force step is a break). The filter starts from
+    the measured force `before`, at the sample `t_before` just before the window (a
+    previous pulse's filtered tail may still be decaying there)."""
+    if not tau > 0.0:
+        return np.where(times >= t0, traj.force_at(np.maximum(times, t0)), 0.0)
+
+    def force(s: np.ndarray) -> np.ndarray:
+        return np.where(s >= t0, traj.force_at(np.maximum(s, t0)), 0.0)
+
+    return lowpass_samples(times, t_before, before, force, tau, substeps=LOWPASS_SUBSTEPS, breaks=(t0,))
 
 
 def fitted_force(seg: Segmentation, est: PulseEstimate) -> tuple[np.ndarray, np.ndarray] | None:
@@ -439,7 +530,7 @@ def fitted_force(seg: Segmentation, est: PulseEstimate) -> tuple[np.ndarray, np.
     if t.size == 0:
         return None
     before = float(seg.force[lo - 1] - pulse.baseline_n)
-    return t, _sensed(fit.trajectory, t, fit.t0, fit.lowpass_beta, before)
+    return t, _sensed(fit.trajectory, t, fit.t0, fit.lowpass_tau_s, before, float(seg.t[lo - 1]))
 
 
 def _impulse(traj: Trajectory, t0: float, t1: float) -> float:
@@ -456,6 +547,8 @@ class VelocityFit:
     disturbance: float
     rms: float
     n: int
+    lags: np.ndarray | None = None  # the lag grid searched ...
+    chi2: np.ndarray | None = None  # ... and the fit's χ² at each (rss over the best fit's variance): pooled per log
 
 
 def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | None,
@@ -463,10 +556,13 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     """The momentum equation fitted to the velocity samples (module doc)."""
     t0 = fit.t0
     if thrust is None:
-        # Without a command the thrust after the touch is unknown: the level comes from
-        # the approach alone (its steady thrust absorbed by the constant disturbance).
-        t_hi = t0
-    t1 = fit.t_separation if fit.t_separation is not None and thrust is not None else t0
+        # Without a command the thrust is the pulse fit's step, which holds only while the
+        # controller is in `impact` (its impact window from the switch): the velocity is
+        # fitted that far (at least to the separation), enough for its drop to place the
+        # estimator's lag.
+        t_sep = fit.t_separation if fit.t_separation is not None else t0
+        t_hi = min(t_hi, max(t_sep, (fit.t_switch if fit.t_switch is not None else t0) + vm.impact_window))
+    t1 = fit.t_separation if fit.t_separation is not None else t0
     h = 2e-4
     n_back = int(math.ceil((t0 - t_lo) / h))
     n_fwd = int(math.ceil((t_hi - t0) / h))
@@ -476,7 +572,7 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     inside = (mid >= t0) & (mid <= t1)
     if inside.any():
         force[inside] = fit.trajectory.force_at(mid[inside])
-    applied = thrust.at(mid) if thrust is not None else np.zeros(mid.size)
+    applied = thrust.with_lag(fit.actuator_lag_s).at(mid) if thrust is not None else _fitted_step(fit, mid)
     known = applied - force
     b, m = vm.drag, vm.mass
     rho = math.exp(-b * h / m)
@@ -505,13 +601,7 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         X, y = design(float(lag))
         coef, *_ = np.linalg.lstsq(X, y, rcond=None)
         rss[i] = float(np.sum((y - X @ coef) ** 2))
-    i = int(np.argmin(rss))
-    lag = float(lags[i])
-    if 0 < i < lags.size - 1:
-        a, bb, c = rss[i - 1], rss[i], rss[i + 1]
-        denom = a - 2 * bb + c
-        if denom > 0:
-            lag += 0.5 * (a - c) / denom * (lags[1] - lags[0])
+    lag = best_lag(lags, rss)
     X, y = design(lag)
     coef, *_ = np.linalg.lstsq(X, y, rcond=None)
     resid = y - X @ coef
@@ -529,7 +619,34 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         v_out = None
         G = g_in[None, :]
     cov = G @ cov_p @ G.T
-    return VelocityFit(v_in, v_out, cov, lag, float(coef[1]), math.sqrt(s2), int(tv.size))
+    chi2 = rss / max(float(rss.min()) / dof, 1e-30)
+    return VelocityFit(v_in, v_out, cov, lag, float(coef[1]), math.sqrt(s2), int(tv.size), lags, chi2)
+
+
+VELOCITY_LAGS = np.arange(0.0, 0.0405, 0.0005)  # the estimator's lags searched, s
+
+
+def best_lag(lags: np.ndarray, cost: np.ndarray) -> float:
+    """The grid's minimum, refined by a parabola through its neighbours."""
+    i = int(np.argmin(cost))
+    lag = float(lags[i])
+    if 0 < i < lags.size - 1:
+        a, b, c = cost[i - 1], cost[i], cost[i + 1]
+        denom = a - 2 * b + c
+        if denom > 0:
+            lag += 0.5 * (a - c) / denom * (lags[1] - lags[0])
+    return lag
+
+
+def pooled_velocity_lag(estimates: list[PulseEstimate]) -> float | None:
+    """The velocity estimator's lag is the log's, not an impact's (issue 10, item 4):
+    the lag whose χ², summed over every pulse's velocity fit, is least. None with fewer
+    than two fits."""
+    curves = [e.velocity_fit.chi2 for e in estimates if e.velocity_fit is not None
+              and e.velocity_fit.chi2 is not None and e.velocity_fit.chi2.size == VELOCITY_LAGS.size]
+    if len(curves) < 2:
+        return None
+    return best_lag(VELOCITY_LAGS, np.sum(curves, axis=0))
 
 
 def _line_at(t: np.ndarray, v: np.ndarray, at: float) -> tuple[float, float] | None:
@@ -647,9 +764,10 @@ def _velocity_checks(vel: Signal, vfit: VelocityFit | None, fit: PulseFit | None
 
 
 def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleModel,
-                   paper_velocity: bool = True) -> PulseEstimate:
+                   velocity_lag: float | None = None, first: PulseEstimate | None = None) -> PulseEstimate:
     """Every estimate of one pulse (module doc); each fit guarded, so that a degenerate
-    pulse loses only what that fit gives."""
+    pulse loses only what that fit gives. Again with the log's `velocity_lag`, `first`
+    (the estimate without it) lends its pulse fit."""
     pulse = seg.pulses[index]
     t, f = seg.t, seg.force - pulse.baseline_n
     lo = seg.pulses[index - 1].i1 + 1 if index > 0 else 0
@@ -666,12 +784,15 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     if pulse.samples < MIN_SAMPLES:
         notes.append(f"pulse at {pulse.t_onset:.3f} s has {pulse.samples} force samples "
                      f"(< {MIN_SAMPLES}): its estimates are less accurate")
-    fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
+    if first is not None:
+        fit = first.fit
+    else:
+        fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
     checks: dict[str, float | None] = {}
     vel = flight.get("velocity")
     vfit = None
     if fit is not None and vel is not None and len(vel) >= 4:
-        lags = np.arange(0.0, 0.0405, 0.0005)
+        lags = VELOCITY_LAGS if velocity_lag is None else np.array([velocity_lag])
         vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_win_lo, t_win_hi, lags)
     if fit is not None and fit.rms_n > 2.0 * max(seg.noise_n, 1e-3):
         notes.append(f"pulse at {pulse.t_onset:.3f} s: the contact model fits poorly (residual {fit.rms_n:.3f} N RMS "
@@ -718,14 +839,20 @@ def _stiffness_and_surface_cor(pulse: Pulse, fit: PulseFit | None, thrust: Thrus
     sd = np.sqrt(np.clip(np.diag(fit.cov), 0, None))
     k = fit.k_contact
     spread = math.exp(min(Z95 * sd[0], 50.0))
+    # the actuator lag's signed part of each sigma (cov[·, L] = sensitivity · σ_lag²)
+    lag_sd = math.sqrt(max(float(fit.cov[LAG_PARAM, LAG_PARAM]), 1e-300))
+    k_common, z_common = float(fit.cov[0, LAG_PARAM]) / lag_sd, float(fit.cov[1, LAG_PARAM]) / lag_sd
     k_est = Estimate(k, (k / spread, k * spread),
                      "whole-pulse least-squares fit of the no-tension Kelvin–Voigt model"
                      + (" (thrust from the logged command)" if thrust is not None
-                        else " (no command logged: thrust fitted as a lagged step at the touch)"))
+                        else " (no command logged: thrust fitted as a lagged step at the touch)"),
+                     common=k_common)
     zspread = math.exp(min(Z95 * sd[1], 50.0))
     zl, zh = fit.zeta / zspread, fit.zeta * zspread
-    es_est = Estimate(cor_from_zeta(fit.zeta), (cor_from_zeta(zh), cor_from_zeta(zl)),
-                      "e(ζ) of the fitted model: a free collision without preload")
+    e_fit = cor_from_zeta(fit.zeta)
+    de_dlnz = (cor_from_zeta(fit.zeta * 1.001) - e_fit) / math.log(1.001)
+    es_est = Estimate(e_fit, (cor_from_zeta(zh), cor_from_zeta(zl)),
+                      "e(ζ) of the fitted model: a free collision without preload", common=de_dlnz * z_common)
     # Cross-checks: duration and peak force, damping-corrected with the fitted ζ
     # (a unit-stiffness, unit-speed free collision scales as T ∝ K^-½, F_pk ∝ v·K^½).
     unit = free_collision(1.0, fit.zeta, vm.mass, 1.0)
@@ -754,25 +881,34 @@ def _apparent_cor(pulse: Pulse, fit: PulseFit | None, vfit: VelocityFit | None, 
         v_out_est = v_out_est or Estimate.absent("no velocity signal")
     if fit is None or vfit is None:
         return v_in_est, v_out_est, cor_est
-    v_fit, var_fit = fit.v_in, float(fit.dv_cov[0, 0])
+    # The actuator lag moves the fit's v⁻ and Δv together (`dv_lag`): the two measures of
+    # v⁻ are weighed by their independent (noise) errors, and the lag's common part is
+    # carried through to v⁻, v⁺ and the CoR with its signs.
+    v_fit, var_fit = fit.v_in, float(fit.dv_noise_cov[0, 0])
     v_vel, var_vel = vfit.v_in, float(vfit.cov[0, 0])
     w_fit, w_vel = 1.0 / max(var_fit, 1e-12), 1.0 / max(var_vel, 1e-12)
-    v_in = (w_fit * v_fit + w_vel * v_vel) / (w_fit + w_vel)
+    share = w_fit / (w_fit + w_vel)
+    v_in = share * v_fit + (1.0 - share) * v_vel
     var_in = 1.0 / (w_fit + w_vel)
-    birge = (v_fit - v_vel) ** 2 / (var_fit + var_vel)
+    birge = (v_fit - v_vel) ** 2 / (float(fit.dv_cov[0, 0]) + var_vel)
     var_in *= max(birge, 1.0)
+    lag_in, lag_dv = share * float(fit.dv_lag[0]), float(fit.dv_lag[1])
+    var_lag = fit.lag_sigma**2
     checks["approach_velocity_from_velocity_mps"] = v_vel
     checks["approach_velocity_from_force_fit_mps"] = v_fit
-    v_in_est = Estimate.normal(v_in, math.sqrt(var_in), "velocity signal (lag-corrected) and force fit combined")
+    v_in_est = Estimate.normal(v_in, math.sqrt(var_in + lag_in**2 * var_lag),
+                               "velocity signal (lag-corrected) and force fit combined")
     if fit.separated and fit.v_out is not None and not pulse.held:
-        dv, var_dv = fit.v_in - fit.v_out, float(fit.dv_cov[1, 1])
-        v_out_est = Estimate.normal(v_in - dv, math.sqrt(var_in + var_dv),
+        dv, var_dv = fit.v_in - fit.v_out, float(fit.dv_noise_cov[1, 1])
+        v_out_est = Estimate.normal(v_in - dv, math.sqrt(var_in + var_dv + (lag_in - lag_dv) ** 2 * var_lag),
                                     "v⁻ less the fitted change of velocity (force impulse and thrust)")
         e = dv / v_in - 1.0
-        var_e = var_dv / v_in**2 + (dv / v_in**2) ** 2 * var_in
+        var_e = (var_dv / v_in**2 + (dv / v_in**2) ** 2 * var_in
+                 + (lag_dv / v_in - dv / v_in**2 * lag_in) ** 2 * var_lag)
         cor_est = Estimate.normal(e, math.sqrt(max(var_e, 0.0)),
                                   "−v⁺/v⁻ at the fitted onset and separation: v⁻ from the velocity "
-                                  "signal and the force fit, Δv from the force impulse and the thrust")
+                                  "signal and the force fit, Δv from the force impulse and the thrust",
+                                  common=(lag_dv / v_in - dv / v_in**2 * lag_in) * fit.lag_sigma)
     checks["velocity_lag_s"] = vfit.lag
     if vfit.v_out is not None:
         checks["cor_velocity_level"] = -vfit.v_out / vfit.v_in
@@ -808,15 +944,22 @@ def _combine(estimates: list[Estimate], log: bool, method: str) -> Estimate:
     if not vals:
         return Estimate.absent("no impact gave this estimate")
     v, sd = np.array(vals), np.array(sig)
-    w = 1 / sd**2
+    common = np.array([e.common for e in estimates if e.value is not None and e.sigma and e.sigma > 0
+                       and not (log and e.value <= 0)])
+    # Weighed by their own (independent) errors; the shared part is added back whole.
+    own = np.sqrt(np.maximum(sd**2 - common**2, (0.05 * sd) ** 2))
+    w = 1 / own**2
     mean = float(np.sum(w * v) / np.sum(w))
     se = float(math.sqrt(1 / np.sum(w)))
     if v.size > 1:
         chi2 = float(np.sum(w * (v - mean) ** 2) / (v.size - 1))
         se *= math.sqrt(max(chi2, 1.0))
+    shared = float(np.sum(w * common) / np.sum(w))
+    se = math.hypot(se, shared)
     if log:
-        return Estimate(math.exp(mean), (math.exp(mean - Z95 * se), math.exp(mean + Z95 * se)), method)
-    return Estimate.normal(mean, se, method)
+        return Estimate(math.exp(mean), (math.exp(mean - Z95 * se), math.exp(mean + Z95 * se)), method,
+                        common=shared)
+    return Estimate.normal(mean, se, method, common=shared)
 
 
 def combine_surface(pulses: list[PulseEstimate], k_tool: float) -> SurfaceEstimate:

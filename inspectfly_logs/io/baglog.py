@@ -277,7 +277,7 @@ class BagLog:
     def read(self, choices: dict[str, Choice]) -> Flight:
 
         topics = {t for t, _, _ in self._connections}
-        collector = Collector.for_choices(choices, topics, str(self.path))
+        collector = Collector.for_choices(choices, topics, str(self.path), self.time)
         velocity_topic = collector.topic_of("velocity")
         frame: str | None = None
         undecodable = 0
@@ -295,7 +295,8 @@ class BagLog:
             self.warnings.append(f"{undecodable} messages could not be decoded and were skipped")
         signals = collector.signals(self.warnings, (frame, velocity_topic) if velocity_topic is not None else None)
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self._start) * 1e-9,
-                            self.topics(), self.recovered, list(self.warnings), collector.clock_offsets)
+                            self.topics(), self.recovered, list(self.warnings), collector.clock_offsets,
+                            collector.stamp_aligned)
         return Flight(source, signals)
 
 
@@ -328,7 +329,7 @@ class BagLog:
                     stamp = (header or timestamp) if self.time == "header" else timestamp
                     if frame is None and conn.topic == velocity_topic:
                         frame = frame_of(msg) or ""
-                    collector.add(conn.topic, msg, stamp - self.origin)
+                    collector.add(conn.topic, msg, stamp - self.origin, header - self.origin if header else None)
         except rosbags_errors() as exc:  # damage: keep what was read, and say so
             self._stopped(f"{type(exc).__name__}: {exc}".splitlines()[0][:200])
         return frame, undecodable
@@ -449,6 +450,7 @@ class SplitLog:
         pieces: dict[str, list[Signal]] = {}
         warnings = list(self.warnings)
         offsets: dict[str, float] = {}
+        aligned: list[str] = []
         for part in self.parts:
             have = {t.name for t in part.topics()}
             mine = {r: c for r, c in choices.items() if any(c.selector.path.startswith(h) for h in have)}
@@ -460,6 +462,7 @@ class SplitLog:
                 pieces.setdefault(role, []).append(Signal(sig.t_ns + shift, sig.values, sig.unit, sig.selector))
             warnings += flight.source.warnings
             offsets.update(flight.source.clock_offsets)
+            aligned += [t for t in flight.source.stamp_aligned if t not in aligned]
         signals = {}
         for role, sigs in pieces.items():
             t = np.concatenate([s.t_ns for s in sigs])
@@ -468,5 +471,5 @@ class SplitLog:
             signals[role] = Signal(t[order], v[order], sigs[0].unit, sigs[0].selector)
         end = max(t.last_ns for t in self.topics() if t.last_ns is not None)
         source = SourceInfo(str(self.path), self.format, self.origin, (end - self.origin) * 1e-9, self.topics(),
-                            None, warnings, offsets)
+                            None, warnings, offsets, aligned)
         return Flight(source, signals)

@@ -166,7 +166,7 @@ class McapLog:
     # -- reading ----------------------------------------------------------------
     def read(self, choices: dict[str, Choice]) -> Flight:
         topics = {v[0] for v in self.channels.values()}
-        collector = Collector.for_choices(choices, topics, str(self.path))
+        collector = Collector.for_choices(choices, topics, str(self.path), self.time)
         slow = self._decode_fast(collector)
         if slow:
             self._decode(collector, slow)
@@ -181,7 +181,8 @@ class McapLog:
         signals = collector.signals(self.warnings, frame)
         span = self._span
         source = SourceInfo(str(self.path), LogFormat.MCAP, self.origin, (span[1] - span[0]) * 1e-9, self.topics(),
-                            self.recovered, list(self.warnings), collector.clock_offsets)
+                            self.recovered, list(self.warnings), collector.clock_offsets,
+                            collector.stamp_aligned)
         return Flight(source, signals)
 
     def _decode_fast(self, collector: Collector) -> set[str]:
@@ -238,7 +239,7 @@ class McapLog:
                 collector.note_offset(channel.topic, stamp, header)
                 if self.time == "header":
                     stamp = header or stamp
-                collector.add(channel.topic, msg, stamp - self.origin)
+                collector.add(channel.topic, msg, stamp - self.origin, header - self.origin if header else None)
 
         try:
             indexed = self.recovered is None and not self.bad_chunks
@@ -329,13 +330,24 @@ def _stamp(t_ns: int) -> dict[str, int]:
     return {"sec": int(t_ns // 1_000_000_000), "nanosec": int(t_ns % 1_000_000_000)}
 
 
-def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS) -> None:
-    """A ROS 2 MCAP with standard types on realistic topics, atomically (normal along y)."""
+def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
+               receive_lag_s: dict[str, tuple[float, float]] | None = None, seed: int = 0) -> None:
+    """A ROS 2 MCAP with standard types on realistic topics, atomically (normal along y).
+
+    The samples' times are their header stamps. `receive_lag_s` (role → lag, jitter σ)
+    makes a recorder's receive times: each topic's messages logged that much after
+    their stamps, plus |N(0, σ)|, never out of order within the topic."""
     from mcap_ros2.writer import Writer
 
     from .atomic import atomic_write
 
     s = flight.signals
+    rng = np.random.default_rng(seed)
+    received: dict[str, np.ndarray] = {}
+    for role, (lag, jitter) in (receive_lag_s or {}).items():
+        if role in s:
+            late = lag + np.abs(rng.normal(0.0, jitter, len(s[role]))) if jitter > 0 else np.full(len(s[role]), lag)
+            received[role] = np.maximum.accumulate(s[role].t_ns + np.rint(late * 1e9).astype(np.int64))
     rows: list[tuple[int, str, dict]] = []
     if "force" in s:
         rows += [(int(t), "force", {"header": {"stamp": _stamp(origin_ns + int(t)), "frame_id": "tool"},
@@ -359,6 +371,13 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS) -> Non
         rows += [(int(t), "state", {"data": STATE_NAMES[int(v)]}) for t, v in zip(s["state"].t_ns, s["state"].values)]
     if "command" in s:
         rows += [(int(t), "command", {"data": float(v)}) for t, v in zip(s["command"].t_ns, s["command"].values)]
+    if received:  # (time, role, message) → (receive time, role, message), per topic in its order
+        count: dict[str, int] = {}
+        late_rows = []
+        for t, role, msg in rows:
+            k = count[role] = count.get(role, -1) + 1
+            late_rows.append((int(received[role][k]) if role in received else t, role, msg))
+        rows = late_rows
     rows.sort(key=lambda r: r[0])
 
     def write(fh: Any) -> None:

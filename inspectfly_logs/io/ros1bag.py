@@ -355,7 +355,7 @@ class ScannedBag:
         from .layouts import supports
 
         topics = {c.topic for c in self._scan.connections.values()}
-        collector = Collector.for_choices(choices, topics, str(self.path))
+        collector = Collector.for_choices(choices, topics, str(self.path), self.time)
         wanted = collector.wanted
         store = None
         for cid, conn in sorted(self._scan.connections.items()):
@@ -371,10 +371,12 @@ class ScannedBag:
                 except (ValueError, KeyError):
                     cols = None
                 if cols is not None:
-                    collector.note_offsets(conn.topic, t, cols)
                     if self.time == "header" and "sec" in cols:
+                        collector.note_offsets(conn.topic, t, cols)
                         t = cols["sec"].astype(np.int64) * 1_000_000_000 + cols["nanosec"].astype(np.int64)
-                    add_columns(collector, items, t - self.origin, cols)
+                        add_columns(collector, items, t - self.origin, cols)
+                    else:
+                        add_columns(collector, items, t - self.origin, cols, conn.topic, self.origin)
                     continue
             store = store or _typestore_for(self._scan.connections.values())
             msgtype = ros2_type_name(conn.type)
@@ -386,7 +388,7 @@ class ScannedBag:
                 header = header_stamp(msg)
                 collector.note_offset(conn.topic, stamp, header)
                 when = (header or stamp) if self.time == "header" else stamp
-                collector.add(conn.topic, msg, when - self.origin)
+                collector.add(conn.topic, msg, when - self.origin, header - self.origin if header else None)
         warnings = list(self.warnings)
         frame = None
         if (topic := collector.topic_of("velocity")) is not None:
@@ -397,7 +399,8 @@ class ScannedBag:
             frame = (frame_id(first) if first else None, topic)
         signals = collector.signals(warnings, frame)
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self.origin) * 1e-9,
-                            self.topics(), self.recovered, warnings, collector.clock_offsets)
+                            self.topics(), self.recovered, warnings, collector.clock_offsets,
+                            collector.stamp_aligned)
         return Flight(source, signals)
 
 

@@ -17,6 +17,8 @@ UNITS = {"force": "N", "velocity": "m/s", "position": "m", "x": "m", "z": "m", "
 AXES = ("x", "y", "z")
 OFFSET_SAMPLES = 100_000  # messages a topic whose stamps are compared with the log time
 LARGE_OFFSET_S = 0.05  # a header stamp this far from the receive time is said
+NO_STAMP = np.iinfo(np.int64).min  # a sample without a header stamp
+SAME_CLOCK_S = 0.25  # stamps whose receive lag spreads more than this are on another clock
 #: a field path's placeholder → the fields it stands for (a vector, a quaternion)
 PLACEHOLDERS = {"{axis}": AXES, "{quat}": ("x", "y", "z", "w")}
 
@@ -47,12 +49,17 @@ def add_columns(collector: Collector, items: list, times: np.ndarray, values: di
                 topic: str | None = None, origin: int = 0) -> None:
     """Bulk-decoded columns (dotted paths → arrays) into the collector, role by role;
     with `topic`, their header stamps against the log times (`times + origin`)."""
+    stamps = None
     if topic is not None:
         collector.note_offsets(topic, times + origin, values)
+        if "sec" in values and "nanosec" in values:
+            header = values["sec"].astype(np.int64) * 1_000_000_000 + values["nanosec"].astype(np.int64)
+            stamps = np.where(header > 0, header - origin, NO_STAMP)
     for role, fields, _ in items:
         path = ".".join(str(f) for f in fields)
         ph = placeholder(fields)
-        collector.add_bulk(role, times, {a: values[path.replace(ph[0], a)] for a in ph[1]} if ph else values[path])
+        collector.add_bulk(role, times, {a: values[path.replace(ph[0], a)] for a in ph[1]} if ph else values[path],
+                           stamps)
 
 
 def candidates(topic_types: set[tuple[str, str]], role: str) -> list[Choice]:
@@ -123,9 +130,16 @@ def header_stamp(msg: Any) -> int | None:
 class Collector:
     """Fields of the chosen signals, gathered message by message or in bulk."""
 
-    def __init__(self, wanted: dict[str, list[tuple[str, list[str | int], Selector]]], where: str) -> None:
+    def __init__(self, wanted: dict[str, list[tuple[str, list[str | int], Selector]]], where: str,
+                 align_stamps: bool = False) -> None:
         self.wanted = wanted
         self.where = where
+        # Place samples at their header stamps carried onto the log clock (`--time log`):
+        # role → header stamps less the origin, alongside the samples (NO_STAMP: none)
+        self.align_stamps = align_stamps
+        self.stamps: dict[str, list[int]] = {}
+        self.stamp_blocks: dict[str, list[np.ndarray]] = {}
+        self.stamp_aligned: list[str] = []  # the topics whose samples were placed at their stamps
         # role → (times, values (a list, or a dict by axis), selector), and bulk blocks of (times, values)
         self.acc: dict[str, tuple[list[int], Any, Selector]] = {}
         self.blocks: dict[str, list[tuple[np.ndarray, Any]]] = {}
@@ -136,13 +150,14 @@ class Collector:
         self.reset(set(wanted))
 
     @classmethod
-    def for_choices(cls, choices: dict[str, Choice], topics: set[str], where: str) -> Collector:
+    def for_choices(cls, choices: dict[str, Choice], topics: set[str], where: str,
+                    time: str = "log") -> Collector:
         """A collector for the chosen signals, grouped by the topic each path names."""
         wanted: dict[str, list[tuple[str, list[str | int], Selector]]] = {}
         for role, choice in choices.items():
             topic, fields = split_path(choice.selector.path, topics, where)
             wanted.setdefault(topic, []).append((role, fields, choice.selector))
-        return cls(wanted, where)
+        return cls(wanted, where, align_stamps=time == "log")
 
     def topic_of(self, role: str) -> str | None:
         return next((t for t, items in self.wanted.items() if any(r == role for r, _, _ in items)), None)
@@ -154,6 +169,7 @@ class Collector:
                 ph = placeholder(fields)
                 self.acc[role] = ([], {a: [] for a in ph[1]} if ph else [], selector)
                 self.blocks[role] = []
+                self.stamps[role], self.stamp_blocks[role] = [], []
             self._lags[topic], self._lag_blocks[topic] = [], []
 
     def _lag_room(self, topic: str) -> int:
@@ -183,7 +199,8 @@ class Collector:
                                 f"(median log − header over {diffs.size} messages); --time header would use the "
                                 "stamps")
 
-    def add(self, topic: str, msg: Any, stamp: int) -> None:
+    def add(self, topic: str, msg: Any, stamp: int, header: int | None = None) -> None:
+        """One message's fields; `header`: its header stamp less the origin (None: none)."""
         for role, fields, _ in self.wanted[topic]:
             times, values, _ = self.acc[role]
             try:
@@ -198,13 +215,61 @@ class Collector:
                 raise MissingSignal(f"{self.where}: no field '{'.'.join(map(str, fields))}' in {topic} ({exc})") \
                     from None
             times.append(stamp)
+            self.stamps[role].append(NO_STAMP if header is None else header)
 
-    def add_bulk(self, role: str, times: np.ndarray, values: np.ndarray | dict[str, np.ndarray]) -> None:
-        """Many samples at once (the fast decoder), in time order within the block."""
+    def add_bulk(self, role: str, times: np.ndarray, values: np.ndarray | dict[str, np.ndarray],
+                 stamps: np.ndarray | None = None) -> None:
+        """Many samples at once (the fast decoder), in time order within the block, with
+        their header stamps less the origin where the layout has them."""
         self.blocks[role].append((times, values))
+        self.stamp_blocks[role].append(np.full(times.size, NO_STAMP, dtype=np.int64) if stamps is None else stamps)
 
     def count(self) -> int:
         return sum(len(a[0]) for a in self.acc.values()) + sum(len(t) for b in self.blocks.values() for t, _ in b)
+
+    def _stamps(self, role: str) -> np.ndarray:
+        """The role's header stamps (less the origin), in the order of its samples."""
+        parts = [np.asarray(self.stamps[role], dtype=np.int64), *self.stamp_blocks[role]]
+        self.stamps[role], self.stamp_blocks[role] = [], []
+        return parts[1] if len(parts) == 2 and parts[0].size == 0 else np.concatenate(parts)
+
+    def _on_stamps(self, arrays: dict[str, tuple[np.ndarray, Any]], warnings: list[str]) -> None:
+        """`--time log`: each sample at its header stamp carried onto the log clock.
+
+        A recorder's receive times trail the stamps by a lag of its own per topic, and
+        jitter by a fraction of a sample: a pulse of 15 samples is distorted in log time,
+        and the force and the velocity are offset. Where the force's stamps are
+        consistent (every sample has one; their receive lag spreads less than
+        SAME_CLOCK_S), every topic with consistent stamps on the same clock is placed at
+        `stamp + c`, `c` the force's median receive lag: one clock, the header's, that
+        reads as the log's. The other topics stay in receive time."""
+        stamps = {role: self._stamps(role) for role in arrays}
+        if not self.align_stamps or "force" not in arrays:
+            return
+
+        def lag_of(role: str) -> float | None:
+            s, t = stamps[role], arrays[role][0]
+            if s.size == 0 or s.size != t.size or np.any(s == NO_STAMP):
+                return None
+            lag = t - s
+            lo, mid, hi = np.percentile(lag, [0.5, 50.0, 99.5])
+            if hi - lo > SAME_CLOCK_S * 1e9 or np.count_nonzero(np.diff(np.sort(s)) == 0) > 0.01 * s.size:
+                return None
+            return float(mid)
+
+        c = lag_of("force")
+        if c is None:
+            return
+        topic_of = {role: topic for topic, items in self.wanted.items() for role, _, _ in items}
+        for role in list(arrays):
+            lag = c if role == "force" else lag_of(role)
+            if lag is None or abs(lag - c) > SAME_CLOCK_S * 1e9:
+                continue
+            t, values = arrays[role]
+            arrays[role] = (stamps[role] + int(round(c)), values)
+            if topic_of[role] not in self.stamp_aligned:
+                self.stamp_aligned.append(topic_of[role])
+        self.stamp_aligned.sort()
 
     def _arrays(self, role: str) -> tuple[np.ndarray, Any]:
         """The role's samples in one piece; the collector lets go of its parts (memory)."""
@@ -232,6 +297,7 @@ class Collector:
         axis = None
         self._clock_offsets(warnings)
         arrays = {role: self._arrays(role) for role in self.acc}
+        self._on_stamps(arrays, warnings)
         force = arrays.get("force")
         if force is not None and isinstance(force[1], dict):
             excursion = {a: float(np.max(np.abs(v - np.median(v)))) if v.size else 0.0 for a, v in force[1].items()}

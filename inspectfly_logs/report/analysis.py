@@ -66,6 +66,7 @@ class SourceSection(TypedDict, total=False):
     duration_s: Required[float | None]
     recovered: dict[str, Any]
     header_lag_s: dict[str, float | None]
+    stamp_aligned_topics: list[str]
 
 
 class PhaseRow(TypedDict):
@@ -105,6 +106,8 @@ def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from:
         source["recovered"] = src.recovered
     if src.clock_offsets:  # median log (receive) time − header stamp, per topic
         source["header_lag_s"] = {t: _num(v) for t, v in src.clock_offsets.items()}
+    if src.stamp_aligned:
+        source["stamp_aligned_topics"] = list(src.stamp_aligned)
     impacts = []
     warnings = list(an.warnings)
     for k, imp in enumerate(an.impacts):

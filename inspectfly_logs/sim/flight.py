@@ -6,8 +6,8 @@ mass. Each tick the controller reads the newest sample of each sensor whose log
 time is not after the tick, the command and the disturbance are held over the tick,
 and the motion is advanced exactly (dynamics.py). Sensor samples are exact evaluations
 of the motion at their measurement time (log time minus the sensor's lag), plus
-bias, drift, noise and an optional first-order low-pass (the sensor's own digital
-filter, run at its output rate).
+bias, drift, noise and an optional first-order low-pass on the continuous force (a
+sensor's filter acts before it samples: core/sensor.py, exact at touches).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import numpy as np
 from ..core.contact import damping, series_stiffness, zeta_from_cor
 from ..core.control import HOVER, HybridController, operational_inertia, position_hold
 from ..core.dynamics import JF, JO, N_STATE, ONE, A, AxisModel, D, Event, ExactAxis, Trajectory, U, V, Y
+from ..core.sensor import cutoff_to_tau, lowpass_samples
 from ..flight import STATE_NAMES, Flight, LogFormat, Signal, SourceInfo
 from .scenario import ResolvedSurface, Scenario, resolve_surface
 from .truth import ground_truth
@@ -111,9 +112,8 @@ def simulate(scenario: Scenario) -> SimResult:
     rec = {name: _Recorder() for name in ("force", "velocity", "position", "x", "z", "state", "command")}
     held: dict[str, float | None] = {"force": None, "velocity": None, "position": None,
                                      "vx": None, "vz": None, "x": None, "z": None}
-    lowpass = (1.0 - np.exp(-2.0 * np.pi * sen.force_lowpass_hz / sen.force_rate_hz)
-               if sen.force_lowpass_hz > 0 else 1.0)
-    filt_state: float | None = None
+    tau_lowpass = cutoff_to_tau(sen.force_lowpass_hz)
+    filt: tuple[float, float] | None = None  # the low-pass's last (time, output)
     events: list[Event] = []
     commands: list[tuple[float, float, int]] = []
     d_n, d_off = 0.0, [0.0, 0.0]
@@ -154,11 +154,16 @@ def simulate(scenario: Scenario) -> SimResult:
         # Force sensor.
         ft = clocks["force"].until(t_end)
         if ft.size:
-            f_true = normal.trajectory.force_at(_physical(ft, sen.force_lag_s))
-            raw = np.empty(ft.size)
-            for i, value in enumerate(f_true):
-                filt_state = value if filt_state is None else filt_state + lowpass * (value - filt_state)
-                raw[i] = filt_state
+            tp = _physical(ft, sen.force_lag_s)
+            if tau_lowpass > 0:  # the sensor filters the continuous force (core/sensor.py)
+                if filt is None:
+                    filt = (float(tp[0]), float(normal.trajectory.force_at(tp[:1])[0]))
+                breaks = [e.t for e in events[-8:] if e.t > filt[0]]  # touches (steps) and separations (kinks)
+                raw = lowpass_samples(tp, filt[0], filt[1], normal.trajectory.force_at, tau_lowpass,
+                                      substeps=8, breaks=breaks)
+                filt = (float(tp[-1]), float(raw[-1]))
+            else:
+                raw = normal.trajectory.force_at(tp)
             tf = ft / NS
             raw = (raw + sen.force_bias_n + sen.force_drift_n_per_s * tf
                    + sen.force_noise_n * r_force.standard_normal(ft.size))

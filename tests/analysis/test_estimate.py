@@ -224,3 +224,19 @@ def test_a_contact_that_never_steadies_has_no_mean_or_error():
     res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
     cm = contact_metrics(an.segmentation, an.contacts[0].span, desired=50.0)  # a force it never reaches
     assert cm.mean_force_n is None and cm.force_error_rms_n is None and cm.time_to_steady_s is None
+
+
+@pytest.mark.parametrize("material", ["concrete", "drywall"])
+def test_a_low_passed_sensor_at_a_high_rate(material):
+    """A sensor filters the continuous force: the touch's force step shows in the first
+    sample by where it fell in the interval. Fitted as a filter of the samples, the
+    touch time and the filter's constant trade off (residuals tens of times the noise,
+    CoR errors of 0.02–0.1 on the validation flights)."""
+    res, an = sim_and_analyze({"surface": {"material": material}, "flight": {"seed": 8},
+                               "sensors": {"force_rate_hz": 2000.0, "force_lowpass_hz": 350.0,
+                                           "force_noise_n": 0.03}})
+    est, tp = an.pulses[0], res.truth["pulses"][0]
+    assert est.fit.rms_n < 1.5 * 0.03
+    assert est.cor.value == pytest.approx(tp["cor"], abs=0.01)
+    assert est.k_contact.value == pytest.approx(res.truth["surface"]["contact_stiffness_n_per_m"], rel=0.02)
+    assert est.fit.lowpass_tau_s == pytest.approx(1 / (2 * np.pi * 350.0), rel=0.1)

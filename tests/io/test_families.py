@@ -13,7 +13,7 @@ from inspectfly_logs.io import choose_signals, open_log, read_flight, rosbase
 @pytest.mark.parametrize("log", ["wood_bounce.mcap", "wood_bounce.bag", "wood_bounce_ros2"])
 @pytest.mark.parametrize("error", [UsageError, MissingSignal])
 def test_our_own_error_inside_a_reader_is_not_damage(monkeypatch, log, error):
-    def add(self, topic, msg, stamp):
+    def add(self, topic, msg, stamp, header=None):
         raise error("raised inside the reader")
 
     monkeypatch.setattr(rosbase.Collector, "add", add)  # the message-by-message path

@@ -235,3 +235,43 @@ def test_reading_goes_on_past_a_bad_chunk(simulated, mcap_path, tmp_path, summar
     # The library's path read on past it too (a message at a chunk's edge may sit in its neighbour).
     assert 0 <= len(flight.signals["state"]) - int((~s_inside).sum()) <= 2
     assert flight.signals["state"].t_ns[-1] > t_bad[1]
+
+
+def test_receive_times_that_lag_their_stamps_are_put_back_on_the_stamps(simulated, tmp_path):
+    """A recorder logs each topic a few ms after its stamps, with jitter (a fraction of a
+    force sample): in receive time a pulse is distorted and the force and the velocity
+    are offset. `--time log` places the samples at their stamps, carried onto the log
+    clock by the force's median lag; `--time receive` keeps the receive times."""
+    from inspectfly_logs.analysis.analyze import analyze_flight
+    from inspectfly_logs.config.materials import load_library
+    from inspectfly_logs.io.mcaplog import write_mcap
+
+    path = tmp_path / "late.mcap"
+    lags = {"force": (0.004, 0.0004), "velocity": (0.007, 0.001), "position": (0.002, 0.0005),
+            "command": (0.004, 0.0004), "state": (0.004, 0.0004)}  # the last two without stamps
+    write_mcap(simulated.flight, path, receive_lag_s=lags, seed=3)
+    results = {}
+    for time in ("log", "receive"):
+        reader = open_log(path, time)
+        flight = read_flight(reader, choose_signals(reader, {}))
+        results[time] = (flight, analyze_flight(flight, simulated.scenario.vehicle, load_library()))
+    aligned, an = results["log"]
+    force = aligned.signals["force"]
+    shift = force.t_ns - simulated.flight.signals["force"].t_ns
+    assert np.ptp(shift) == 0  # the stamps, moved by one constant
+    received = results["receive"][0].signals["force"].t_ns
+    assert abs(np.median(force.t_ns - received)) < 1e5  # ... onto the log clock: the force's receive times
+    vel_shift = aligned.signals["velocity"].t_ns - simulated.flight.signals["velocity"].t_ns
+    assert np.all(vel_shift == shift[0])  # one clock for both topics
+    assert set(aligned.source.stamp_aligned) == {"/ft_sensor/wrench", "/state_estimator/twist",
+                                                 "/state_estimator/pose"}
+    truth = simulated.truth
+    k_true = truth["surface"]["contact_stiffness_n_per_m"]
+    est, late = an.pulses[0], results["receive"][1].pulses[0]
+    assert est.k_contact.value == pytest.approx(k_true, rel=0.01)
+    in_memory = analyze_flight(simulated.flight, simulated.scenario.vehicle, load_library()).pulses[0]
+    assert est.cor.value == pytest.approx(in_memory.cor.value, abs=0.005)
+    assert est.cor.ci[0] < truth["pulses"][0]["cor"] < est.cor.ci[1]
+    assert est.fit.rms_n < 1.5 * simulated.scenario.sensors.force_noise_n
+    assert late.fit.rms_n > 3 * est.fit.rms_n  # in receive time the jitter is a misfit
+    assert not results["receive"][0].source.stamp_aligned

@@ -1,0 +1,84 @@
+"""A force sensor's first-order low-pass, exact in continuous time (physics.md §3).
+
+A sensor's filter acts on the continuous force, not on the samples it reports:
+`τ·ẏ = x − y`, read at each sample time. Over a contact's first sample interval the
+force jumps (the damper's `c_t·v⁻` at the touch) somewhere inside the interval, and
+where it jumps decides how much of it the first sample shows. Filtering the samples
+(`y ← y + β·(x − y)`) cannot know that, so a fit built on it trades the touch time
+against the filter's constant; this module integrates the filter exactly for an
+input that is linear between nodes (each sample interval cut into `substeps`, and
+each `break` where the input may jump, with its left and right limits).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+Input = Callable[[np.ndarray], np.ndarray]
+
+
+def lowpass_samples(times: np.ndarray, t_prev: float, y_prev: float, force_at: Input, tau: float,
+                    substeps: int = 2, breaks: Sequence[float] | np.ndarray = ()) -> np.ndarray:
+    """The filter's output at `times` (increasing, after `t_prev`), from `y(t_prev) = y_prev`.
+
+    `force_at(t)` is the input; at a break `b` its left limit is taken as
+    `force_at(b⁻)` (just before) and its right limit as `force_at(b)`."""
+    times = np.asarray(times, dtype=float)
+    if times.size == 0:
+        return times.copy()
+    if not tau > 0.0:
+        return force_at(times)
+    edges = np.concatenate([[t_prev], times])
+    frac = np.arange(substeps) / substeps
+    nodes = np.concatenate([(edges[:-1, None] + np.diff(edges)[:, None] * frac[None, :]).ravel(), times[-1:]])
+    br = np.asarray(breaks, dtype=float)
+    br = br[(br > t_prev) & (br < times[-1])]
+    node_t = np.concatenate([nodes, br, br])
+    kind = np.concatenate([np.ones(nodes.size), np.zeros(br.size), np.full(br.size, 2.0)])  # left, node, right
+    order = np.lexsort((kind, node_t))
+    node_t, kind = node_t[order], kind[order]
+    left = kind == 0
+    x = np.empty(node_t.size)
+    x[~left] = force_at(node_t[~left])
+    if left.any():
+        x[left] = force_at(np.nextafter(node_t[left], -np.inf))
+    a, b = node_t[:-1], node_t[1:]
+    xa, xb = x[:-1], x[1:]
+    delta = b - a
+    r = delta / tau
+    one_minus_e = -np.expm1(-r)
+    # g = 1 − (1 − e)/r: the ramp's share; its series where r is tiny (and 0 at r = 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        g = np.where(r > 1e-6, 1.0 - one_minus_e / np.where(r > 0, r, 1.0), 0.5 * r)
+    contribution = one_minus_e * xa + (xb - xa) * g  # at the segment's end b
+    y = _decayed_sums(node_t, contribution, y_prev, tau)
+    return y[np.searchsorted(node_t, times, side="right") - 1]
+
+
+_BLOCK = 400.0  # time constants a block of the running sum spans (e^400 is far from overflow)
+
+
+def _decayed_sums(node_t: np.ndarray, contribution: np.ndarray, y0: float, tau: float) -> np.ndarray:
+    """y at every node: `y[i+1] = e^{−Δᵢ/τ}·y[i] + contribution[i]`, in O(n) by running sums
+    scaled to blocks of the time axis (an unrolled linear recurrence)."""
+    u = (node_t - node_t[0]) / tau
+    y = np.empty(node_t.size)
+    y[0] = y0
+    start, last = 0, node_t.size - 1
+    while start < last:
+        end = max(int(np.searchsorted(u, u[start] + _BLOCK, side="right")) - 1, start + 1)
+        if end == start + 1:  # one step (or a gap of many time constants): directly
+            y[end] = math.exp(-(u[end] - u[start])) * y[start] + contribution[start]
+        else:
+            rel = u[start + 1 : end + 1] - u[start]
+            y[start + 1 : end + 1] = np.exp(-rel) * (y[start] + np.cumsum(contribution[start:end] * np.exp(rel)))
+        start = end
+    return y
+
+
+def cutoff_to_tau(cutoff_hz: float) -> float:
+    """A first-order low-pass's time constant from its cut-off frequency (0: none)."""
+    return 1.0 / (2.0 * np.pi * cutoff_hz) if cutoff_hz > 0 else 0.0

@@ -1,0 +1,62 @@
+"""The sensor's continuous-time low-pass against closed forms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inspectfly_logs.core.sensor import cutoff_to_tau, lowpass_samples
+
+TAU = 0.4e-3
+TIMES = np.arange(1, 13) * 0.5e-3
+
+
+@pytest.mark.parametrize("t_step", [0.51e-3, 0.75e-3, 0.99e-3])
+def test_a_step_and_ramp_inside_a_sample_interval_is_exact(t_step: float) -> None:
+    """Where in the interval the force jumps decides what the next sample shows."""
+    jump, slope = 12.0, 3000.0
+
+    def force(t: np.ndarray) -> np.ndarray:
+        return np.where(t >= t_step, jump + slope * (t - t_step), 0.0)
+
+    y = lowpass_samples(TIMES, 0.0, 0.0, force, TAU, substeps=1, breaks=[t_step])
+    lag = np.maximum(TIMES - t_step, 0.0)
+    exact = np.where(TIMES >= t_step, jump * -np.expm1(-lag / TAU) + slope * (lag + TAU * np.expm1(-lag / TAU)), 0.0)
+    np.testing.assert_allclose(y, exact, rtol=1e-12, atol=1e-12)
+
+
+def test_the_filter_starts_from_its_state_and_decays() -> None:
+    y = lowpass_samples(TIMES, 0.0, 5.0, lambda t: np.zeros_like(t), TAU)
+    np.testing.assert_allclose(y, 5.0 * np.exp(-TIMES / TAU), rtol=1e-12)
+
+
+def test_a_smooth_force_within_the_hold_error() -> None:
+    def force(t: np.ndarray) -> np.ndarray:
+        return 40.0 * np.sin(2 * np.pi * 50.0 * t)
+
+    y = lowpass_samples(TIMES, 0.0, 0.0, force, TAU, substeps=16)
+    w = 2 * np.pi * 50.0
+    # τẏ = x − y with x = A·sin(ωt), y(0) = 0
+    a = 40.0 / (1 + (w * TAU) ** 2)
+    exact = a * (np.sin(w * TIMES) - w * TAU * np.cos(w * TIMES) + w * TAU * np.exp(-TIMES / TAU))
+    np.testing.assert_allclose(y, exact, atol=1e-3)  # the linear hold's error, (δ²/8)·ẍ
+
+
+def test_no_filter_is_the_input() -> None:
+    assert cutoff_to_tau(0.0) == 0.0
+    np.testing.assert_array_equal(lowpass_samples(TIMES, 0.0, 1.0, lambda t: 2.0 * t, 0.0), 2.0 * TIMES)
+
+
+def test_a_long_window_runs_across_the_sum_blocks() -> None:
+    """Thousands of time constants (a held contact at 2 kHz): the running sums restart
+    in blocks, and the result is still the closed form, also after a gap in the samples."""
+    times = np.concatenate([np.arange(1, 3001), np.arange(3004, 4001)]) * 0.5e-3  # 3 samples dropped
+
+    def force(t: np.ndarray) -> np.ndarray:
+        return 40.0 * np.sin(2 * np.pi * 5.0 * t)
+
+    y = lowpass_samples(times, 0.0, 0.0, force, TAU, substeps=8)
+    w = 2 * np.pi * 5.0
+    a = 40.0 / (1 + (w * TAU) ** 2)
+    exact = a * (np.sin(w * times) - w * TAU * np.cos(w * times) + w * TAU * np.exp(-times / TAU))
+    np.testing.assert_allclose(y, exact, atol=5e-5)  # the linear hold over a 2 ms gap: (δ²/8)·ẍ
