@@ -111,16 +111,53 @@ def run_one(args: tuple[int, int]) -> dict:
         return {"flight": args[0], "error": f"{type(exc).__name__}: {exc}", "trace": traceback.format_exc()}
 
 
+def draw_kind(i: int, seed: int) -> dict:
+    """How the flight reaches the analysis, as real logs do (issue 10): most without the
+    controller's command; a third through an MCAP whose receive times trail the stamps
+    per topic, with jitter; half with the actuator lag unknown (the defaults' 10 ms,
+    not the flight's). Its own random stream: the flights themselves stay as drawn."""
+    rng = np.random.default_rng([seed, i, 7])
+    return {"command": bool(rng.random() < 0.4), "receive_lag": bool(rng.random() < 1 / 3),
+            "lag_known": bool(rng.random() < 0.5),
+            "lags": {role: (float(rng.uniform(0.002, 0.008)), float(rng.uniform(0.0001, 0.0008)))
+                     for role in ("force", "velocity", "position", "state", "command")}}
+
+
+def delivered(res, kind: dict, i: int):
+    """The flight as the analysis gets it, and the vehicle it is told of."""
+    import dataclasses
+    import tempfile
+
+    flight = res.flight
+    if not kind["command"]:
+        flight = dataclasses.replace(flight, signals={k: v for k, v in flight.signals.items() if k != "command"})
+    if kind["receive_lag"]:
+        from inspectfly_logs.io import choose_signals, open_log, read_flight
+        from inspectfly_logs.io.mcaplog import write_mcap
+
+        with tempfile.TemporaryDirectory() as folder:
+            path = Path(folder) / f"flight{i}.mcap"
+            write_mcap(flight, path, receive_lag_s=kind["lags"], seed=i)
+            reader = open_log(path)
+            flight = read_flight(reader, choose_signals(reader, {}))
+    vehicle = res.scenario.vehicle
+    if not kind["lag_known"]:
+        vehicle = dataclasses.replace(vehicle, vehicle=dataclasses.replace(vehicle.vehicle, actuator_lag_s=0.01))
+    return flight, vehicle
+
+
 def _run_one(args: tuple[int, int]) -> dict:
     i, seed = args
     spec = draw_scenario(i, seed)
+    kind = draw_kind(i, seed)
     t0 = time.perf_counter()
     res = simulate(scenario_from_dict(spec))
     t_sim = time.perf_counter() - t0
     library = load_library()
     truth = res.truth
     t0 = time.perf_counter()
-    an = analyze_flight(res.flight, res.scenario.vehicle, library)
+    flight, vehicle = delivered(res, kind, i)
+    an = analyze_flight(flight, vehicle, library, vehicle_from_file=kind["lag_known"])
     t_an = time.perf_counter() - t0
     rate = spec["sensors"]["force_rate_hz"]
     k_u = truth["surface"]["tool_stiffness_n_per_m"]
@@ -141,6 +178,8 @@ def _run_one(args: tuple[int, int]) -> dict:
                "kt_true": truth["surface"]["contact_stiffness_n_per_m"],
                "ke_true": truth["surface"]["surface_stiffness_n_per_m"], "kt_ku": truth["surface"]["contact_stiffness_n_per_m"] / k_u,
                "lowpass": spec["sensors"]["force_lowpass_hz"] > 0,
+               "command": kind["command"], "receive_lag": kind["receive_lag"], "lag_known": kind["lag_known"],
+               "velocity_hz": spec["sensors"]["velocity_rate_hz"],
                "first_of_impact": tp["t_onset"] in first_onsets}
         if best is not None:
             used.add(best)
@@ -157,7 +196,7 @@ def _run_one(args: tuple[int, int]) -> dict:
     matched_t = sum(any(abs(a - b) <= MATCH_S for b in d_imp) for a in t_imp)
     matched_d = sum(any(abs(a - b) <= MATCH_S for b in t_imp) for a in d_imp)
     cor_paper_flight = [r.get("cor_paper") for r in rows if r.get("cor_paper") is not None and not r["held"]]
-    return {"flight": i, "spec": spec, "rows": rows, "truth_impacts": len(t_imp), "detected_impacts": len(d_imp),
+    return {"flight": i, "spec": spec, "kind": kind, "rows": rows, "truth_impacts": len(t_imp), "detected_impacts": len(d_imp),
             "matched_truth": matched_t, "matched_detected": matched_d,
             "truth_pulses": len(truth["pulses"]), "detected_pulses": len(detected),
             "material_true": truth["surface"]["material"], "material": an.classification.material,
@@ -178,11 +217,42 @@ def _coverage(rows: list[dict], est: str, ci: str, true: str) -> str:
     return f"{np.mean(inside):.3f} (n={len(inside)})" if inside else "n/a"
 
 
+#: the sweep's kinds of flight, each a row of the by-kind table
+KINDS = (("all", lambda r: True),
+         ("command logged", lambda r: r.get("command", True)), ("no command", lambda r: not r.get("command", True)),
+         ("receive lag + jitter (MCAP)", lambda r: r.get("receive_lag", False)),
+         ("τ_a known (vehicle file)", lambda r: r.get("lag_known", True)),
+         ("τ_a unknown (defaults)", lambda r: not r.get("lag_known", True)),
+         ("force low-pass", lambda r: r["lowpass"]), ("velocity < 100 Hz", lambda r: r.get("velocity_hz", 200) < 100))
+
+
+def _median_text(a: list[float]) -> str:
+    return f"{np.median(a):.4f}" if a else "n/a"
+
+
+def by_kind(rows: list[dict]) -> list[str]:
+    """One row a kind of flight, pulses of ≥ 8 samples: where a weakness shows."""
+    out = ["### By kind of flight (pulses of ≥ 8 force samples)", "",
+           "| kind | pulses | CoR median / p95 (n) | CoR in 95% CI | e_s median (in CI) | K_t median (in CI) |",
+           "| --- | --- | --- | --- | --- | --- |"]
+    for label, sel in KINDS:
+        m = [r for r in rows if sel(r) and r["samples"] >= 8 and r["matched"]]
+        cor = [r["cor"] - r["cor_true"] for r in m if r.get("cor") is not None and r["cor_true"] is not None]
+        es = [abs(r["es"] - r["es_true"]) for r in m if r.get("es") is not None]
+        kt = [abs(r["kt"] / r["kt_true"] - 1) for r in m if r.get("kt") is not None]
+        med = _median_text
+        out.append(f"| {label} | {len(m)} | {_stats(cor)} ({len(cor)}) | {_coverage(m, 'cor', 'cor_ci', 'cor_true')} "
+                   f"| {med(es)} ({_coverage(m, 'es', 'es_ci', 'es_true')}) "
+                   f"| {100 * float(np.median(kt)) if kt else float('nan'):.2f}% ({_coverage(m, 'kt', 'kt_ci', 'kt_true')}) |")
+    return out + [""]
+
+
 def summarise(results: list[dict]) -> str:
     errors = [r for r in results if "error" in r]
     results = [r for r in results if "error" not in r]
     rows = [r for res in results for r in res["rows"]]
     out = [f"flights that raised: {len(errors)}" + "".join(f"\n- flight {e['flight']}: {e['error']}" for e in errors), ""]
+    out += by_kind(rows)
     for label, sel in (("≥ 8 force samples a pulse", lambda r: r["samples"] >= 8),
                        ("< 8 force samples a pulse", lambda r: r["samples"] < 8)):
         sub = [r for r in rows if sel(r)]

@@ -67,7 +67,9 @@ ImuOpt = Annotated[str | None, typer.Option("--imu", help="An Imu's acceleration
 VehicleOpt = Annotated[Path | None, typer.Option("--vehicle", help="Vehicle file (TOML).")]
 MassOpt = Annotated[float | None, typer.Option("--mass", help="Vehicle mass, kg (wins over the file).")]
 ToolOpt = Annotated[float | None, typer.Option("--tool-stiffness", help="Tool spring K_u, N/m.")]
-TimeOpt = Annotated[TimeBase, typer.Option("--time", help="log (receive time, the default) or header stamps.")]
+TimeOpt = Annotated[TimeBase, typer.Option(
+    "--time", help="log (the default: the log's clock, samples at their header stamps where consistent), "
+                   "receive (receive times as logged) or header (raw header stamps).")]
 MaterialsOpt = Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")]
 RerunOpt = Annotated[Path | None, typer.Option("--rerun", help="Write a Rerun recording of the flight (FILE.rrd).")]
 BounceGapOpt = Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]

@@ -26,7 +26,7 @@ def check_options(opts: AnalyzeOptions) -> None:
     if opts.bounce_gap_s <= 0:
         raise UsageError("--bounce-gap must be positive")
     if opts.time not in tuple(TimeBase):
-        raise UsageError("--time takes 'log' or 'header'")  # (the CLI's choices; this for other callers)
+        raise UsageError("--time takes 'log', 'receive' or 'header'")  # (the CLI's choices; this for other callers)
     for name, value in (("--mass", opts.mass_kg), ("--tool-stiffness", opts.tool_stiffness)):
         if value is not None and not value > 0:
             raise UsageError(f"{name} must be positive")

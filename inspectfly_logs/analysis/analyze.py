@@ -109,7 +109,8 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
         warnings.append("no velocity signal: no CoR, approach or rebound velocity")
     if flight.get("command") is None and pulses:
         warnings.append("no controller command logged: the thrust during each impact was fitted as a lagged "
-                        "step at the touch, and the velocity's level taken from the approach alone")
+                        "step when the controller saw the force pass F_on, held through its impact window; "
+                        "a pulse longer than that window is fitted less well")
     few = [p for p in pulses if p.pulse.samples < MIN_SAMPLES]
     if few and len(few) == len(pulses):
         warnings.append(f"every pulse has fewer than {MIN_SAMPLES} force samples: the surface estimate "

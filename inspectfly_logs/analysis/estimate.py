@@ -53,7 +53,7 @@ MIN_SAMPLES = 8  # fewer force samples a pulse and the estimates degrade (see RE
 HELD_FIT_WINDOW_S = 0.15
 LAG_PARAM = 6  # the fit's ln τ_a
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
-ACTUATOR_LAG_SIGMA_LN = 0.35  # τ_a from defaults: 5–20 ms is within ±2σ of 10 ms
+ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
 MAX_LOWPASS_TAU_SAMPLES = 20.0  # a 100 Hz filter on a 2 kHz sensor is τ ≈ 3 samples
 LOWPASS_SUBSTEPS = 2  # the model force is linear between nodes half a sample apart (core/sensor.py)
 DISTURBANCE_PRIOR_N = 0.1  # a small slow force (wind, downwash): the prior on a pulse's disturbance
@@ -845,7 +845,7 @@ def _stiffness_and_surface_cor(pulse: Pulse, fit: PulseFit | None, thrust: Thrus
     k_est = Estimate(k, (k / spread, k * spread),
                      "whole-pulse least-squares fit of the no-tension Kelvin–Voigt model"
                      + (" (thrust from the logged command)" if thrust is not None
-                        else " (no command logged: thrust fitted as a lagged step at the touch)"),
+                        else " (no command logged: thrust fitted as a lagged step when the force passed F_on)"),
                      common=k_common)
     zspread = math.exp(min(Z95 * sd[1], 50.0))
     zl, zh = fit.zeta / zspread, fit.zeta * zspread

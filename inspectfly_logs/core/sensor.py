@@ -33,26 +33,24 @@ def lowpass_samples(times: np.ndarray, t_prev: float, y_prev: float, force_at: I
         return force_at(times)
     edges = np.concatenate([[t_prev], times])
     frac = np.arange(substeps) / substeps
-    nodes = np.concatenate([(edges[:-1, None] + np.diff(edges)[:, None] * frac[None, :]).ravel(), times[-1:]])
-    br = np.asarray(breaks, dtype=float)
+    node_t = np.concatenate([(edges[:-1, None] + np.diff(edges)[:, None] * frac[None, :]).ravel(), times[-1:]])
+    x = force_at(node_t)
+    br = np.sort(np.asarray(breaks, dtype=float))
     br = br[(br > t_prev) & (br < times[-1])]
-    node_t = np.concatenate([nodes, br, br])
-    kind = np.concatenate([np.ones(nodes.size), np.zeros(br.size), np.full(br.size, 2.0)])  # left, node, right
-    order = np.lexsort((kind, node_t))
-    node_t, kind = node_t[order], kind[order]
-    left = kind == 0
-    x = np.empty(node_t.size)
-    x[~left] = force_at(node_t[~left])
-    if left.any():
-        x[left] = force_at(np.nextafter(node_t[left], -np.inf))
+    if br.size:  # each break twice: its left limit before any node at its time, its right limit after
+        left_at, right_at = np.searchsorted(node_t, br, side="left"), np.searchsorted(node_t, br, side="right")
+        x_left, x_right = force_at(np.nextafter(br, -np.inf)), force_at(br)
+        shift = np.arange(br.size)  # np.insert's indices are the original array's
+        node_t = np.insert(np.insert(node_t, right_at, br), left_at + shift, br)
+        x = np.insert(np.insert(x, right_at, x_right), left_at + shift, x_left)
     a, b = node_t[:-1], node_t[1:]
     xa, xb = x[:-1], x[1:]
-    delta = b - a
-    r = delta / tau
+    r = (b - a) / tau
     one_minus_e = -np.expm1(-r)
     # g = 1 − (1 − e)/r: the ramp's share; its series where r is tiny (and 0 at r = 0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        g = np.where(r > 1e-6, 1.0 - one_minus_e / np.where(r > 0, r, 1.0), 0.5 * r)
+    g = 0.5 * r
+    big = r >= 1e-6
+    g[big] = 1.0 - one_minus_e[big] / r[big]
     contribution = one_minus_e * xa + (xb - xa) * g  # at the segment's end b
     y = _decayed_sums(node_t, contribution, y_prev, tau)
     return y[np.searchsorted(node_t, times, side="right") - 1]
