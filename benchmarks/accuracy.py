@@ -139,7 +139,14 @@ def delivered(res, kind: dict, i: int):
             path = Path(folder) / f"flight{i}.mcap"
             write_mcap(flight, path, receive_lag_s=kind["lags"], seed=i)
             reader = open_log(path)
-            flight = read_flight(reader, choose_signals(reader, {}))
+            read = read_flight(reader, choose_signals(reader, {}))
+        # Back onto the simulator's clock (the truth's), by the force's own shift: the log's
+        # origin and the force's receive lag move every time alike; what is left is real
+        # (the topics without stamps keep their own lags)
+        n = min(len(read.signals["force"]), len(flight.signals["force"]))
+        shift = int(np.median(read.signals["force"].t_ns[:n] - flight.signals["force"].t_ns[:n]))
+        flight = dataclasses.replace(read, signals={k: dataclasses.replace(v, t_ns=v.t_ns - shift)
+                                                    for k, v in read.signals.items()})
     vehicle = res.scenario.vehicle
     if not kind["lag_known"]:
         vehicle = dataclasses.replace(vehicle, vehicle=dataclasses.replace(vehicle.vehicle, actuator_lag_s=0.01))

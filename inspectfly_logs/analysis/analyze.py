@@ -19,6 +19,7 @@ from .estimate import (
     MIN_SAMPLES,
     NUMERIC_ERRORS,
     ContactMetrics,
+    Estimate,
     PulseEstimate,
     SurfaceEstimate,
     VehicleModel,
@@ -103,6 +104,14 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
     # the estimates come back from worker processes.
     by_pulse = {(p.pulse.i0, p.pulse.i1): p for p in pulses}
     impacts = [[by_pulse[(q.i0, q.i1)] for q in imp.pulses] for imp in seg.impacts]
+    for imp in impacts:
+        first = imp[0]
+        if len(imp) > 1 and imp[-1].pulse.held and first.cor.value is not None:
+            # Bounces that settle into contact: the impact has no rebound (physics.md §3),
+            # whatever its first touch alone gave.
+            first.cor = Estimate.absent(
+                f"the impact ended in contact after {len(imp) - 1} bounce(s): no rebound "
+                f"(its first touch alone gave −v⁺/v⁻ = {first.cor.value:.3f})")
     if not impacts:
         warnings.append("no impact was found in the log")
     if flight.get("velocity") is None:

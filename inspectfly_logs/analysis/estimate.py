@@ -52,6 +52,7 @@ Z95 = 1.959963984540054
 MIN_SAMPLES = 8  # fewer force samples a pulse and the estimates degrade (see README)
 HELD_FIT_WINDOW_S = 0.15
 LAG_PARAM = 6  # the fit's ln τ_a
+ZETA_BOUNDS = (1e-3, 8.0)  # the fit's damping ratio is searched inside these
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
 ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
 MAX_LOWPASS_TAU_SAMPLES = 20.0  # a 100 Hz filter on a 2 kHz sensor is τ ≈ 3 samples
@@ -386,8 +387,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         # x = (ln K, ln ζ, v⁻, t0, τ/h of the sensor's low-pass [, thrust or disturbance]);
         # τ/h rather than a per-sample factor: the model tends smoothly to no filter at 0
         x0 = [math.log(k0), math.log(zeta0), v0, 0.5 * (t_lo + t_hi), 0.1]
-        lb = [math.log(1.0), math.log(1e-3), 1e-3, t_lo, 0.0]
-        ub = [math.log(1e9), math.log(8.0), 10.0, t_hi, MAX_LOWPASS_TAU_SAMPLES]
+        lb = [math.log(1.0), math.log(ZETA_BOUNDS[0]), 1e-3, t_lo, 0.0]
+        ub = [math.log(1e9), math.log(ZETA_BOUNDS[1]), 10.0, t_hi, MAX_LOWPASS_TAU_SAMPLES]
         if thrust is None:  # the thrust the step tends to, without a command
             lb.append(-vm.max_force)
             ub.append(vm.max_force)
@@ -794,11 +795,20 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     if fit is not None and vel is not None and len(vel) >= 4:
         lags = VELOCITY_LAGS if velocity_lag is None else np.array([velocity_lag])
         vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_win_lo, t_win_hi, lags)
+    unfit = "the contact model could not be fitted to this pulse"
+    if fit is not None and not ZETA_BOUNDS[0] * 1.05 < fit.zeta < ZETA_BOUNDS[1] / 1.05:
+        # A damping run to its bound is no estimate: the model (its thrust, without a
+        # command) cannot fit this pulse, and the interval of a parameter at a bound means
+        # nothing. Every estimate from the fit is left out.
+        unfit = (f"the contact model's damping ran to its bound (ζ = {fit.zeta:.3g})"
+                 + ("; no command was logged and the guessed thrust does not fit this pulse" if thrust is None else ""))
+        notes.append(f"pulse at {pulse.t_onset:.3f} s: {unfit}: its K_t, e_s and CoR are left out")
+        fit, vfit = None, None
     if fit is not None and fit.rms_n > 2.0 * max(seg.noise_n, 1e-3):
         notes.append(f"pulse at {pulse.t_onset:.3f} s: the contact model fits poorly (residual {fit.rms_n:.3f} N RMS "
                      f"against a noise floor of {seg.noise_n:.3f} N); its estimates are doubtful"
                      + ("" if thrust is not None else " (no command logged: the thrust is a guess)"))
-    k_est, es_est, t_onset, t_sep = _stiffness_and_surface_cor(pulse, fit, thrust, vm, checks)
+    k_est, es_est, t_onset, t_sep = _stiffness_and_surface_cor(pulse, fit, thrust, vm, checks, unfit)
     k_surf, k_lower = _surface_stiffness(k_est, vm.tool_stiffness)
     v_in_est, v_out_est, cor_est = _apparent_cor(pulse, fit, vfit, vel, checks)
     if vel is not None and len(vel) >= 4:
@@ -828,11 +838,12 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
 
 
 def _stiffness_and_surface_cor(pulse: Pulse, fit: PulseFit | None, thrust: Thrust | None, vm: VehicleModel,
-                               checks: dict[str, float | None]) -> tuple[Estimate, Estimate, float, float | None]:
+                               checks: dict[str, float | None], why: str
+                               ) -> tuple[Estimate, Estimate, float, float | None]:
     """`K_t` and `e_s = e(ζ)` from the whole-pulse fit, the fitted onset and separation,
-    and the duration and peak-force cross-checks (added to `checks`)."""
+    and the duration and peak-force cross-checks (added to `checks`); `why`: the
+    reason they are absent without a fit."""
     if fit is None:
-        why = "the contact model could not be fitted to this pulse"
         return (Estimate.absent(why), Estimate.absent(why), pulse.t_onset,
                 None if pulse.held else pulse.t_separation)
     t_sep = None if pulse.held else (fit.t_separation if fit.separated else pulse.t_separation)

@@ -240,3 +240,39 @@ def test_a_low_passed_sensor_at_a_high_rate(material):
     assert est.cor.value == pytest.approx(tp["cor"], abs=0.01)
     assert est.k_contact.value == pytest.approx(res.truth["surface"]["contact_stiffness_n_per_m"], rel=0.02)
     assert est.fit.lowpass_tau_s == pytest.approx(1 / (2 * np.pi * 350.0), rel=0.1)
+
+
+def test_without_command_the_velocity_lag_is_the_logs():
+    """The estimator's lag is a property of the log: pooled over its impacts, through
+    each impact's velocity drop (the approach alone leaves it to the noise, and the
+    second hits of a bounce, re-approaching fast, then get v⁻ wrong)."""
+    spec = {"surface": {"material": "drywall"}, "flight": {"seed": 12},
+            "controller": {"approaches": 2, "hits_per_approach": 2, "hover_between_s": 0.6},
+            "sensors": {"velocity_lag_s": 0.015}}
+    res = simulated(spec)
+    del res.flight.signals["command"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    lags = {round(e.velocity_fit.lag, 6) for e in an.pulses}
+    assert len(lags) == 1 and abs(lags.pop() - 0.015) < 0.002
+    for est, tp in zip(an.pulses, res.truth["pulses"]):
+        assert est.cor.ci[0] <= tp["cor"] <= est.cor.ci[1]
+        assert est.cor.value == pytest.approx(tp["cor"], abs=0.02)
+
+
+def test_a_fit_run_to_its_damping_bound_gives_no_numbers():
+    """Held on concrete in contact mode without a command, the guessed thrust cannot fit
+    the pulse and the damping runs to zero: the pulse's K_t, e_s and CoR are null with
+    the reason, never numbers with intervals that mean nothing."""
+    from inspectfly_logs.analysis.estimate import ZETA_BOUNDS
+
+    for seed in range(3):
+        res = simulated({"surface": {"material": "concrete"}, "flight": {"seed": seed, "mode": "contact"},
+                         "controller": {"contact_time_s": 1.0}})
+        del res.flight.signals["command"]
+        an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+        for est in an.pulses:
+            if est.fit is None and est.cor_surface.reason and "bound" in est.cor_surface.reason:
+                assert est.k_contact.value is None and est.cor.value is None
+                assert any("bound" in n for n in est.notes)
+            else:
+                assert est.fit is not None and ZETA_BOUNDS[0] * 1.05 < est.fit.zeta < ZETA_BOUNDS[1] / 1.05
