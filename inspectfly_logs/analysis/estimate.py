@@ -51,7 +51,7 @@ from .segment import ContactSpan, Pulse, Segmentation
 Z95 = 1.959963984540054
 MIN_SAMPLES = 8  # fewer force samples a pulse and the estimates degrade (see README)
 HELD_FIT_WINDOW_S = 0.15
-LAG_PARAM = 6  # the fit's ln τ_a
+LAG_PARAM = 6  # ln τ_a's place in the fit's parameters (held, not fitted)
 ZETA_BOUNDS = (1e-3, 8.0)  # the fit's damping ratio is searched inside these
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
 ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
@@ -113,7 +113,7 @@ class Thrust:
         self._set(t[lo:hi], u[lo:hi], lag)
 
     def with_lag(self, lag: float) -> Thrust:
-        """The same commands through another actuator lag (the fit's τ_a), kept for reuse."""
+        """The same commands through another actuator lag (for the lag's sensitivity), kept."""
         if lag == self.lag:
             return self
         other = self._lagged.get(lag)
@@ -172,7 +172,7 @@ class PulseFit:
     lowpass_tau_s: float  # the sensor's low-pass time constant, fitted (0: none)
     preload: tuple[float, float] | None  # no command logged: the thrust's step (a₀, a₁)
     t_switch: float | None  # no command logged: when the command stepped (the controller's `impact`)
-    actuator_lag_s: float  # τ_a, fitted (held to the vehicle's value by a prior)
+    actuator_lag_s: float  # τ_a: the vehicle's, held (its uncertainty is in `cov`)
     cov: np.ndarray  # of (ln K, ln ζ, v_in, t0, β[, preload or disturbance])
     t_separation: float | None
     v_out: float | None
@@ -204,7 +204,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     it without a logged command), one a command otherwise. After it, the free motion
     (and any new touch) is stepped exactly by ExactAxis."""
     k, zeta, v_in, t0 = math.exp(theta[0]), math.exp(theta[1]), theta[2], theta[3]
-    if len(theta) > LAG_PARAM:  # the fitted actuator lag
+    if len(theta) > LAG_PARAM:  # another actuator lag than the vehicle's (its sensitivity)
         lag = math.exp(theta[LAG_PARAM])
         vm = replace(vm, actuator_lag=lag)
         thrust = thrust.with_lag(lag) if thrust is not None else None

@@ -30,15 +30,16 @@ def test_the_filter_starts_from_its_state_and_decays() -> None:
     np.testing.assert_allclose(y, 5.0 * np.exp(-TIMES / TAU), rtol=1e-12)
 
 
-def test_a_smooth_force_within_the_hold_error() -> None:
-    def force(t: np.ndarray) -> np.ndarray:
-        return 40.0 * np.sin(2 * np.pi * 50.0 * t)
-
-    y = lowpass_samples(TIMES, 0.0, 0.0, force, TAU, substeps=16)
-    w = 2 * np.pi * 50.0
-    # τẏ = x − y with x = A·sin(ωt), y(0) = 0
+def _sine_through_the_filter(times: np.ndarray, hz: float, substeps: int) -> tuple[np.ndarray, np.ndarray]:
+    """40 N·sin(ωt) through the filter from rest, and its closed form (τẏ = x − y, y(0) = 0)."""
+    w = 2 * np.pi * hz
+    y = lowpass_samples(times, 0.0, 0.0, lambda t: 40.0 * np.sin(w * t), TAU, substeps=substeps)
     a = 40.0 / (1 + (w * TAU) ** 2)
-    exact = a * (np.sin(w * TIMES) - w * TAU * np.cos(w * TIMES) + w * TAU * np.exp(-TIMES / TAU))
+    return y, a * (np.sin(w * times) - w * TAU * np.cos(w * times) + w * TAU * np.exp(-times / TAU))
+
+
+def test_a_smooth_force_within_the_hold_error() -> None:
+    y, exact = _sine_through_the_filter(TIMES, 50.0, 16)
     np.testing.assert_allclose(y, exact, atol=1e-3)  # the linear hold's error, (δ²/8)·ẍ
 
 
@@ -51,12 +52,5 @@ def test_a_long_window_runs_across_the_sum_blocks() -> None:
     """Thousands of time constants (a held contact at 2 kHz): the running sums restart
     in blocks, and the result is still the closed form, also after a gap in the samples."""
     times = np.concatenate([np.arange(1, 3001), np.arange(3004, 4001)]) * 0.5e-3  # 3 samples dropped
-
-    def force(t: np.ndarray) -> np.ndarray:
-        return 40.0 * np.sin(2 * np.pi * 5.0 * t)
-
-    y = lowpass_samples(times, 0.0, 0.0, force, TAU, substeps=8)
-    w = 2 * np.pi * 5.0
-    a = 40.0 / (1 + (w * TAU) ** 2)
-    exact = a * (np.sin(w * times) - w * TAU * np.cos(w * times) + w * TAU * np.exp(-times / TAU))
+    y, exact = _sine_through_the_filter(times, 5.0, 8)
     np.testing.assert_allclose(y, exact, atol=5e-5)  # the linear hold over a 2 ms gap: (δ²/8)·ẍ
