@@ -12,7 +12,6 @@ each `break` where the input may jump, with its left and right limits).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
@@ -57,22 +56,29 @@ def lowpass_samples(times: np.ndarray, t_prev: float, y_prev: float, force_at: I
 
 
 _BLOCK = 400.0  # time constants a block of the running sum spans (e^400 is far from overflow)
+_FORGETS = 40.0  # e^-40 ≈ 4e-18: below a double's precision
 
 
 def _decayed_sums(node_t: np.ndarray, contribution: np.ndarray, y0: float, tau: float) -> np.ndarray:
     """y at every node: `y[i+1] = e^{−Δᵢ/τ}·y[i] + contribution[i]`, in O(n) by running sums
-    scaled to blocks of the time axis (an unrolled linear recurrence)."""
+    scaled to blocks of the time axis (an unrolled linear recurrence). Steps of more than
+    _FORGETS time constants forget the past to double precision (a filter much faster
+    than the samples): there y is the contribution alone."""
     u = (node_t - node_t[0]) / tau
     y = np.empty(node_t.size)
     y[0] = y0
+    slow = np.flatnonzero(np.diff(u) <= _FORGETS)  # the steps that remember
     start, last = 0, node_t.size - 1
     while start < last:
+        if u[start + 1] - u[start] > _FORGETS:  # a run of forgetting steps, at once
+            k = int(np.searchsorted(slow, start))
+            end = int(slow[k]) if k < slow.size else last
+            y[start + 1 : end + 1] = contribution[start:end]
+            start = end
+            continue
         end = max(int(np.searchsorted(u, u[start] + _BLOCK, side="right")) - 1, start + 1)
-        if end == start + 1:  # one step (or a gap of many time constants): directly
-            y[end] = math.exp(-(u[end] - u[start])) * y[start] + contribution[start]
-        else:
-            rel = u[start + 1 : end + 1] - u[start]
-            y[start + 1 : end + 1] = np.exp(-rel) * (y[start] + np.cumsum(contribution[start:end] * np.exp(rel)))
+        rel = u[start + 1 : end + 1] - u[start]
+        y[start + 1 : end + 1] = np.exp(-rel) * (y[start] + np.cumsum(contribution[start:end] * np.exp(rel)))
         start = end
     return y
 

@@ -54,3 +54,20 @@ def test_a_long_window_runs_across_the_sum_blocks() -> None:
     times = np.concatenate([np.arange(1, 3001), np.arange(3004, 4001)]) * 0.5e-3  # 3 samples dropped
     y, exact = _sine_through_the_filter(times, 5.0, 8)
     np.testing.assert_allclose(y, exact, atol=5e-5)  # the linear hold over a 2 ms gap: (δ²/8)·ẍ
+
+
+@pytest.mark.parametrize("tau", [1e-7, 2e-5, 4e-4, 5e-3])
+def test_the_running_sums_are_the_recurrence(tau: float) -> None:
+    """From a filter far faster than the samples (each step forgets the past) to one
+    slower: the same as stepping `y ← e^{−Δ/τ}·y + c` node by node."""
+    from inspectfly_logs.core import sensor
+
+    rng = np.random.default_rng(4)
+    nodes = np.cumsum(rng.uniform(0.1e-3, 0.6e-3, 400))
+    contribution = rng.normal(0.0, 3.0, nodes.size - 1)
+    y = sensor._decayed_sums(nodes, contribution, 1.5, tau)
+    ref = np.empty(nodes.size)
+    ref[0] = 1.5
+    for i in range(nodes.size - 1):
+        ref[i + 1] = np.exp(-(nodes[i + 1] - nodes[i]) / tau) * ref[i] + contribution[i]
+    np.testing.assert_allclose(y, ref, rtol=1e-9, atol=1e-12)
