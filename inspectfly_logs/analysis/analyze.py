@@ -16,6 +16,7 @@ from ..parallel import fork_map
 from .classify import Classification, classify
 from .estimate import (
     ACTUATOR_LAG_SIGMA_LN,
+    ACTUATOR_LAG_SIGMA_LN_FILE,
     MIN_SAMPLES,
     NUMERIC_ERRORS,
     ContactMetrics,
@@ -56,7 +57,7 @@ def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
     c = vehicle.controller
     return VehicleModel(lam, v.tool_stiffness_n_per_m, v.drag_n_s_per_m, v.actuator_lag_s, c.max_force_n,
                         force_on=c.force_on_n, controller_rate=c.rate_hz, impact_window=c.impact_window_s,
-                        actuator_lag_sigma=0.15 if from_file else ACTUATOR_LAG_SIGMA_LN)
+                        actuator_lag_sigma=ACTUATOR_LAG_SIGMA_LN_FILE if from_file else ACTUATOR_LAG_SIGMA_LN)
 
 
 PARALLEL_MIN_PULSES = 16  # below this a process pool costs more than it saves

@@ -55,6 +55,7 @@ LAG_PARAM = 6  # ln τ_a's place in the fit's parameters (held, not fitted)
 ZETA_BOUNDS = (1e-3, 8.0)  # the fit's damping ratio is searched inside these
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
 ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
+ACTUATOR_LAG_SIGMA_LN_FILE = 0.15  # τ_a from the user's vehicle file: a specification, ±15%
 MAX_LOWPASS_TAU_SAMPLES = 20.0  # a 100 Hz filter on a 2 kHz sensor is τ ≈ 3 samples
 LOWPASS_SUBSTEPS = 2  # the model force is linear between nodes half a sample apart (core/sensor.py)
 DISTURBANCE_PRIOR_N = 0.1  # a small slow force (wind, downwash): the prior on a pulse's disturbance
@@ -107,7 +108,7 @@ class Thrust:
 
     def __init__(self, command: Signal, lag: float, t_lo: float, t_hi: float) -> None:
         t, u = command.t, command.values.astype(np.float64)
-        lo = max(int(np.searchsorted(t, t_lo - 10 * MAX_ACTUATOR_LAG_S - 0.05)) - 1, 0)
+        lo = max(int(np.searchsorted(t, t_lo - 10 * lag - 0.05)) - 1, 0)  # the lag's sensitivity moves it by 0.1%
         hi = min(int(np.searchsorted(t, t_hi)) + 1, t.size)
         self._lagged: dict[float, Thrust] = {}
         self._set(t[lo:hi], u[lo:hi], lag)
@@ -548,8 +549,7 @@ class VelocityFit:
     disturbance: float
     rms: float
     n: int
-    lags: np.ndarray | None = None  # the lag grid searched ...
-    chi2: np.ndarray | None = None  # ... and the fit's χ² at each (rss over the best fit's variance): pooled per log
+    chi2: np.ndarray | None = None  # the fit's χ² at each of VELOCITY_LAGS (rss over the best's variance): pooled
 
 
 def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | None,
@@ -621,7 +621,7 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         G = g_in[None, :]
     cov = G @ cov_p @ G.T
     chi2 = rss / max(float(rss.min()) / dof, 1e-30)
-    return VelocityFit(v_in, v_out, cov, lag, float(coef[1]), math.sqrt(s2), int(tv.size), lags, chi2)
+    return VelocityFit(v_in, v_out, cov, lag, float(coef[1]), math.sqrt(s2), int(tv.size), chi2)
 
 
 VELOCITY_LAGS = np.arange(0.0, 0.0405, 0.0005)  # the estimator's lags searched, s

@@ -265,8 +265,7 @@ class Collector:
             lag = c if role == "force" else lag_of(role)
             if lag is None or abs(lag - c) > SAME_CLOCK_S * 1e9:
                 continue
-            t, values = arrays[role]
-            arrays[role] = (stamps[role] + int(round(c)), values)
+            arrays[role] = (stamps[role] + int(round(c)), arrays[role][1])
             if topic_of[role] not in self.stamp_aligned:
                 self.stamp_aligned.append(topic_of[role])
         self.stamp_aligned.sort()
