@@ -994,16 +994,20 @@ class ContactMetrics:
     desired_force_n: float
     desired_from: str
     t_steady: float | None = None  # when the steady part begins (report time, s)
+    t_unsteady: float | None = None  # ... and when it ends, the retreat's start
 
     @property
     def steady_duration_s(self) -> float:
-        return 0.0 if self.t_steady is None else max(self.span.t_end - self.t_steady, 0.0)
+        if self.t_steady is None or self.t_unsteady is None:
+            return 0.0
+        return max(self.t_unsteady - self.t_steady, 0.0)
 
 
 def contact_metrics(seg: Segmentation, span: ContactSpan, desired: float | None) -> ContactMetrics:
     """The paper's contact figures on the measured (bias-corrected) force. The mean and
     the error RMS cover the steady part only (physics.md §3): the impact's transient at
-    the start of a contact is not a force-tracking error."""
+    the start of a contact, and the retreat's unloading at its end, are not
+    force-tracking errors."""
     t, f = seg.t, seg.corrected
     sel = (t >= span.t_start) & (t <= span.t_end)
     fs, ts = f[sel], t[sel]
@@ -1032,6 +1036,9 @@ def contact_metrics(seg: Segmentation, span: ContactSpan, desired: float | None)
             run_start = None
     if t_steady is None:
         return ContactMetrics(span, None, None, seg.noise_n, None, desired, how)
-    part = fs[ts >= t_steady]
+    # It ends where the force leaves the band for the last time: the retreat's unloading
+    # (tens of ms from F_d down to F_off) is no more a tracking error than the impact.
+    t_left = float(ts[np.nonzero(ok)[0][-1]])
+    part = fs[(ts >= t_steady) & (ts <= t_left)]
     return ContactMetrics(span, float(np.mean(part)), float(np.sqrt(np.mean((part - desired) ** 2))),
-                          seg.noise_n, t_steady - onset, desired, how, t_steady)
+                          seg.noise_n, t_steady - onset, desired, how, t_steady, t_left)

@@ -140,7 +140,8 @@ def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from:
         "duration_s": _num(c.span.t_end - c.span.t_start), "mean_force_n": _num(c.mean_force_n),
         "force_error_rms_n": _num(c.force_error_rms_n), "noise_floor_n": _num(c.noise_floor_n),
         "time_to_steady_s": _num(c.time_to_steady_s), "losses_of_contact": c.span.losses,
-        "t_steady": _num(c.t_steady, 9), "steady_duration_s": _num(c.steady_duration_s),
+        "t_steady": _num(c.t_steady, 9), "t_steady_end": _num(c.t_unsteady, 9),
+        "steady_duration_s": _num(c.steady_duration_s),
         "desired_force_n": _num(c.desired_force_n), "desired_force_from": c.desired_from,
     } for c in an.contacts]
     return {

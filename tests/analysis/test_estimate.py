@@ -216,6 +216,12 @@ def test_a_contacts_force_error_covers_its_steady_part_only():
     seg = an.segmentation
     whole = seg.corrected[(seg.t >= cm.span.t_start) & (seg.t <= cm.span.t_end)]
     assert np.sqrt(np.mean((whole - cm.desired_force_n) ** 2)) > 3 * cm.force_error_rms_n
+    # Nor the retreat's unloading: it ends where the force leaves the band for the last
+    # time (to the contact's end, the RMS was 1.6 times the steady one here, and twice
+    # the truth's on the validation flights).
+    assert cm.span.t_end - 0.05 < cm.t_unsteady < cm.span.t_end
+    to_end = seg.corrected[(seg.t >= cm.t_steady) & (seg.t <= cm.span.t_end)]
+    assert np.sqrt(np.mean((to_end - cm.desired_force_n) ** 2)) > 1.3 * cm.force_error_rms_n
 
 
 def test_a_contact_that_never_steadies_has_no_mean_or_error():
