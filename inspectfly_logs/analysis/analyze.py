@@ -5,7 +5,7 @@ The plain values the reports are made from; no I/O here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from ..config.materials import Material
 from ..config.params import Vehicle
@@ -13,6 +13,7 @@ from ..core.control import operational_inertia
 from ..defaults import BOUNCE_GAP_S
 from ..flight import Flight
 from ..parallel import fork_map
+from .actuator import LagEstimate, actuator_lag_from_log, combined_lag
 from .classify import Classification, classify
 from .estimate import (
     ACTUATOR_LAG_SIGMA_LN,
@@ -45,6 +46,7 @@ class Analysis:
     classification: Classification
     contacts: list[ContactMetrics]
     warnings: list[str] = field(default_factory=list)
+    actuator_lag: LagEstimate | None = None  # τ_a as the log tells it (the model holds the combined)
 
 
 def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
@@ -72,12 +74,38 @@ def _estimate(shared: tuple[Flight, Segmentation, VehicleModel], index: int) -> 
         return failed_estimate(seg.pulses[index], f"its estimation failed ({type(exc).__name__}: {exc})")
 
 
-def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel) -> list[PulseEstimate]:
-    """Every pulse's estimates. The fits are independent, so a long flight's run in
-    worker processes; the results are the same as one by one."""
-    done = fork_map(_estimate, list(range(len(seg.pulses))), (flight, seg, model), PARALLEL_MIN_PULSES)
+def _estimate_at(shared: tuple[Flight, Segmentation, VehicleModel, float, list[PulseEstimate]],
+                 index: int) -> PulseEstimate:
+    """One pulse's estimates at the log's velocity and actuator lags, its fit started
+    from the first pass's."""
+    flight, seg, model, lag, first = shared
+    try:
+        return estimate_pulse(flight, seg, index, model, lag, warm=first[index].fit)
+    except NUMERIC_ERRORS as exc:
+        return failed_estimate(seg.pulses[index], f"its estimation failed ({type(exc).__name__}: {exc})")
+
+
+def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
+                    ) -> tuple[list[PulseEstimate], VehicleModel, LagEstimate | None]:
+    """Every pulse's estimates, and the model they were made with. The fits are
+    independent, so a long flight's run in worker processes; the results are the same
+    as one by one.
+
+    Then the log's own lags: the velocity estimator's, pooled over the pulses, and,
+    with a command logged, the actuator's from the whole flight (analysis/actuator.py),
+    with which every pulse is fitted again."""
+    indices = list(range(len(seg.pulses)))
+    done = fork_map(_estimate, indices, (flight, seg, model), PARALLEL_MIN_PULSES)
     lag = pooled_velocity_lag(done)
-    if lag is not None:  # again with the log's velocity lag; the pulse fits are kept
+    measured = None
+    if lag is not None:
+        measured = actuator_lag_from_log(flight.get("command"), flight.get("velocity"), seg, model, lag)
+    if measured is not None and lag is not None:
+        tau, sigma = combined_lag(model.actuator_lag, model.actuator_lag_sigma, measured,
+                                  ACTUATOR_LAG_SIGMA_LN_FILE)
+        model = replace(model, actuator_lag=tau, actuator_lag_sigma=sigma)
+        done = fork_map(_estimate_at, indices, (flight, seg, model, lag, done), PARALLEL_MIN_PULSES)
+    elif lag is not None:  # again with the log's velocity lag; the pulse fits are kept
         for index, first in enumerate(done):
             if first.velocity_fit is not None:
                 try:
@@ -86,7 +114,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel) -> l
                     pass  # the first estimate stands
     for pulse, est in zip(seg.pulses, done):
         est.pulse = pulse  # the segmentation's own object, not a worker's copy
-    return done
+    return done, model, measured
 
 
 def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material],
@@ -98,7 +126,7 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
     seg = segment(flight, params, sign=force_sign)
     warnings = list(flight.source.warnings) + list(seg.warnings)
     model = vehicle_model(vehicle, vehicle_from_file)
-    pulses = estimate_pulses(flight, seg, model)
+    pulses, model, measured_lag = estimate_pulses(flight, seg, model)
     for p in pulses:
         warnings += p.notes
     # Joined by the pulse's place in the force (its samples), not by object identity:
@@ -137,4 +165,5 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
         elif cm.force_error_rms_n < 2 * cm.noise_floor_n:
             warnings.append(f"contact at {cm.span.t_start:.2f} s: the force error ({cm.force_error_rms_n:.3f} N RMS) "
                             f"is within twice the sensor's noise floor ({cm.noise_floor_n:.3f} N)")
-    return Analysis(flight, vehicle, model, seg, pulses, impacts, surface, classification, contacts, warnings)
+    return Analysis(flight, vehicle, model, seg, pulses, impacts, surface, classification, contacts, warnings,
+                    measured_lag)

@@ -57,7 +57,18 @@ MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
 ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
 ACTUATOR_LAG_SIGMA_LN_FILE = 0.15  # τ_a from the user's vehicle file: a specification, ±15%
 MAX_LOWPASS_TAU_SAMPLES = 20.0  # a 100 Hz filter on a 2 kHz sensor is τ ≈ 3 samples
-LOWPASS_SUBSTEPS = 2  # the model force is linear between nodes half a sample apart (core/sensor.py)
+LOWPASS_SUBSTEPS = (2, 16)  # the model force is linear between nodes 1/2 to 1/16 of a sample apart (core/sensor.py)
+
+
+def lowpass_substeps(samples: int, peak_n: float, sigma_n: float) -> int:
+    """Nodes a sample for the low-pass's input, so that its linear interpolation misses
+    the pulse by under a tenth of the noise. A pulse is about half a sine of `samples`
+    samples; linear between nodes `π/(n·S)` of a half-period apart, it misses by
+    `peak·(π/(n·S))²/8`. (Two a sample missed a 15-sample concrete pulse of 60 N by
+    0.1 N, and the fit paid for it with the filter's constant, 10–30% low, and the
+    damping: `e_s` +0.02 on the validation flights.)"""
+    need = math.pi / max(samples, 1) * math.sqrt(max(peak_n, 0.0) / (0.8 * max(sigma_n, 1e-3)))
+    return int(min(max(math.ceil(need), LOWPASS_SUBSTEPS[0]), LOWPASS_SUBSTEPS[1]))
 DISTURBANCE_PRIOR_N = 0.1  # a small slow force (wind, downwash): the prior on a pulse's disturbance
 
 
@@ -171,6 +182,7 @@ class PulseFit:
     v_in: float
     t0: float
     lowpass_tau_s: float  # the sensor's low-pass time constant, fitted (0: none)
+    lowpass_substeps: int  # the low-pass's input nodes a sample (lowpass_substeps)
     preload: tuple[float, float] | None  # no command logged: the thrust's step (a₀, a₁)
     t_switch: float | None  # no command logged: when the command stepped (the controller's `impact`)
     actuator_lag_s: float  # τ_a: the vehicle's, held (its uncertainty is in `cov`)
@@ -186,6 +198,7 @@ class PulseFit:
     rms_n: float
     n: int
     trajectory: Trajectory
+    params: np.ndarray  # the fitted x (module doc), a warm start for a fit at another τ_a
 
     @property
     def separated(self) -> bool:
@@ -341,8 +354,9 @@ class _ContactRun:
 
 
 def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int,
-              vm: VehicleModel, thrust: Thrust | None) -> PulseFit | None:
-    """Whole-pulse least-squares fit of the contact model (module doc)."""
+              vm: VehicleModel, thrust: Thrust | None, warm: PulseFit | None = None) -> PulseFit | None:
+    """Whole-pulse least-squares fit of the contact model (module doc). `warm`: the same
+    pulse's fit at another actuator lag, the one start (its touch's sample interval kept)."""
     i0 = pulse.i0
     if i0 < 2:
         return None
@@ -361,7 +375,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     def resid(x: np.ndarray) -> np.ndarray:
         """Residuals of x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, ln τ_a]); the disturbance's prior."""
         traj, _, _ = _fly(x, vm, thrust, t_end, t_switch)
-        r = (_sensed(traj, tt, x[3], x[4] * h, before, t_before) - ff) / s
+        r = (_sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps) - ff) / s
         if thrust is not None and not pulse.held:
             return np.append(r, x[5] / DISTURBANCE_PRIOR_N)
         return r
@@ -374,6 +388,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     else:
         period = max(pulse.duration_s, 2e-3)
     k0 = vm.mass * (math.pi / period) ** 2
+    substeps = lowpass_substeps(int(round(period / h)), float(ff[peak_i]), s)
     v0 = max(float(ff[peak_i]) / math.sqrt(k0 * vm.mass), 0.02)
     # The touch lies in one of the sample intervals before the first sample clearly
     # above the noise (the baseline-crossing boundary may hold noise samples).
@@ -381,8 +396,13 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     j = i0 + (int(clear[0]) if clear.size else 0)
     best: tuple[float, np.ndarray, OptimizeResult] | None = None
     starts = [(k_back, zeta0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
+    k_warm = j - max(int(np.searchsorted(t, warm.t0, side="right")) - 1, 0) if warm is not None else 0
+    if warm is not None and 1 <= k_warm <= j:
+        starts = [(k_warm, warm.zeta)]
+    else:
+        warm = None
     for k_back, zeta0 in starts:
-        if j - k_back < 0:
+        if j - k_back < 0 or j - k_back + 1 >= t.size:
             continue
         t_lo, t_hi = float(t[j - k_back]), float(t[j - k_back + 1])
         # x = (ln K, ln ζ, v⁻, t0, τ/h of the sensor's low-pass [, thrust or disturbance]);
@@ -397,6 +417,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             lb.append(-5.0)
             ub.append(5.0)
         x0.append(0.0)
+        if warm is not None:
+            x0 = list(warm.params)
         x0 = list(np.clip(x0, lb, ub))
 
         try:
@@ -448,13 +470,13 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     noise = grads[:, :-1] @ cov_fit @ grads[:, :-1].T
     dv_lag = grads[1:, :-1] @ sens + grads[1:, -1]  # along the lag, x̂ moving with it
     return PulseFit(k_contact=math.exp(x[0]), zeta=math.exp(x[1]), v_in=float(x[2]), t0=float(x[3]),
-                    lowpass_tau_s=float(x[4] * h),
+                    lowpass_tau_s=float(x[4] * h), lowpass_substeps=substeps,
                     preload=(vm.drag * float(x[2]), float(x[5])) if thrust is None else None,
                     t_switch=t_switch, actuator_lag_s=math.exp(float(x[LAG_PARAM])), cov=cov,
                     t_separation=t_sep, v_out=v_sep, impulse=impulse,
                     impulse_sigma=float(math.sqrt(max(full[0, 0], 0.0))), dv_cov=full[1:, 1:],
                     dv_noise_cov=noise[1:, 1:], dv_lag=dv_lag, lag_sigma=vm.actuator_lag_sigma,
-                    rms_n=float(s * math.sqrt(2 * cost / n)), n=n, trajectory=traj)
+                    rms_n=float(s * math.sqrt(2 * cost / n)), n=n, trajectory=traj, params=x_fit.copy())
 
 
 def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray, n: int) -> np.ndarray:
@@ -504,7 +526,7 @@ def _impact_switch(t: np.ndarray, f: np.ndarray, pulse: Pulse, vm: VehicleModel)
 
 
 def _sensed(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: float,
-            t_before: float) -> np.ndarray:
+            t_before: float, substeps: int) -> np.ndarray:
     """The model force as the sensor reports it: zero before the touch, then through
     the sensor's first-order low-pass (time constant `tau`, 0: none), in continuous
     time (core/sensor.py; the touch's force step is a break). The filter starts from
@@ -516,7 +538,7 @@ def _sensed(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: 
     def force(s: np.ndarray) -> np.ndarray:
         return np.where(s >= t0, traj.force_at(np.maximum(s, t0)), 0.0)
 
-    return lowpass_samples(times, t_before, before, force, tau, substeps=LOWPASS_SUBSTEPS, breaks=(t0,))
+    return lowpass_samples(times, t_before, before, force, tau, substeps=substeps, breaks=(t0,))
 
 
 def fitted_force(seg: Segmentation, est: PulseEstimate) -> tuple[np.ndarray, np.ndarray] | None:
@@ -532,7 +554,8 @@ def fitted_force(seg: Segmentation, est: PulseEstimate) -> tuple[np.ndarray, np.
     if t.size == 0:
         return None
     before = float(seg.force[lo - 1] - pulse.baseline_n)
-    return t, _sensed(fit.trajectory, t, fit.t0, fit.lowpass_tau_s, before, float(seg.t[lo - 1]))
+    return t, _sensed(fit.trajectory, t, fit.t0, fit.lowpass_tau_s, before, float(seg.t[lo - 1]),
+                      fit.lowpass_substeps)
 
 
 def _impulse(traj: Trajectory, t0: float, t1: float) -> float:
@@ -765,10 +788,12 @@ def _velocity_checks(vel: Signal, vfit: VelocityFit | None, fit: PulseFit | None
 
 
 def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleModel,
-                   velocity_lag: float | None = None, first: PulseEstimate | None = None) -> PulseEstimate:
+                   velocity_lag: float | None = None, first: PulseEstimate | None = None,
+                   warm: PulseFit | None = None) -> PulseEstimate:
     """Every estimate of one pulse (module doc); each fit guarded, so that a degenerate
     pulse loses only what that fit gives. Again with the log's `velocity_lag`, `first`
-    (the estimate without it) lends its pulse fit."""
+    (the estimate without it) lends its pulse fit; `warm` (its fit at another actuator
+    lag) starts the pulse fit again."""
     pulse = seg.pulses[index]
     t, f = seg.t, seg.force - pulse.baseline_n
     lo = seg.pulses[index - 1].i1 + 1 if index > 0 else 0
@@ -788,7 +813,8 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     if first is not None:
         fit = first.fit
     else:
-        fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
+        fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
+                       warm)
     checks: dict[str, float | None] = {}
     vel = flight.get("velocity")
     vfit = None

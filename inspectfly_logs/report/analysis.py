@@ -149,7 +149,11 @@ def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from:
         "source": source,
         "vehicle": {"mass_kg": an.vehicle.vehicle.mass_kg,
                     "tool_stiffness_n_per_m": an.vehicle.vehicle.tool_stiffness_n_per_m,
-                    "from": vehicle_from, "operational_inertia_kg": _num(an.model.mass)},
+                    "from": vehicle_from, "operational_inertia_kg": _num(an.model.mass),
+                    "actuator_lag_s": _num(an.model.actuator_lag),
+                    "actuator_lag_from": ("the log's command and velocity, with the vehicle's as prior"
+                                          if an.actuator_lag is not None else "the vehicle"),
+                    "actuator_lag_from_log_s": _num(an.actuator_lag.lag_s) if an.actuator_lag else None},
         "signals": signals,
         "phases": [{"phase": p.phase, "t_start": float(f"{p.t_start:.9g}"), "t_end": float(f"{p.t_end:.9g}")}
                    for p in an.segmentation.phases],

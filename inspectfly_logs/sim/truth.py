@@ -117,8 +117,7 @@ def _contacts(trajectory: Trajectory, pulses: list[dict], f_off: float, loss_tim
                 break
         # The steady part only (physics.md §3): from the steady run's start to where the
         # force leaves the band for the last time (the retreat's unloading).
-        last = int(np.nonzero(ok)[0][-1]) if first is not None else None
-        part = f[first : last + 1] if first is not None else None
+        part = f[first : int(np.nonzero(ok)[0][-1]) + 1] if first is not None else None
         contacts.append({
             "t_start": float(t0), "t_end": float(t1), "duration_s": float(t1 - t0),
             "mean_force_n": float(np.mean(part)) if part is not None else None,

@@ -248,6 +248,21 @@ def test_a_low_passed_sensor_at_a_high_rate(material):
     assert est.fit.lowpass_tau_s == pytest.approx(1 / (2 * np.pi * 350.0), rel=0.1)
 
 
+def test_a_short_stiff_pulse_through_a_low_pass_fits_to_its_noise():
+    """15 samples of a 60 N concrete pulse through a 380 Hz filter at 1 kHz: with the
+    filter's input linear between nodes half a sample apart, the model missed the
+    noise-free pulse by 10–20 mN, and the fit paid for it with the filter's constant
+    (10–30% low) and the damping (`e_s` +0.02 on the validation flights)."""
+    res, an = sim_and_analyze({"surface": {"material": "concrete"}, "flight": {"seed": 0},
+                               "sensors": {"force_rate_hz": 1000.0, "force_lowpass_hz": 379.0,
+                                           "force_noise_n": 0.001}})
+    est, surface = an.pulses[0], res.truth["surface"]
+    assert est.fit.rms_n < 0.003
+    assert est.fit.lowpass_tau_s == pytest.approx(1 / (2 * np.pi * 379.0), rel=0.03)
+    assert est.fit.zeta == pytest.approx(surface["damping_ratio"], rel=0.02)
+    assert est.cor_surface.value == pytest.approx(surface["cor_surface"], abs=0.002)
+
+
 def test_without_command_the_velocity_lag_is_the_logs():
     """The estimator's lag is a property of the log: pooled over its impacts, through
     each impact's velocity drop (the approach alone leaves it to the noise, and the

@@ -1,0 +1,135 @@
+"""The actuator lag τ_a from the log itself: the command, the force and the velocity.
+
+A pulse barely tells τ_a (its fit holds it at the vehicle's value), yet it moves every
+CoR by up to a few hundredths: the thrust's share of Δv goes through it. Over a flight
+it is plain to see: the vehicle's velocity follows `Λ·v̇ = a − F − b·v + d`, with `a`
+the logged command through the first-order lag. Integrated on a fine grid and
+compared with the velocity signal (at the log's pooled velocity lag), τ_a is the lag
+whose residual is least, once each short window's slow part (the disturbance, and the
+integration's constant) is taken out. Pure numerics on a Flight's signals.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..flight import Signal
+from .estimate import MAX_ACTUATOR_LAG_S, MIN_ACTUATOR_LAG_S, Thrust, VehicleModel
+from .segment import Segmentation
+
+LAGS_S = np.arange(0.002, 0.0405, 0.001)  # the grid searched: physics.md's 5–20 ms and beyond
+GRID_S = 1e-3  # the integration's step
+WINDOW_S = 0.3  # a window's slow part (a quadratic in time) is the disturbance's, not the lag's
+AROUND_S = (2.0, 1.0)  # each impact's stretch: the approach before it, the rebound after
+MAX_STRETCHES = 30  # a long log's impacts, evenly chosen: the cost stays bounded
+MIN_SAMPLES = 200  # velocity samples needed over all stretches
+
+
+@dataclass(frozen=True)
+class LagEstimate:
+    lag_s: float
+    sigma_ln: float  # of ln τ_a, from the residual's curvature (correlation allowed for)
+    samples: int
+
+
+def _stretches(seg: Segmentation, t_lo: float, t_hi: float) -> list[tuple[float, float]]:
+    onsets = [imp.pulses[0].t_onset for imp in seg.impacts]
+    if len(onsets) > MAX_STRETCHES:
+        onsets = [onsets[int(k)] for k in np.linspace(0, len(onsets) - 1, MAX_STRETCHES)]
+    spans: list[list[float]] = []
+    for t in onsets:
+        lo, hi = max(t - AROUND_S[0], t_lo), min(t + AROUND_S[1], t_hi)
+        if hi - lo < 4 * WINDOW_S:
+            continue
+        if spans and lo <= spans[-1][1]:
+            spans[-1][1] = hi
+        else:
+            spans.append([lo, hi])
+    return [(a, b) for a, b in spans]
+
+
+def _residual_projector(tv: np.ndarray, windows: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per window: its samples and the matrix that removes a quadratic in time."""
+    out = []
+    for w in np.unique(windows):
+        idx = np.nonzero(windows == w)[0]
+        if idx.size < 8:
+            continue
+        x = tv[idx] - tv[idx].mean()
+        design = np.column_stack([np.ones_like(x), x, x * x])
+        q, _ = np.linalg.qr(design)
+        out.append((idx, np.eye(idx.size) - q @ q.T))
+    return out
+
+
+def actuator_lag_from_log(command: Signal | None, velocity: Signal | None, seg: Segmentation,
+                          vm: VehicleModel, velocity_lag: float) -> LagEstimate | None:
+    """τ_a with its uncertainty, or None where the log cannot tell it (no command or
+    velocity, too little flight, or a least residual at the grid's edge)."""
+    if command is None or velocity is None or len(command) < 10 or len(velocity) < 10 or not seg.impacts:
+        return None
+    t_lo = max(float(command.t[0]), float(velocity.t[0]), float(seg.t[0])) + 0.1
+    t_hi = min(float(command.t[-1]), float(velocity.t[-1]), float(seg.t[-1])) - 0.1
+    tf, force = seg.t, seg.corrected
+    chi = np.zeros(LAGS_S.size)
+    n_total, rho_num, rho_den = 0, 0.0, 0.0
+    best_resid: list[np.ndarray] = []
+    for lo, hi in _stretches(seg, t_lo, t_hi):
+        grid = np.arange(lo, hi, GRID_S)
+        tv = velocity.t - velocity_lag  # where each velocity sample really belongs
+        keep = (tv > lo + 0.05) & (tv < hi - 0.05)
+        tv, vv = tv[keep], velocity.values[keep].astype(np.float64)
+        if tv.size < 16:
+            continue
+        projectors = _residual_projector(tv, np.floor((tv - lo) / WINDOW_S).astype(np.int64))
+        if not projectors:
+            continue
+        push = np.interp(grid, tf, force) + vm.drag * np.interp(grid, tv, vv)
+        resid = np.empty((tv.size, LAGS_S.size))
+        for k, lag in enumerate(LAGS_S):
+            thrust = Thrust(command, float(lag), lo, hi).at(grid)
+            acc = (thrust - push) / vm.mass
+            speed = np.concatenate([[0.0], np.cumsum(0.5 * (acc[1:] + acc[:-1]) * GRID_S)])
+            resid[:, k] = vv - np.interp(tv, grid, speed)
+        for idx, proj in projectors:
+            r = proj @ resid[idx]
+            chi += np.sum(r * r, axis=0)
+            n_total += idx.size - 3
+            best_resid.append(r)
+    if n_total < MIN_SAMPLES:
+        return None
+    k = int(np.argmin(chi))
+    if k == 0 or k == LAGS_S.size - 1:
+        return None  # no interior least: the log does not tell it
+    # The residuals are correlated (the velocity estimator's filter, the model's misfit):
+    # their lag-one correlation shrinks the samples to their effective number.
+    for r in best_resid:
+        col = r[:, k]
+        rho_num += float(col[1:] @ col[:-1])
+        rho_den += float(col @ col)
+    rho = min(max(rho_num / rho_den if rho_den > 0 else 0.0, 0.0), 0.95)
+    var = chi[k] / n_total  # the residual's variance at the least
+    scale = (1.0 - rho) / (1.0 + rho) / var  # χ² per unit of summed squares, effective samples
+    x = np.log(LAGS_S[k - 1 : k + 2])
+    y = chi[k - 1 : k + 2] * scale
+    a, b, _ = np.polyfit(x, y, 2)  # χ² ≈ a·(ln τ)² + b·ln τ + c
+    if not a > 0:
+        return None
+    ln_lag = -b / (2 * a)
+    if not math.log(LAGS_S[k - 1]) <= ln_lag <= math.log(LAGS_S[k + 1]):
+        ln_lag = math.log(LAGS_S[k])
+    lag = min(max(math.exp(ln_lag), MIN_ACTUATOR_LAG_S), MAX_ACTUATOR_LAG_S)
+    return LagEstimate(lag, math.sqrt(1.0 / a), n_total)
+
+
+def combined_lag(prior_lag: float, prior_sigma_ln: float, measured: LagEstimate,
+                 floor_sigma_ln: float) -> tuple[float, float]:
+    """The prior's ln τ_a and the log's, by inverse variance; the log's no better than
+    `floor_sigma_ln` (its model's own misfit: the velocity estimator is not a pure delay)."""
+    s_m = max(measured.sigma_ln, floor_sigma_ln)
+    w_p, w_m = 1.0 / prior_sigma_ln**2, 1.0 / s_m**2
+    ln_lag = (w_p * math.log(prior_lag) + w_m * math.log(measured.lag_s)) / (w_p + w_m)
+    return math.exp(ln_lag), math.sqrt(1.0 / (w_p + w_m))
