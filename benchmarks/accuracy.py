@@ -150,6 +150,12 @@ def delivered(res, kind: dict, i: int):
     vehicle = res.scenario.vehicle
     if not kind["lag_known"]:
         vehicle = dataclasses.replace(vehicle, vehicle=dataclasses.replace(vehicle.vehicle, actuator_lag_s=0.01))
+    elif not kind["command"]:  # the vehicle file's controller stands in for the command, as in the pipeline
+        from inspectfly_logs.replay.replay import replayed_command
+
+        replayed, _ = replayed_command(flight, vehicle)
+        if replayed is not None:
+            flight = dataclasses.replace(flight, signals={**flight.signals, "replayed_command": replayed})
     return flight, vehicle
 
 
@@ -228,8 +234,10 @@ def _coverage(rows: list[dict], est: str, ci: str, true: str) -> str:
 KINDS = (("all", lambda r: True),
          ("command logged", lambda r: r.get("command", True)), ("no command", lambda r: not r.get("command", True)),
          ("receive lag + jitter (MCAP)", lambda r: r.get("receive_lag", False)),
-         ("τ_a known (vehicle file)", lambda r: r.get("lag_known", True)),
+         ("vehicle file (τ_a, controller)", lambda r: r.get("lag_known", True)),
          ("τ_a unknown (defaults)", lambda r: not r.get("lag_known", True)),
+         ("no command, vehicle file (replayed)", lambda r: not r.get("command", True) and r.get("lag_known", True)),
+         ("no command, τ_a unknown", lambda r: not r.get("command", True) and not r.get("lag_known", True)),
          ("force low-pass", lambda r: r["lowpass"]), ("velocity < 100 Hz", lambda r: r.get("velocity_hz", 200) < 100))
 
 

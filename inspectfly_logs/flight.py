@@ -122,3 +122,8 @@ class Flight:
 
     def get(self, role: str) -> Signal | None:
         return self.signals.get(role)
+
+    def thrust_command(self) -> Signal | None:
+        """The controller's force command: the logged one, else the one replayed from the
+        vehicle file's controller (role `replayed_command`, replay/replay.py)."""
+        return self.signals.get("command") or self.signals.get("replayed_command")

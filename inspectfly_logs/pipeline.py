@@ -15,6 +15,7 @@ from .config.vehicle import find_vehicle_file, resolve_vehicle
 from .errors import UsageError
 from .io import RoleReport, choose_signals, open_log, read_flight
 from .options import AnalyzeOptions, check_options
+from .replay.replay import replayed_command
 
 
 def signals_section(reports: dict[str, RoleReport], flight) -> dict[str, dict[str, Any]]:
@@ -25,6 +26,10 @@ def signals_section(reports: dict[str, RoleReport], flight) -> dict[str, dict[st
         sig = flight.signals[role]
         out[role] = {"selector": str(rep.choice.selector), "rate_hz": sig.rate_hz, "reason": rep.choice.reason,
                      "samples": len(sig)}
+    replayed = flight.get("replayed_command")
+    if replayed is not None:
+        out["command"] = {"selector": None, "rate_hz": replayed.rate_hz, "samples": len(replayed),
+                          "reason": "none logged: replayed from the vehicle file's controller"}
     return out
 
 
@@ -47,6 +52,11 @@ def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, di
     # A given selector fixes the sign: the reader has already applied its '-' (negated once, here never again).
     force_choice = reports["force"].choice
     force_sign = 1.0 if force_choice is not None and force_choice.reason.startswith("given") else None
+    replayed, note = replayed_command(flight, vehicle, force_sign)
+    if replayed is not None:
+        flight.signals["replayed_command"] = replayed
+    if note is not None:
+        flight.source.warnings.append(note)
     analysis = analyze_flight(flight, vehicle, library, opts.bounce_gap_s, force_sign=force_sign,
                               vehicle_from_file=vehicle.source not in ("defaults", "flags"))
     return analysis, signals_section(reports, flight), vehicle.source

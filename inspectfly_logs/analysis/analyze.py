@@ -99,7 +99,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
     lag = pooled_velocity_lag(done)
     measured = None
     if lag is not None:
-        measured = actuator_lag_from_log(flight.get("command"), flight.get("velocity"), seg, model, lag)
+        measured = actuator_lag_from_log(flight.thrust_command(), flight.get("velocity"), seg, model, lag)
     if measured is not None and lag is not None:
         tau, sigma = combined_lag(model.actuator_lag, model.actuator_lag_sigma, measured,
                                   ACTUATOR_LAG_SIGMA_LN_FILE)
@@ -145,7 +145,7 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
         warnings.append("no impact was found in the log")
     if flight.get("velocity") is None:
         warnings.append("no velocity signal: no CoR, approach or rebound velocity")
-    if flight.get("command") is None and pulses:
+    if flight.thrust_command() is None and pulses:
         warnings.append("no controller command logged: the thrust during each impact was fitted as a lagged "
                         "step when the controller saw the force pass F_on, held through its impact window; "
                         "a pulse longer than that window is fitted less well")

@@ -798,7 +798,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     t, f = seg.t, seg.force - pulse.baseline_n
     lo = seg.pulses[index - 1].i1 + 1 if index > 0 else 0
     hi = seg.pulses[index + 1].i0 - 1 if index + 1 < len(seg.pulses) else f.size - 1
-    command = flight.get("command")
+    command = flight.thrust_command()
     thrust = None
     t_win_lo = seg.t[lo] if index > 0 else max(pulse.t_onset - 0.3, 0.0)
     t_win_hi = seg.t[hi] if index + 1 < len(seg.pulses) else pulse.t_separation + 0.3

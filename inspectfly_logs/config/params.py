@@ -72,6 +72,7 @@ class Vehicle:
     controller: ControllerParams = field(default_factory=ControllerParams)
     allocation: AllocationParams = field(default_factory=AllocationParams)
     source: str = "defaults"  # "flags", a file path, or "defaults"
+    sections: frozenset[str] = frozenset()  # the sections a file or the flags gave
 
     @property
     def mass_kg(self) -> float | None:
@@ -139,7 +140,7 @@ def vehicle_from_dict(data: dict[str, Any], source: str, base: Vehicle | None = 
         if not isinstance(content, dict):
             raise UsageError(f"'{section}' must be a table in the vehicle file")
         parts[section] = update_params(getattr(base, section), section, content)
-    vehicle = replace(base, **parts, source=source)
+    vehicle = replace(base, **parts, source=source, sections=base.sections | frozenset(parts))
     c = vehicle.controller
     if c.force_off_n >= c.force_on_n:
         raise UsageError("controller.force_off_n must be below controller.force_on_n")

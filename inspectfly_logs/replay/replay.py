@@ -121,6 +121,34 @@ def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) ->
     return Replay(ticks, states, commands, how, agreement, saturation(commands, ticks, vehicle), warnings)
 
 
+REPLAYED_MIN_STATE_AGREEMENT = 0.98  # with a logged state, the replay that stands in for a command
+
+
+def replayed_command(flight: Flight, vehicle: Vehicle, force_sign: float | None = None
+                     ) -> tuple[Signal | None, str | None]:
+    """No command logged, but the vehicle file gives the controller: its command,
+    replayed from the logged force and velocity (the controller's own inputs), for the
+    pulse fits' thrust. Without it each impact's thrust is a fitted step, held through
+    the impact window, which misses the contact and approach laws after it (cardboard
+    and foam `K_t` 50–90% off in our sweep). Where the log has the state, the replay
+    must agree with it; else it is not used. (The signal, or None; a note for the report.)"""
+    if (flight.get("command") is not None or flight.get("velocity") is None or vehicle.mass_kg is None
+            or "controller" not in vehicle.sections):
+        return None, None
+    rp = replay(flight, vehicle, force_sign)
+    agreement = (rp.agreement or {}).get("state_agreement")
+    if flight.get("state") is not None and (agreement is None or agreement < REPLAYED_MIN_STATE_AGREEMENT):
+        shown = "none" if agreement is None else f"{100 * agreement:.1f}%"
+        return None, (f"no command logged; the vehicle file's controller, replayed, agrees with the logged state "
+                      f"on {shown} of its samples (< {100 * REPLAYED_MIN_STATE_AGREEMENT:.0f}%): the thrust "
+                      "was fitted instead")
+    signal = Signal((rp.t * NS).round().astype(np.int64), rp.command.astype(np.float64), "N",
+                    "replayed from the vehicle file's controller")
+    check = "" if agreement is None else f" (it agrees with the logged state on {100 * agreement:.1f}%)"
+    return signal, ("no command logged: the thrust is the vehicle file's controller replayed on the logged force "
+                    f"and velocity{check}")
+
+
 def _transitions(ticks_ns: np.ndarray, states: np.ndarray, state: Signal,
                  plan: list[float] | None) -> dict[str, Any]:
     """Which transitions were taken from the log (the plan's) and which were checked

@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from analysis_helpers import sim_and_analyze
+from analysis_helpers import sim_and_analyze, simulated
 from conftest import FIXTURES
 
 from inspectfly_logs.analysis.analyze import analyze_flight
@@ -148,3 +148,56 @@ def test_the_plan_is_taken_from_the_log_and_the_reactions_checked():
     wrong = vehicle_from_dict({"controller": {"force_on_n": 200.0, "force_off_n": 0.4}}, "test", base=told)
     bad = replay(res.flight, wrong).agreement
     assert bad["transitions"]["unmatched"][0]["transition"] == "approach → impact"
+
+
+NO_COMMAND_CONTACT = {"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 4}}
+
+
+def test_without_a_command_the_vehicle_files_controller_gives_the_thrust():
+    """A contact flight's pulse outlasts the impact window: a step held through it
+    missed the contact law after it, `K_t` 40–80% off. The vehicle file's controller,
+    replayed on the logged force and velocity, gives the thrust as a logged command
+    would."""
+    from inspectfly_logs.replay.replay import replayed_command
+
+    res = simulated(NO_COMMAND_CONTACT)
+    logged = res.flight.signals.pop("command")
+    command, note = replayed_command(res.flight, res.scenario.vehicle)
+    assert command is not None and "replayed" in note
+    at = np.searchsorted(command.t_ns, logged.t_ns, side="right") - 1
+    assert np.sqrt(np.mean((command.values[at[at >= 0]] - logged.values[at >= 0]) ** 2)) < 0.02
+    k_true = res.truth["surface"]["contact_stiffness_n_per_m"]
+    fitted = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    res.flight.signals["replayed_command"] = command
+    replayed = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    assert all(abs(p.k_contact.value / k_true - 1) < 0.02 for p in replayed.pulses)
+    assert max(abs(p.k_contact.value / k_true - 1) for p in fitted.pulses) > 0.2
+
+
+def test_a_replay_the_logged_state_disowns_is_not_used():
+    from inspectfly_logs.replay.replay import replayed_command
+
+    res = simulated(NO_COMMAND_CONTACT)
+    del res.flight.signals["command"]
+    wrong = vehicle_from_dict({"controller": {"impact_window_s": 0.2}}, "test", base=res.scenario.vehicle)
+    command, note = replayed_command(res.flight, wrong)
+    assert command is None and "the thrust was fitted instead" in note
+    defaults = replace(res.scenario.vehicle, sections=frozenset({"vehicle"}))  # a file without [controller]
+    assert replayed_command(res.flight, defaults) == (None, None)
+
+
+def test_the_report_says_the_command_was_replayed(tmp_path):
+    """End to end: a log without a command, its vehicle file beside it."""
+    from inspectfly_logs.options import AnalyzeOptions
+    from inspectfly_logs.pipeline import analyze_log
+    from inspectfly_logs.sim.output import write_simulation
+
+    res = simulated(NO_COMMAND_CONTACT)
+    del res.flight.signals["command"]
+    log = tmp_path / "flight.mcap"
+    write_simulation(res, log)
+    analysis, signals, _ = analyze_log(log, AnalyzeOptions(selectors={}))
+    assert "replayed" in signals["command"]["reason"] and signals["command"]["samples"] > 100
+    assert any("vehicle file's controller replayed" in w for w in analysis.flight.source.warnings)
+    rp = replay(analysis.flight, analysis.vehicle)
+    assert "command_rms_difference_n" not in (rp.agreement or {})  # nothing logged to compare with
