@@ -73,7 +73,12 @@ def draw_scenario(i: int, seed: int) -> dict:
                     "force_lowpass_hz": float(rng.uniform(100, 500)) if rng.random() < 0.3 else 0.0,
                     "velocity_rate_hz": float(rng.uniform(50, 200)), "velocity_noise_mps": float(rng.uniform(0.002, 0.01)),
                     "velocity_lag_s": float(rng.uniform(0.0, 0.02)), "position_rate_hz": float(rng.uniform(50, 100)),
-                    "position_noise_m": float(rng.uniform(0.001, 0.003))},
+                    "position_noise_m": float(rng.uniform(0.001, 0.003)),
+                    "force_sign": -1.0 if rng.random() < 0.2 else 1.0,
+                    "force_quantum_n": float(rng.uniform(0.005, 0.05)) if rng.random() < 0.4 else 0.0,
+                    "force_drop_fraction": float(rng.uniform(0.001, 0.01)) if rng.random() < 0.3 else 0.0,
+                    "force_bias_walk_n": float(rng.uniform(0.0, 0.02)) if rng.random() < 0.5 else 0.0},
+        "disturbance": {"sigma_n": float(rng.uniform(0.0, 0.15)), "tau_s": float(rng.uniform(0.3, 1.5))},
     }
 
 
@@ -114,13 +119,21 @@ def run_one(args: tuple[int, int]) -> dict:
 def draw_kind(i: int, seed: int) -> dict:
     """How the flight reaches the analysis, as real logs do (issue 10): most without the
     controller's command; a third through an MCAP whose receive times trail the stamps
-    per topic, with jitter; half with the actuator lag unknown (the defaults' 10 ms,
-    not the flight's). Its own random stream: the flights themselves stay as drawn."""
+    per topic, with jitter, and with the force, velocity and command as other message
+    types (a Float64 force has no stamp: only its receive time); half with the actuator
+    lag unknown (the defaults' 10 ms, not the flight's). Its own random stream: the
+    flights themselves stay as drawn."""
     rng = np.random.default_rng([seed, i, 7])
-    return {"command": bool(rng.random() < 0.4), "receive_lag": bool(rng.random() < 1 / 3),
+    kind = {"command": bool(rng.random() < 0.4), "receive_lag": bool(rng.random() < 1 / 3),
             "lag_known": bool(rng.random() < 0.5),
             "lags": {role: (float(rng.uniform(0.002, 0.008)), float(rng.uniform(0.0001, 0.0008)))
                      for role in ("force", "velocity", "position", "state", "command")}}
+    # Through the MCAP, the messages real rigs log: a force without a stamp or torque, an
+    # Odometry velocity, the command as a wrench beside the sensor's.
+    kind["types"] = {"force": str(rng.choice(["WrenchStamped", "WrenchStamped", "Vector3Stamped", "Float64"])),
+                     "velocity": "Odometry" if rng.random() < 0.3 else "TwistStamped",
+                     "command": "WrenchStamped" if rng.random() < 0.5 else "Float64"}
+    return kind
 
 
 def delivered(res, kind: dict, i: int):
@@ -137,7 +150,7 @@ def delivered(res, kind: dict, i: int):
 
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / f"flight{i}.mcap"
-            write_mcap(flight, path, receive_lag_s=kind["lags"], seed=i)
+            write_mcap(flight, path, receive_lag_s=kind["lags"], seed=i, types=kind["types"])
             reader = open_log(path)
             read = read_flight(reader, choose_signals(reader, {}))
         # Back onto the simulator's clock (the truth's), by the force's own shift: the log's
@@ -193,6 +206,9 @@ def _run_one(args: tuple[int, int]) -> dict:
                "lowpass": spec["sensors"]["force_lowpass_hz"] > 0,
                "command": kind["command"], "receive_lag": kind["receive_lag"], "lag_known": kind["lag_known"],
                "velocity_hz": spec["sensors"]["velocity_rate_hz"],
+               "degraded": spec["sensors"]["force_quantum_n"] > 0 or spec["sensors"]["force_drop_fraction"] > 0,
+               "reversed": spec["sensors"]["force_sign"] < 0,
+               "float64_force": kind["receive_lag"] and kind["types"]["force"] == "Float64",
                "first_of_impact": tp["t_onset"] in first_onsets}
         if best is not None:
             used.add(best)
@@ -238,7 +254,10 @@ KINDS = (("all", lambda r: True),
          ("τ_a unknown (defaults)", lambda r: not r.get("lag_known", True)),
          ("no command, vehicle file (replayed)", lambda r: not r.get("command", True) and r.get("lag_known", True)),
          ("no command, τ_a unknown", lambda r: not r.get("command", True) and not r.get("lag_known", True)),
-         ("force low-pass", lambda r: r["lowpass"]), ("velocity < 100 Hz", lambda r: r.get("velocity_hz", 200) < 100))
+         ("force low-pass", lambda r: r["lowpass"]), ("velocity < 100 Hz", lambda r: r.get("velocity_hz", 200) < 100),
+         ("force quantised or samples dropped", lambda r: r.get("degraded", False)),
+         ("sensor mounted reversed", lambda r: r.get("reversed", False)),
+         ("force as Float64 (MCAP, no stamp)", lambda r: r.get("float64_force", False)))
 
 
 def _median_text(a: list[float]) -> str:

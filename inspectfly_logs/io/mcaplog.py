@@ -330,13 +330,48 @@ def _stamp(t_ns: int) -> dict[str, int]:
     return {"sec": int(t_ns // 1_000_000_000), "nanosec": int(t_ns % 1_000_000_000)}
 
 
+#: the other message types `write_mcap` can give a role, as real rigs log them
+WRITE_TYPES = {"force": ("WrenchStamped", "Vector3Stamped", "Float64"), "velocity": ("TwistStamped", "Odometry"),
+               "command": ("Float64", "WrenchStamped")}
+_FULL = {"WrenchStamped": "geometry_msgs/msg/WrenchStamped", "Vector3Stamped": "geometry_msgs/msg/Vector3Stamped",
+         "Float64": "std_msgs/msg/Float64", "TwistStamped": "geometry_msgs/msg/TwistStamped",
+         "Odometry": "nav_msgs/msg/Odometry"}
+_COMMAND_WRENCH_TOPIC = "/controller/wrench_cmd"
+
+
+def _vector(y: float) -> dict[str, float]:
+    return {"x": 0.0, "y": y, "z": 0.0}
+
+
+def _message(role: str, kind: str, t: int, v: float, frame: str) -> dict:
+    """One sample of `role` as a `kind` message (the normal along y)."""
+    header = {"stamp": _stamp(t), "frame_id": frame}
+    if kind == "Float64":
+        return {"data": v}
+    if kind == "Vector3Stamped":
+        return {"header": header, "vector": _vector(v)}
+    if kind == "WrenchStamped":
+        return {"header": header, "wrench": {"force": _vector(v), "torque": _vector(0.0)}}
+    if kind == "Odometry":
+        zero = [0.0] * 36
+        return {"header": {"stamp": _stamp(t), "frame_id": "map"}, "child_frame_id": frame,
+                "pose": {"pose": {"position": _vector(0.0), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
+                         "covariance": zero},
+                "twist": {"twist": {"linear": _vector(v), "angular": _vector(0.0)}, "covariance": zero}}
+    return {"header": header, "twist": {"linear": _vector(v), "angular": _vector(0.0)}}  # TwistStamped
+
+
 def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
-               receive_lag_s: dict[str, tuple[float, float]] | None = None, seed: int = 0) -> None:
+               receive_lag_s: dict[str, tuple[float, float]] | None = None, seed: int = 0,
+               types: dict[str, str] | None = None) -> None:
     """A ROS 2 MCAP with standard types on realistic topics, atomically (normal along y).
 
     The samples' times are their header stamps. `receive_lag_s` (role → lag, jitter σ)
     makes a recorder's receive times: each topic's messages logged that much after
-    their stamps, plus |N(0, σ)|, never out of order within the topic."""
+    their stamps, plus |N(0, σ)|, never out of order within the topic. `types` (role →
+    a type of WRITE_TYPES) logs the force, velocity or command as another message: a
+    `Float64` has no stamp, so only its receive time; a `WrenchStamped` command sits
+    beside the sensor's, on its own topic."""
     from mcap_ros2.writer import Writer
 
     from .atomic import atomic_write
@@ -348,17 +383,19 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
         if role in s:
             late = lag + np.abs(rng.normal(0.0, jitter, len(s[role]))) if jitter > 0 else np.full(len(s[role]), lag)
             received[role] = np.maximum.accumulate(s[role].t_ns + np.rint(late * 1e9).astype(np.int64))
+    kinds = {"force": "WrenchStamped", "velocity": "TwistStamped", "command": "Float64", **(types or {})}
+    for role, kind in kinds.items():
+        if kind not in WRITE_TYPES.get(role, ()):
+            raise ValueError(f"write_mcap cannot log the {role} as {kind}")
+    topics = dict(TOPICS)
+    for role in ("force", "velocity", "command"):
+        topics[role] = (_COMMAND_WRENCH_TOPIC if role == "command" and kinds[role] == "WrenchStamped"
+                        else TOPICS[role][0], _FULL[kinds[role]])
     rows: list[tuple[int, str, dict]] = []
-    if "force" in s:
-        rows += [(int(t), "force", {"header": {"stamp": _stamp(origin_ns + int(t)), "frame_id": "tool"},
-                                    "wrench": {"force": {"x": 0.0, "y": float(v), "z": 0.0},
-                                               "torque": {"x": 0.0, "y": 0.0, "z": 0.0}}})
-                 for t, v in zip(s["force"].t_ns, s["force"].values)]
-    if "velocity" in s:
-        rows += [(int(t), "velocity", {"header": {"stamp": _stamp(origin_ns + int(t)), "frame_id": "base_link"},
-                                       "twist": {"linear": {"x": 0.0, "y": float(v), "z": 0.0},
-                                                 "angular": {"x": 0.0, "y": 0.0, "z": 0.0}}})
-                 for t, v in zip(s["velocity"].t_ns, s["velocity"].values)]
+    for role, frame in (("force", "tool"), ("velocity", "base_link")):
+        if role in s:
+            rows += [(int(t), role, _message(role, kinds[role], origin_ns + int(t), float(v), frame))
+                     for t, v in zip(s[role].t_ns, s[role].values)]
     if "position" in s:
         pos = s["position"]
         xs = s["x"].values if "x" in s and len(s["x"]) == len(pos) else np.zeros(len(pos))
@@ -370,7 +407,8 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
     if "state" in s:
         rows += [(int(t), "state", {"data": STATE_NAMES[int(v)]}) for t, v in zip(s["state"].t_ns, s["state"].values)]
     if "command" in s:
-        rows += [(int(t), "command", {"data": float(v)}) for t, v in zip(s["command"].t_ns, s["command"].values)]
+        rows += [(int(t), "command", _message("command", kinds["command"], origin_ns + int(t), float(v), "base_link"))
+                 for t, v in zip(s["command"].t_ns, s["command"].values)]
     if received:  # (time, role, message) → (receive time, role, message), per topic in its order
         count: dict[str, int] = {}
         late_rows = []
@@ -383,9 +421,9 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
     def write(fh: Any) -> None:
         writer = Writer(fh, chunk_size=128 * 1024)  # small chunks: a cut file loses only its tail
         schemas = {role: writer.register_msgdef(type_name, DEFINITIONS[type_name])
-                   for role, (_, type_name) in TOPICS.items() if role in s}
+                   for role, (_, type_name) in topics.items() if role in s}
         for t, role, msg in rows:
-            writer.write_message(TOPICS[role][0], schemas[role], msg, log_time=origin_ns + t,
+            writer.write_message(topics[role][0], schemas[role], msg, log_time=origin_ns + t,
                                  publish_time=origin_ns + t)
         writer.finish()
 

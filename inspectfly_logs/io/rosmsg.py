@@ -30,6 +30,20 @@ DEFINITIONS: dict[str, str] = {
          "geometry_msgs/Pose": "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation",
          "geometry_msgs/Point": _VECTOR3,
          "geometry_msgs/Quaternion": "float64 x\nfloat64 y\nfloat64 z\nfloat64 w"}),
+    "geometry_msgs/msg/Vector3Stamped": _definition(
+        "std_msgs/Header header\ngeometry_msgs/Vector3 vector",
+        {"std_msgs/Header": _HEADER, "builtin_interfaces/Time": _TIME, "geometry_msgs/Vector3": _VECTOR3}),
+    "nav_msgs/msg/Odometry": _definition(
+        "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\n"
+        "geometry_msgs/TwistWithCovariance twist",
+        {"std_msgs/Header": _HEADER, "builtin_interfaces/Time": _TIME,
+         "geometry_msgs/PoseWithCovariance": "geometry_msgs/Pose pose\nfloat64[36] covariance",
+         "geometry_msgs/Pose": "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation",
+         "geometry_msgs/Point": _VECTOR3,
+         "geometry_msgs/Quaternion": "float64 x\nfloat64 y\nfloat64 z\nfloat64 w",
+         "geometry_msgs/TwistWithCovariance": "geometry_msgs/Twist twist\nfloat64[36] covariance",
+         "geometry_msgs/Twist": "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular",
+         "geometry_msgs/Vector3": _VECTOR3}),
     "std_msgs/msg/String": "string data",
     "std_msgs/msg/Float64": "float64 data",
 }

@@ -80,8 +80,8 @@ def _ou_step(d: float, dt: float, spec, rng: np.random.Generator) -> float:
 
 def simulate(scenario: Scenario) -> SimResult:
     """Fly the scenario; the same scenario (and seed) gives the same flight."""
-    seeds = np.random.SeedSequence(scenario.flight.seed).spawn(8)
-    r_surface, r_dist, r_force, r_vel, r_pos, r_clock, r_dist_off, r_init = (
+    seeds = np.random.SeedSequence(scenario.flight.seed).spawn(9)  # (the first eight as they always were)
+    r_surface, r_dist, r_force, r_vel, r_pos, r_clock, r_dist_off, r_init, r_sensor = (
         np.random.default_rng(s) for s in seeds)
     veh, ctl, sen = scenario.vehicle.vehicle, scenario.vehicle.controller, scenario.sensors
     surface = resolve_surface(scenario.surface, r_surface)
@@ -114,6 +114,7 @@ def simulate(scenario: Scenario) -> SimResult:
                                      "vx": None, "vz": None, "x": None, "z": None}
     tau_lowpass = cutoff_to_tau(sen.force_lowpass_hz)
     filt: tuple[float, float] | None = None  # the low-pass's last (time, output)
+    bias_walk = 0.0
     events: list[Event] = []
     commands: list[tuple[float, float, int]] = []
     d_n, d_off = 0.0, [0.0, 0.0]
@@ -167,11 +168,22 @@ def simulate(scenario: Scenario) -> SimResult:
             tf = ft / NS
             raw = (raw + sen.force_bias_n + sen.force_drift_n_per_s * tf
                    + sen.force_noise_n * r_force.standard_normal(ft.size))
+            if sen.force_bias_walk_n > 0:  # the bias wanders (temperature, creep)
+                steps = sen.force_bias_walk_n * np.sqrt(1.0 / sen.force_rate_hz) * r_sensor.standard_normal(ft.size)
+                walk = bias_walk + np.cumsum(steps)
+                bias_walk = float(walk[-1])
+                raw = raw + walk
+            if sen.force_quantum_n > 0:
+                raw = np.round(raw / sen.force_quantum_n) * sen.force_quantum_n
+            if sen.force_drop_fraction > 0:  # messages lost on the way: never seen, never logged
+                kept = r_sensor.random(ft.size) >= sen.force_drop_fraction
+                ft, tf, raw = ft[kept], tf[kept], raw[kept]
             for ti, fi in zip(tf, raw):
                 controller.add_force_sample(float(ti), float(fi))
             # A reversed sign is the log's convention: the controller reads compression positive.
             rec["force"].add(ft, sen.force_sign * raw)
-            held["force"] = float(raw[-1])
+            if raw.size:
+                held["force"] = float(raw[-1])
         # State estimator: velocities (normal logged; off-axis used by the hold).
         vt = clocks["velocity"].until(t_end)
         if vt.size:

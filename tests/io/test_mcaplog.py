@@ -275,3 +275,21 @@ def test_receive_times_that_lag_their_stamps_are_put_back_on_the_stamps(simulate
     assert est.fit.rms_n < 1.5 * simulated.scenario.sensors.force_noise_n
     assert late.fit.rms_n > 3 * est.fit.rms_n  # in receive time the jitter is a misfit
     assert not results["receive"][0].source.stamp_aligned
+
+
+@pytest.mark.parametrize("types", [{"force": "Vector3Stamped", "velocity": "Odometry"},
+                                   {"force": "Float64", "command": "WrenchStamped"}])
+def test_other_message_types_are_read_back(simulated, tmp_path, types):
+    """The sweep's MCAPs log the force, velocity and command as real rigs do."""
+    from inspectfly_logs.io.mcaplog import write_mcap
+
+    path = tmp_path / "types.mcap"
+    write_mcap(simulated.flight, path, types=types)
+    reader = open_log(path)
+    reports = choose_signals(reader, {})
+    flight = read_flight(reader, reports)
+    for role in ("force", "velocity", "command"):
+        np.testing.assert_allclose(flight.signals[role].values, simulated.flight.signals[role].values, atol=1e-9)
+    for role, kind in types.items():
+        assert {"Vector3Stamped": ".vector.", "Odometry": ".twist.twist.", "Float64": ".data",
+                "WrenchStamped": "wrench_cmd.wrench"}[kind] in str(reports[role].choice.selector)

@@ -137,3 +137,20 @@ def test_sensor_model_bias_rate_and_reversed_sign():
     np.testing.assert_allclose(force.values[free], -0.4, atol=1e-9)
     assert force.values.min() < -10  # compression logged negative by a reversed sensor
     assert len(res.truth["pulses"]) == 1  # the controller itself read the force the right way
+
+
+def test_a_sensor_that_quantises_drops_and_wanders():
+    """Issue 10, item 2: the sweep's sensors as hard as the world's."""
+    base = {"surface": {"material": "wood"}, "flight": {"seed": 5}}
+    clean = simulate(scenario_from_dict(base)).flight.signals["force"]
+    res = simulate(scenario_from_dict({**base, "sensors": {"force_quantum_n": 0.05, "force_drop_fraction": 0.02,
+                                                           "force_bias_walk_n": 0.05}}))
+    force = res.flight.signals["force"]
+    np.testing.assert_allclose(force.values / 0.05, np.round(force.values / 0.05), atol=1e-9)
+    assert 0.96 * len(clean) < len(force) < 0.995 * len(clean)
+    gaps = np.diff(force.t_ns)
+    assert gaps.max() >= 2 * np.median(gaps)  # a dropped sample leaves a gap, never a made-up one
+    free = force.t < 1.0
+    drift = np.ptp(np.convolve(force.values[free], np.ones(100) / 100, mode="valid"))
+    assert drift > 0.02  # the bias wandered (clean: a constant bias under the noise)
+    assert len(res.truth["pulses"]) == 1
