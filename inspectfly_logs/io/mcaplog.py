@@ -382,7 +382,10 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
     for role, (lag, jitter) in (receive_lag_s or {}).items():
         if role in s:
             late = lag + np.abs(rng.normal(0.0, jitter, len(s[role]))) if jitter > 0 else np.full(len(s[role]), lag)
-            received[role] = np.maximum.accumulate(s[role].t_ns + np.rint(late * 1e9).astype(np.int64))
+            at = s[role].t_ns + np.rint(late * 1e9).astype(np.int64)
+            # In order within the topic, and never two at one time (a reader keeps one of those).
+            ramp = np.arange(at.size, dtype=np.int64)
+            received[role] = np.maximum.accumulate(at - ramp) + ramp
     kinds = {"force": "WrenchStamped", "velocity": "TwistStamped", "command": "Float64", **(types or {})}
     for role, kind in kinds.items():
         if kind not in WRITE_TYPES.get(role, ()):

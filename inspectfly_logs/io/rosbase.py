@@ -10,6 +10,7 @@ import numpy as np
 from ..errors import MissingSignal
 from ..flight import STATE_CODES, STATE_NAMES, Signal
 from .base import Choice, Selector
+from .clock import regular_ticks
 from .rosmsg import COMMAND_WORDS, ROLE_TYPES, SENSOR_WORDS, STATE_WORDS, short_type
 
 UNITS = {"force": "N", "velocity": "m/s", "position": "m", "x": "m", "z": "m", "state": "", "command": "N",
@@ -244,7 +245,10 @@ class Collector:
         `stamp + c`, `c` the force's median receive lag: one clock, the header's, that
         reads as the log's. The other topics stay in receive time."""
         stamps = {role: self._stamps(role) for role in arrays}
-        if not self.align_stamps or "force" not in arrays:
+        if not self.align_stamps:
+            return
+        self._on_regular_clocks(arrays, stamps, warnings)
+        if "force" not in arrays:
             return
 
         def lag_of(role: str) -> float | None:
@@ -269,6 +273,24 @@ class Collector:
             if topic_of[role] not in self.stamp_aligned:
                 self.stamp_aligned.append(topic_of[role])
         self.stamp_aligned.sort()
+
+    def _on_regular_clocks(self, arrays: dict[str, tuple[np.ndarray, Any]], stamps: dict[str, np.ndarray],
+                           warnings: list[str]) -> None:
+        """The signals without header stamps, at their own regular clock's ticks where the
+        receive times are those of one (io/clock.py): the jitter off, the lag kept."""
+        topic_of = {role: topic for topic, items in self.wanted.items() for role, _, _ in items}
+        for role in ("force", "command", "velocity", "position"):
+            if role not in arrays or not np.all(stamps[role] == NO_STAMP):
+                continue
+            t, values = arrays[role]
+            ticks = regular_ticks(t)
+            if ticks is None:
+                continue
+            jitter = float(np.std((t - ticks) - np.median(t - ticks))) * 1e-6
+            arrays[role] = (ticks, values)
+            if jitter >= 0.01:
+                warnings.append(f"{topic_of[role]}: no header stamps; its receive times were put on the sensor's "
+                                f"regular clock ({jitter:.2f} ms RMS of jitter taken off)")
 
     def _arrays(self, role: str) -> tuple[np.ndarray, Any]:
         """The role's samples in one piece; the collector lets go of its parts (memory)."""

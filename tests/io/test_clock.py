@@ -1,0 +1,56 @@
+"""Receive times without stamps, back on the sensor's regular clock (io/clock.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inspectfly_logs.io import choose_signals, open_log, read_flight
+from inspectfly_logs.io.clock import regular_ticks
+
+
+def _received(period_ms: float, jitter_ms: float, n: int = 20000, lost: float = 0.0, seed: int = 1):
+    rng = np.random.default_rng(seed)
+    ticks = np.arange(n) * period_ms * 1e6 * (1 + 3e-6)  # the sensor's clock, 3 ppm fast
+    ticks = ticks[rng.random(n) >= lost]
+    late = np.rint(ticks + 4e6 + np.abs(rng.normal(0.0, jitter_ms * 1e6, ticks.size))).astype(np.int64)
+    ramp = np.arange(late.size)
+    return ticks, np.maximum.accumulate(late - ramp) + ramp  # a recorder keeps the order
+
+
+@pytest.mark.parametrize("period_ms, jitter_ms", [(1.0, 0.4), (0.5, 0.3), (4.0, 0.8)])
+def test_the_ticks_come_back_through_the_jitter(period_ms, jitter_ms):
+    ticks, received = _received(period_ms, jitter_ms)
+    found = regular_ticks(received)
+    assert found is not None
+    err = (found - ticks) - np.median(found - ticks)
+    assert np.std(err) < 0.05 * jitter_ms * 1e6
+    assert abs(np.median(found - received)) < 0.05 * jitter_ms * 1e6  # the topic's lag kept
+
+
+def test_a_lost_sample_or_no_clock_leaves_the_times_alone():
+    assert regular_ticks(_received(1.0, 0.4, lost=0.005)[1]) is None  # which tick was lost is not certain
+    events = np.cumsum(np.random.default_rng(2).exponential(1e6, 5000)).astype(np.int64)
+    assert regular_ticks(events) is None
+
+
+def test_a_float64_force_is_read_on_its_own_clock(tmp_path):
+    """No stamps: in receive time a 2 kHz pulse is distorted by jitter of half a sample."""
+    from analysis_helpers import simulated as simulate_spec
+
+    from inspectfly_logs.io.mcaplog import write_mcap
+
+    simulated = simulate_spec({"surface": {"material": "concrete"}, "flight": {"seed": 8},
+                               "sensors": {"force_rate_hz": 2000.0}})
+    path = tmp_path / "float64.mcap"
+    write_mcap(simulated.flight, path, types={"force": "Float64"}, receive_lag_s={"force": (0.004, 0.0004)})
+    got = {}
+    for time in ("log", "receive"):
+        reader = open_log(path, time)
+        got[time] = read_flight(reader, choose_signals(reader, {}))
+    true_t = simulated.flight.signals["force"].t_ns
+    for time, tol_us in (("log", 25), ("receive", None)):
+        off = got[time].signals["force"].t_ns - true_t
+        spread = np.std(off - np.median(off)) / 1e3
+        assert (spread < tol_us) if tol_us else (spread > 100)
+    assert any("regular clock" in w for w in got["log"].source.warnings)
