@@ -264,20 +264,30 @@ def _median_text(a: list[float]) -> str:
     return f"{np.median(a):.4f}" if a else "n/a"
 
 
+def _kind_row(label: str, m: list[dict]) -> str:
+    cor = [r["cor"] - r["cor_true"] for r in m if r.get("cor") is not None and r["cor_true"] is not None]
+    es = [abs(r["es"] - r["es_true"]) for r in m if r.get("es") is not None]
+    kt = [abs(r["kt"] / r["kt_true"] - 1) for r in m if r.get("kt") is not None]
+    return (f"| {label} | {len(m)} | {_stats(cor)} ({len(cor)}) | {_coverage(m, 'cor', 'cor_ci', 'cor_true')} "
+            f"| {_median_text(es)} ({_coverage(m, 'es', 'es_ci', 'es_true')}) "
+            f"| {100 * float(np.median(kt)) if kt else float('nan'):.2f}% ({_coverage(m, 'kt', 'kt_ci', 'kt_true')}) |")
+
+
 def by_kind(rows: list[dict]) -> list[str]:
-    """One row a kind of flight, pulses of ≥ 8 samples: where a weakness shows."""
-    out = ["### By kind of flight (pulses of ≥ 8 force samples)", "",
-           "| kind | pulses | CoR median / p95 (n) | CoR in 95% CI | e_s median (in CI) | K_t median (in CI) |",
-           "| --- | --- | --- | --- | --- | --- |"]
-    for label, sel in KINDS:
-        m = [r for r in rows if sel(r) and r["samples"] >= 8 and r["matched"]]
-        cor = [r["cor"] - r["cor_true"] for r in m if r.get("cor") is not None and r["cor_true"] is not None]
-        es = [abs(r["es"] - r["es_true"]) for r in m if r.get("es") is not None]
-        kt = [abs(r["kt"] / r["kt_true"] - 1) for r in m if r.get("kt") is not None]
-        med = _median_text
-        out.append(f"| {label} | {len(m)} | {_stats(cor)} ({len(cor)}) | {_coverage(m, 'cor', 'cor_ci', 'cor_true')} "
-                   f"| {med(es)} ({_coverage(m, 'es', 'es_ci', 'es_true')}) "
-                   f"| {100 * float(np.median(kt)) if kt else float('nan'):.2f}% ({_coverage(m, 'kt', 'kt_ci', 'kt_true')}) |")
+    """One row a kind of flight, pulses of ≥ 8 samples: where a weakness shows; then
+    one a material, with and without a command."""
+    head = ["| {} | pulses | CoR median / p95 (n) | CoR in 95% CI | e_s median (in CI) | K_t median (in CI) |",
+            "| --- | --- | --- | --- | --- | --- |"]
+    used = [r for r in rows if r["samples"] >= 8 and r["matched"]]
+    out = ["### By kind of flight (pulses of ≥ 8 force samples)", "", head[0].format("kind"), head[1]]
+    out += [_kind_row(label, [r for r in used if sel(r)]) for label, sel in KINDS]
+    out += ["", "### By material and command (pulses of ≥ 8 force samples)", "", head[0].format("material, command"),
+            head[1]]
+    for material in ("concrete", "wood", "drywall", "cardboard", "foam"):
+        for command in (True, False):
+            label = f"{material}, {'logged' if command else 'none'}"
+            out.append(_kind_row(label, [r for r in used if r["material"] == material
+                                         and r.get("command", True) == command]))
     return out + [""]
 
 
