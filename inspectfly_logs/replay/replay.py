@@ -122,6 +122,7 @@ def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) ->
 
 
 REPLAYED_MIN_STATE_AGREEMENT = 0.98  # with a logged state, the replay that stands in for a command
+REPLAYED_MAX_S = 600.0  # the replay runs tick by tick (about 4 µs a tick): a longer log keeps the fitted thrust
 
 
 def replayed_command(flight: Flight, vehicle: Vehicle, force_sign: float | None = None
@@ -135,6 +136,12 @@ def replayed_command(flight: Flight, vehicle: Vehicle, force_sign: float | None 
     if (flight.get("command") is not None or flight.get("velocity") is None or vehicle.mass_kg is None
             or "controller" not in vehicle.sections):
         return None, None
+    force = flight.signals["force"]
+    span = float(force.t[-1] - force.t[0]) if len(force) > 1 else 0.0
+    if span > REPLAYED_MAX_S:
+        return None, (f"no command logged; the vehicle file's controller was not replayed for the thrust: the log "
+                      f"is {span / 60:.0f} min long (the replay stands in for a command up to "
+                      f"{REPLAYED_MAX_S / 60:.0f} min), so the thrust was fitted")
     rp = replay(flight, vehicle, force_sign)
     agreement = (rp.agreement or {}).get("state_agreement")
     if flight.get("state") is not None and (agreement is None or agreement < REPLAYED_MIN_STATE_AGREEMENT):

@@ -201,3 +201,15 @@ def test_the_report_says_the_command_was_replayed(tmp_path):
     assert any("vehicle file's controller replayed" in w for w in analysis.flight.source.warnings)
     rp = replay(analysis.flight, analysis.vehicle)
     assert "command_rms_difference_n" not in (rp.agreement or {})  # nothing logged to compare with
+
+
+def test_a_long_log_keeps_the_fitted_thrust(monkeypatch):
+    """The replay runs tick by tick: over a 30-minute outing it cost more than the
+    whole analysis, so past REPLAYED_MAX_S the thrust is fitted, and the report says so."""
+    from inspectfly_logs.replay import replay as module
+
+    res = simulated(NO_COMMAND_CONTACT)
+    del res.flight.signals["command"]
+    monkeypatch.setattr(module, "REPLAYED_MAX_S", 1.0)
+    command, note = module.replayed_command(res.flight, res.scenario.vehicle)
+    assert command is None and "min long" in note and "the thrust was fitted" in note
