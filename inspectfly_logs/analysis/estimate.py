@@ -52,6 +52,13 @@ Z95 = 1.959963984540054
 MIN_SAMPLES = 8  # fewer force samples a pulse and the estimates degrade (see README)
 HELD_FIT_WINDOW_S = 0.15
 LAG_PARAM = 6  # ln τ_a's place in the fit's parameters (held, not fitted)
+BEFORE_PARAM = 7  # a following pulse's thrust before its switch, a₀, fitted without a command (after ln τ_a)
+AFTER_TOUCH_S = 0.5  # a pulse this soon after another's end may begin under the controller's push
+CHI2_95_ONE = 3.84  # χ²(1) at 95%: one more parameter must earn its place
+
+
+def _chi2(fit: PulseFit, sigma: float) -> float:
+    return fit.n * (fit.rms_n / max(sigma, 1e-3)) ** 2
 ZETA_BOUNDS = (1e-3, 8.0)  # the fit's damping ratio is searched inside these
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
 ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
@@ -231,10 +238,11 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         z[A], z[U] = float(thrust.at(t0)[0]), float(thrust.command(t0)[0])
         breaks = thrust.breaks(t0, t_end)
     else:
-        # No command logged: the command holds the steady approach's (drag·v⁻) until the
-        # controller switches to its impact feed-forward at `t_switch` (it saw the force
-        # pass F_on), then steps to a₁, reached through the actuator lag.
-        z[A] = z[U] = vm.drag * v_in
+        # No command logged: the command holds the steady approach's (drag·v⁻; a bounce's
+        # a₀, fitted) until the controller switches to its impact feed-forward at
+        # `t_switch` (it saw the force pass F_on), then steps to a₁, reached through the
+        # actuator lag.
+        z[A] = z[U] = vm.drag * v_in if len(theta) <= BEFORE_PARAM else theta[BEFORE_PARAM]
         switch = t0 if t_switch is None else max(t_switch, t0)
         breaks = np.arange(t0 + step, t_end, step)
         if t0 < switch < t_end:
@@ -354,9 +362,14 @@ class _ContactRun:
 
 
 def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int,
-              vm: VehicleModel, thrust: Thrust | None, warm: PulseFit | None = None) -> PulseFit | None:
+              vm: VehicleModel, thrust: Thrust | None, warm: PulseFit | None = None,
+              follows: bool = False) -> PulseFit | None:
     """Whole-pulse least-squares fit of the contact model (module doc). `warm`: the same
-    pulse's fit at another actuator lag, the one start (its touch's sample interval kept)."""
+    pulse's fit at another actuator lag, the one start (its touch's sample interval kept).
+    `follows`: without a command, the thrust before the switch is fitted too (a₀): soon
+    after another touch it is the controller's push (that touch's feed-forward, or the
+    approach law catching up), not the steady approach's drag·v⁻, and held to drag·v⁻
+    such a pulse's damping came out tens of σ off on our contact-mode flights."""
     i0 = pulse.i0
     if i0 < 2:
         return None
@@ -372,9 +385,19 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     lag_prior = math.log(min(max(vm.actuator_lag, MIN_ACTUATOR_LAG_S), MAX_ACTUATOR_LAG_S))
     s = max(sigma, 1e-3)
 
+    before_free = follows and thrust is None
+    n_fit = 7 if before_free else 6
+
+    def theta(x: np.ndarray) -> np.ndarray:
+        """_fly's parameters from the fit's x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, ln τ_a])."""
+        if not before_free:
+            return x
+        ln_lag = x[n_fit] if x.size > n_fit else lag_prior
+        return np.concatenate([x[:6], [ln_lag], x[6:7]])
+
     def resid(x: np.ndarray) -> np.ndarray:
-        """Residuals of x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, ln τ_a]); the disturbance's prior."""
-        traj, _, _ = _fly(x, vm, thrust, t_end, t_switch)
+        """Residuals of x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, ln τ_a]); the disturbance's prior."""
+        traj, _, _ = _fly(theta(x), vm, thrust, t_end, t_switch)
         r = (_sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps) - ff) / s
         if thrust is not None and not pulse.held:
             return np.append(r, x[5] / DISTURBANCE_PRIOR_N)
@@ -417,6 +440,10 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             lb.append(-5.0)
             ub.append(5.0)
         x0.append(0.0)
+        if before_free:
+            lb.append(-vm.max_force)
+            ub.append(vm.max_force)
+            x0.append(0.0)
         if warm is not None:
             x0 = list(warm.params)
         x0 = list(np.clip(x0, lb, ub))
@@ -453,6 +480,12 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         cov[-1, -1] = var_lag
     except np.linalg.LinAlgError:
         return None
+    # From here x is _fly's order (ln τ_a at LAG_PARAM, a₀ after it); cov and sens follow.
+    order = np.array(list(range(6)) + [p - 1] + list(range(6, p - 1)))
+    x, cov = x[order], cov[np.ix_(order, order)]
+    fitted = np.argsort(order)[: p - 1]  # the fitted parameters' places in x, in the fit's order
+    sens_full = np.zeros(p)
+    sens_full[fitted] = sens
     traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])), t_switch)
     impulse = _impulse(traj, x[3], t_sep if t_sep is not None else t_end)
     # Uncertainties of the impulse and of (v_in, Δv) through the fit's covariance.
@@ -467,11 +500,12 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         if v_sep is not None and vsp is not None:
             grads[2, i] = ((xp[2] - vsp) - (x[2] - v_sep)) / step
     full = grads @ cov @ grads.T
-    noise = grads[:, :-1] @ cov_fit @ grads[:, :-1].T
-    dv_lag = grads[1:, :-1] @ sens + grads[1:, -1]  # along the lag, x̂ moving with it
+    noise = grads[:, fitted] @ cov_fit @ grads[:, fitted].T
+    dv_lag = grads[1:] @ sens_full + grads[1:, LAG_PARAM]  # along the lag, x̂ moving with it
+    a_before = float(x[BEFORE_PARAM]) if before_free else vm.drag * float(x[2])
     return PulseFit(k_contact=math.exp(x[0]), zeta=math.exp(x[1]), v_in=float(x[2]), t0=float(x[3]),
                     lowpass_tau_s=float(x[4] * h), lowpass_substeps=substeps,
-                    preload=(vm.drag * float(x[2]), float(x[5])) if thrust is None else None,
+                    preload=(a_before, float(x[5])) if thrust is None else None,
                     t_switch=t_switch, actuator_lag_s=math.exp(float(x[LAG_PARAM])), cov=cov,
                     t_separation=t_sep, v_out=v_sep, impulse=impulse,
                     impulse_sigma=float(math.sqrt(max(full[0, 0], 0.0))), dv_cov=full[1:, 1:],
@@ -814,7 +848,17 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         fit = first.fit
     else:
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
-                       warm)
+                       warm, warm is not None and warm.params.size > 6)
+        follows = index > 0 and pulse.t_onset - seg.pulses[index - 1].t_separation <= AFTER_TOUCH_S
+        if fit is not None and thrust is None and follows and warm is None:
+            # Soon after another touch the controller may still push (that touch's impact
+            # feed-forward, or the approach law catching up): the thrust before the
+            # switch, fitted too, where the samples ask for it (a likelihood-ratio test).
+            free = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm,
+                            thrust, None, True)
+            if free is not None and _chi2(fit, seg.noise_n) - _chi2(free, seg.noise_n) > CHI2_95_ONE * max(
+                    _chi2(free, seg.noise_n) / max(free.n - free.params.size, 1), 1.0):
+                fit = free
     checks: dict[str, float | None] = {}
     vel = flight.get("velocity")
     vfit = None

@@ -297,3 +297,34 @@ def test_a_fit_run_to_its_damping_bound_gives_no_numbers():
                 assert any("bound" in n for n in est.notes)
             else:
                 assert est.fit is not None and ZETA_BOUNDS[0] * 1.05 < est.fit.zeta < ZETA_BOUNDS[1] / 1.05
+
+
+def test_a_bounce_without_a_command_fits_the_push_it_began_under():
+    """A contact-mode flight's bounce, 20 ms after the first touch, without a command:
+    the controller still pushes (its feed-forward, then the approach law catching up).
+    Held to the steady approach's drag·v⁻, the bounce's `e_s` came out 0.29 off at 192 σ;
+    with its thrust before the switch fitted (where a likelihood-ratio test asks for
+    it), its interval holds the truth. (A flight of the accuracy sweep, seed 2026, no. 37.)"""
+    spec = {"surface": {"material": "drywall", "surface_stiffness_n_per_m": 203254.13726919758,
+                        "cor_surface": 0.5197107826378787},
+            "flight": {"mode": "contact", "seed": 491260996},
+            "vehicle": {"mass_kg": 1.9159549651580543, "tool_stiffness_n_per_m": 40841.04913011096,
+                        "actuator_lag_s": 0.012240612938959679},
+            "controller": {"approach_velocity_mps": 0.214626309542444, "force_on_n": 0.9237537947134454,
+                           "force_off_n": 0.5385831024157122, "desired_force_n": 3.05537501468273,
+                           "hover_time_s": 1.7470991258685764, "hover_between_s": 1.3816539406941057,
+                           "approaches": 2, "contact_time_s": 1.5},
+            "sensors": {"force_rate_hz": 490.7727583463465, "force_noise_n": 0.027144725379794316,
+                        "force_bias_n": -0.36900037465976154, "force_drift_n_per_s": 0.00929312910497936,
+                        "velocity_rate_hz": 162.37133530823502, "velocity_noise_mps": 0.004029426935285923,
+                        "velocity_lag_s": 0.013409734029198364, "position_rate_hz": 58.29558648519667,
+                        "position_noise_m": 0.0013251954066273257, "force_sign": -1.0},
+            "disturbance": {"sigma_n": 0.036215679426450605, "tau_s": 1.1869534760171814}}
+    res = simulated(spec)
+    del res.flight.signals["command"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=False)
+    e_s = res.truth["surface"]["cor_surface"]
+    bounce = an.pulses[1]
+    assert bounce.t_onset - an.pulses[0].t_separation < 0.05 and bounce.fit.params.size == 7  # a₀ fitted
+    assert bounce.cor_surface.ci[0] <= e_s <= bounce.cor_surface.ci[1]
+    assert an.pulses[0].fit.params.size == 6  # the first touch, after a steady approach: drag·v⁻
