@@ -99,7 +99,10 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
     lag = pooled_velocity_lag(done)
     measured = None
     if lag is not None:
-        measured = actuator_lag_from_log(flight.thrust_command(), flight.get("velocity"), seg, model, lag)
+        try:
+            measured = actuator_lag_from_log(flight.thrust_command(), flight.get("velocity"), seg, model, lag)
+        except NUMERIC_ERRORS:
+            measured = None  # the vehicle's lag stands
     if measured is not None and lag is not None:
         tau, sigma = combined_lag(model.actuator_lag, model.actuator_lag_sigma, measured,
                                   ACTUATOR_LAG_SIGMA_LN_FILE)

@@ -238,8 +238,8 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         z[A], z[U] = float(thrust.at(t0)[0]), float(thrust.command(t0)[0])
         breaks = thrust.breaks(t0, t_end)
     else:
-        # No command logged: the command holds the steady approach's (drag·v⁻; a bounce's
-        # a₀, fitted) until the controller switches to its impact feed-forward at
+        # No command logged: the command holds the steady approach's (drag·v⁻; a following
+        # pulse's a₀, fitted) until the controller switches to its impact feed-forward at
         # `t_switch` (it saw the force pass F_on), then steps to a₁, reached through the
         # actuator lag.
         z[A] = z[U] = vm.drag * v_in if len(theta) <= BEFORE_PARAM else theta[BEFORE_PARAM]

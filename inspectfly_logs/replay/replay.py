@@ -142,7 +142,11 @@ def replayed_command(flight: Flight, vehicle: Vehicle, force_sign: float | None 
         return None, (f"no command logged; the vehicle file's controller was not replayed for the thrust: the log "
                       f"is {span / 60:.0f} min long (the replay stands in for a command up to "
                       f"{REPLAYED_MAX_S / 60:.0f} min), so the thrust was fitted")
-    rp = replay(flight, vehicle, force_sign)
+    try:
+        rp = replay(flight, vehicle, force_sign)
+    except (UsageError, ValueError, ArithmeticError, IndexError, np.linalg.LinAlgError) as exc:
+        return None, (f"no command logged; the vehicle file's controller could not be replayed ({exc}): "
+                      "the thrust was fitted")
     agreement = (rp.agreement or {}).get("state_agreement")
     if flight.get("state") is not None and (agreement is None or agreement < REPLAYED_MIN_STATE_AGREEMENT):
         shown = "none" if agreement is None else f"{100 * agreement:.1f}%"

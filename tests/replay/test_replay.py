@@ -213,3 +213,18 @@ def test_a_long_log_keeps_the_fitted_thrust(monkeypatch):
     monkeypatch.setattr(module, "REPLAYED_MAX_S", 1.0)
     command, note = module.replayed_command(res.flight, res.scenario.vehicle)
     assert command is None and "min long" in note and "the thrust was fitted" in note
+
+
+def test_a_replay_that_fails_leaves_the_fitted_thrust(monkeypatch):
+    """The replay only stands in for a missing command: its failure is a note, not the
+    analysis's end."""
+    from inspectfly_logs.replay import replay as module
+
+    def broken(*args, **kwargs):
+        raise ValueError("a broken controller")
+
+    res = simulated(NO_COMMAND_CONTACT)
+    del res.flight.signals["command"]
+    monkeypatch.setattr(module, "replay", broken)
+    command, note = module.replayed_command(res.flight, res.scenario.vehicle)
+    assert command is None and "could not be replayed (a broken controller)" in note
