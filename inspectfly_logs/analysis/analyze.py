@@ -65,22 +65,14 @@ def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
 PARALLEL_MIN_PULSES = 16  # below this a process pool costs more than it saves
 
 
-def _estimate(shared: tuple[Flight, Segmentation, VehicleModel], index: int) -> PulseEstimate:
-    """One pulse's estimates; a failure anywhere in them fails that pulse alone."""
-    flight, seg, model = shared
-    try:
-        return estimate_pulse(flight, seg, index, model)
-    except NUMERIC_ERRORS as exc:
-        return failed_estimate(seg.pulses[index], f"its estimation failed ({type(exc).__name__}: {exc})")
-
-
-def _estimate_at(shared: tuple[Flight, Segmentation, VehicleModel, float, list[PulseEstimate]],
-                 index: int) -> PulseEstimate:
-    """One pulse's estimates at the log's velocity and actuator lags, its fit started
-    from the first pass's."""
+def _estimate(shared: tuple[Flight, Segmentation, VehicleModel, float | None, list[PulseEstimate] | None],
+              index: int) -> PulseEstimate:
+    """One pulse's estimates; a failure anywhere in them fails that pulse alone. Again at
+    the log's velocity and actuator lags, its fit started from the first pass's."""
     flight, seg, model, lag, first = shared
     try:
-        return estimate_pulse(flight, seg, index, model, lag, warm=first[index].fit)
+        warm = first[index].fit if first is not None else None
+        return estimate_pulse(flight, seg, index, model, lag, warm=warm)
     except NUMERIC_ERRORS as exc:
         return failed_estimate(seg.pulses[index], f"its estimation failed ({type(exc).__name__}: {exc})")
 
@@ -95,7 +87,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
     with a command logged, the actuator's from the whole flight (analysis/actuator.py),
     with which every pulse is fitted again."""
     indices = list(range(len(seg.pulses)))
-    done = fork_map(_estimate, indices, (flight, seg, model), PARALLEL_MIN_PULSES)
+    done = fork_map(_estimate, indices, (flight, seg, model, None, None), PARALLEL_MIN_PULSES)
     lag = pooled_velocity_lag(done)
     measured = None
     if lag is not None:
@@ -107,7 +99,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
         tau, sigma = combined_lag(model.actuator_lag, model.actuator_lag_sigma, measured,
                                   ACTUATOR_LAG_SIGMA_LN_FILE)
         model = replace(model, actuator_lag=tau, actuator_lag_sigma=sigma)
-        done = fork_map(_estimate_at, indices, (flight, seg, model, lag, done), PARALLEL_MIN_PULSES)
+        done = fork_map(_estimate, indices, (flight, seg, model, lag, done), PARALLEL_MIN_PULSES)
     elif lag is not None:  # again with the log's velocity lag; the pulse fits are kept
         for index, first in enumerate(done):
             if first.velocity_fit is not None:

@@ -343,8 +343,8 @@ def _vector(y: float) -> dict[str, float]:
     return {"x": 0.0, "y": y, "z": 0.0}
 
 
-def _message(role: str, kind: str, t: int, v: float, frame: str) -> dict:
-    """One sample of `role` as a `kind` message (the normal along y)."""
+def _message(kind: str, t: int, v: float, frame: str) -> dict:
+    """One sample as a `kind` message (the normal along y)."""
     header = {"stamp": _stamp(t), "frame_id": frame}
     if kind == "Float64":
         return {"data": v}
@@ -397,7 +397,7 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
     rows: list[tuple[int, str, dict]] = []
     for role, frame in (("force", "tool"), ("velocity", "base_link")):
         if role in s:
-            rows += [(int(t), role, _message(role, kinds[role], origin_ns + int(t), float(v), frame))
+            rows += [(int(t), role, _message(kinds[role], origin_ns + int(t), float(v), frame))
                      for t, v in zip(s[role].t_ns, s[role].values)]
     if "position" in s:
         pos = s["position"]
@@ -410,7 +410,7 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
     if "state" in s:
         rows += [(int(t), "state", {"data": STATE_NAMES[int(v)]}) for t, v in zip(s["state"].t_ns, s["state"].values)]
     if "command" in s:
-        rows += [(int(t), "command", _message("command", kinds["command"], origin_ns + int(t), float(v), "base_link"))
+        rows += [(int(t), "command", _message(kinds["command"], origin_ns + int(t), float(v), "base_link"))
                  for t, v in zip(s["command"].t_ns, s["command"].values)]
     if received:  # (time, role, message) → (receive time, role, message), per topic in its order
         count: dict[str, int] = {}

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from ..analysis.analyze import Analysis, analyze_flight
+from ..analysis.estimate import NUMERIC_ERRORS
 from ..analysis.segment import noise_sigma, orient
 from ..config.materials import Material
 from ..config.params import Vehicle
@@ -144,7 +145,7 @@ def replayed_command(flight: Flight, vehicle: Vehicle, force_sign: float | None 
                       f"{REPLAYED_MAX_S / 60:.0f} min), so the thrust was fitted")
     try:
         rp = replay(flight, vehicle, force_sign)
-    except (UsageError, ValueError, ArithmeticError, IndexError, np.linalg.LinAlgError) as exc:
+    except (UsageError, *NUMERIC_ERRORS) as exc:
         return None, (f"no command logged; the vehicle file's controller could not be replayed ({exc}): "
                       "the thrust was fitted")
     agreement = (rp.agreement or {}).get("state_agreement")
