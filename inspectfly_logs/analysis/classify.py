@@ -12,8 +12,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from scipy.stats import norm
-
 from ..config.materials import Material
 from .estimate import SurfaceEstimate
 
@@ -31,9 +29,16 @@ class Classification:
     basis: str
 
 
+def _sf(x: float) -> float:
+    """The standard normal's upper tail (math's erfc: scipy.stats costs 0.4 s to import)."""
+    return 0.5 * math.erfc(x / math.sqrt(2.0))
+
+
 def _box(value: float, sigma: float, lo: float, hi: float) -> tuple[float, float]:
     """(probability the truth lies in [lo, hi], distance from the box in sigmas)."""
-    p = float(norm.cdf((hi - value) / sigma) - norm.cdf((lo - value) / sigma))
+    a, b = (lo - value) / sigma, (hi - value) / sigma
+    # from the nearer tail, so that a box far out keeps its small probability
+    p = _sf(a) - _sf(b) if a > 0 else _sf(-b) - _sf(-a)
     d = 0.0 if lo <= value <= hi else min(abs(value - lo), abs(value - hi)) / sigma
     return max(p, 1e-300), d
 
@@ -60,7 +65,7 @@ def classify(surface: SurfaceEstimate, library: dict[str, Material]) -> Classifi
             p_k, d_k = _box(lk, s_k, math.log(mat.stiffness_range[0]), math.log(mat.stiffness_range[1]))
         elif surface.k_surface_lower is not None:
             gap = (math.log(surface.k_surface_lower) - math.log(mat.stiffness_range[1])) / LOG_K_SIGMA_FLOOR
-            p_k, d_k = (1.0, 0.0) if gap <= 0 else (max(float(norm.sf(gap)), 1e-300), gap)
+            p_k, d_k = (1.0, 0.0) if gap <= 0 else (max(_sf(gap), 1e-300), gap)
         else:
             p_k, d_k = 1.0, 0.0
         like[name] = p_e * p_k

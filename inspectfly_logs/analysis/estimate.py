@@ -44,15 +44,16 @@ from ..core.dynamics import (
     Y,
     mode_matrix,
 )
-from ..core.sensor import lowpass_samples
-from ..flight import Flight, Signal
+from ..core.sensor import first_order, lowpass_samples
+from ..flight import ControllerState, Flight, Signal
 from .segment import ContactSpan, Pulse, Segmentation
 
 Z95 = 1.959963984540054
 MIN_SAMPLES = 8  # fewer force samples a pulse and the estimates degrade (see README)
 HELD_FIT_WINDOW_S = 0.15
 LAG_PARAM = 6  # ln τ_a's place in the fit's parameters (held, not fitted)
-BEFORE_PARAM = 7  # a following pulse's thrust before its switch, a₀, fitted without a command (after ln τ_a)
+BEFORE_PARAM = 7  # without a command: the thrust before the switch, a₀ (after ln τ_a; drag·v⁻ unless fitted)
+AFTER_PARAM = 8  # ... and after the impact window, a₂ (the thrust holds a₁ to the window's end unless fitted)
 AFTER_TOUCH_S = 0.5  # a pulse this soon after another's end may begin under the controller's push
 CHI2_95_ONE = 3.84  # χ²(1) at 95%: one more parameter must earn its place
 
@@ -153,10 +154,8 @@ class Thrust:
             if lag > 0:
                 rho = np.exp(-np.diff(self.tk) / lag)
                 if rho.size and np.ptp(rho) < 1e-12:  # regular ticks: the recurrence in one call
-                    from scipy.signal import lfilter
-
                     r = float(rho[0])
-                    ak[1:], _ = lfilter([1.0 - r], [1.0, -r], self.uk[:-1], zi=[r * self.uk[0]])
+                    ak[1:] = first_order(self.uk[:-1], r, 1.0 - r, r * self.uk[0])
                 else:
                     for k in range(1, ak.size):
                         ak[k] = self.uk[k - 1] + (ak[k - 1] - self.uk[k - 1]) * rho[k - 1]
@@ -190,10 +189,13 @@ class PulseFit:
     t0: float
     lowpass_tau_s: float  # the sensor's low-pass time constant, fitted (0: none)
     lowpass_substeps: int  # the low-pass's input nodes a sample (lowpass_substeps)
-    preload: tuple[float, float] | None  # no command logged: the thrust's step (a₀, a₁)
+    preload: tuple[float, float, float] | None  # no command logged: the thrust's levels (a₀, a₁, a₂)
     t_switch: float | None  # no command logged: when the command stepped (the controller's `impact`)
+    t_exit: float | None  # ... and when it stepped again to a₂ (the impact window's end), if fitted
+    before_free: bool  # a₀ fitted (else drag·v⁻)
+    a0_prior: tuple[float, float] | None  # ... held to this (mean, sigma)
     actuator_lag_s: float  # τ_a: the vehicle's, held (its uncertainty is in `cov`)
-    cov: np.ndarray  # of (ln K, ln ζ, v_in, t0, β[, preload or disturbance])
+    cov: np.ndarray  # of `params` and then ln τ_a (last)
     t_separation: float | None
     v_out: float | None
     impulse: float
@@ -217,7 +219,8 @@ ROOT_TOL_S = 1e-10
 
 
 def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: float,
-         t_switch: float | None = None) -> tuple[Trajectory, float | None, float | None]:
+         t_switch: float | None = None, t_exit: float | None = None
+         ) -> tuple[Trajectory, float | None, float | None]:
     """The contact model flown from the touch; returns its trajectory and (t_sep, v_sep).
 
     Until the separation the motion is the contact mode's closed form, evaluated at a
@@ -242,15 +245,24 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         # pulse's a₀, fitted) until the controller switches to its impact feed-forward at
         # `t_switch` (it saw the force pass F_on), then steps to a₁, reached through the
         # actuator lag.
+        # With `t_exit` (the window's end, T_imp later) it steps again, to a₂: the
+        # contact law's push if the force is still on.
         z[A] = z[U] = vm.drag * v_in if len(theta) <= BEFORE_PARAM else theta[BEFORE_PARAM]
         switch = t0 if t_switch is None else max(t_switch, t0)
+        exit_ = t_exit if t_exit is not None and len(theta) > AFTER_PARAM else math.inf
         breaks = np.arange(t0 + step, t_end, step)
-        if t0 < switch < t_end:
-            breaks = np.sort(np.append(breaks, switch))
+        for at in (switch, exit_):
+            if t0 < at < t_end:
+                breaks = np.sort(np.append(breaks, at))
     if thrust is not None:
         z[D] = theta[5]  # the fitted constant disturbance
     points = np.concatenate([[t0], breaks, [t_end]])
-    commands = thrust.command(points) if thrust is not None else np.where(points < switch, z[U], theta[5])
+    if thrust is not None:
+        commands = thrust.command(points)
+    else:
+        commands = np.where(points < switch, z[U], theta[5])
+        if exit_ < t_end:
+            commands = np.where(points < exit_, commands, theta[AFTER_PARAM])
     traj._modal = contact.modal  # the force at the samples comes from the same closed form
     i, n = 0, points.size - 1
     while i < n:  # contact: runs of steps under one command
@@ -259,6 +271,9 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             j += 1
         z[U] = commands[i]
         traj.append(float(points[i]), Mode.CONTACT, z)
+        if j == i + 1 and (ahead := contact.step_without_separation(z, float(points[j] - points[i]))) is not None:
+            z, i = ahead, j  # a logged command's step: most are, and most stay in contact
+            continue
         root = contact.separation(z, points[i : j + 1] - points[i])
         if root is None:
             z = contact.after(z, float(points[j] - points[i]))
@@ -316,6 +331,30 @@ class _ContactRun:
         self.modal = ModalMotion(matrix)
         self._phi: dict[int, np.ndarray] = {}
         self._free: dict[float, ExactAxis] = {}
+        self._steps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        m = model
+        self._sep_row = np.zeros(N_STATE)  # the separation function as a row on the state
+        self._sep_row[Y], self._sep_row[V] = m.k_contact, m.c_contact
+        self._sep_row[ONE] = -m.k_contact * (m.wall or 0.0)
+
+    def step_without_separation(self, z: np.ndarray, length: float) -> np.ndarray | None:
+        """The state one step on, where the separation function keeps its sign on the
+        step's quarter grid (as `separation` searches it); None where it may not (then
+        `separation` finds the root). One product with matrices kept by the step's
+        length, where `separation` builds its function afresh."""
+        key = int(round(length * 1e12))
+        kept = self._steps.get(key)
+        if kept is None:
+            if len(self._steps) > 256:
+                self._steps.clear()
+            taus = length * np.arange(SUBSTEPS + 1) / SUBSTEPS
+            phis = expm(self.matrix[None] * taus[:, None, None])
+            kept = self._steps[key] = (np.einsum("j,qjk->qk", self._sep_row, phis), phis[-1])
+        rows, phi = kept
+        values = rows @ z
+        if np.any((values[:-1] > 0.0) & (values[1:] <= 0.0)):
+            return None
+        return phi @ z
 
     def _separation_function(self, z: np.ndarray):
         """`τ ↦ K_t·(y − y_w) + c_t·v` from `z`, for arrays of τ."""
@@ -363,13 +402,20 @@ class _ContactRun:
 
 def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int,
               vm: VehicleModel, thrust: Thrust | None, warm: PulseFit | None = None,
-              follows: bool = False) -> PulseFit | None:
+              follows: bool = False, window: float | None = None,
+              a0_prior: tuple[float, float] | None = None) -> PulseFit | None:
     """Whole-pulse least-squares fit of the contact model (module doc). `warm`: the same
-    pulse's fit at another actuator lag, the one start (its touch's sample interval kept).
-    `follows`: without a command, the thrust before the switch is fitted too (a₀): soon
-    after another touch it is the controller's push (that touch's feed-forward, or the
-    approach law catching up), not the steady approach's drag·v⁻, and held to drag·v⁻
-    such a pulse's damping came out tens of σ off on our contact-mode flights."""
+    pulse's fit at another actuator lag, or with fewer thrust levels free, the one start
+    (its touch's sample interval kept). Without a command:
+
+    - `follows`: the thrust before the switch is fitted too (a₀): soon after another
+      touch it is the controller's push (that touch's feed-forward, or the approach law
+      catching up), not the steady approach's drag·v⁻, and held to drag·v⁻ such a
+      pulse's damping came out tens of σ off on our contact-mode flights. `a0_prior`
+      (mean, sigma; `thrust_before`) holds it to what the velocity before says.
+    - `window`: the controller's impact window T_imp; the thrust after it (a₂, from the
+      switch plus T_imp) is fitted too. A pulse that outlasts the window is pushed by
+      the contact law from there: held to a₁, soft surfaces' K_t came out 30–50% off."""
     i0 = pulse.i0
     if i0 < 2:
         return None
@@ -386,21 +432,26 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     s = max(sigma, 1e-3)
 
     before_free = follows and thrust is None
-    n_fit = 7 if before_free else 6
+    t_exit = t_switch + window if thrust is None and t_switch is not None and window is not None else None
+    after_free = t_exit is not None
+    n_fit = 6 + before_free + after_free
 
     def theta(x: np.ndarray) -> np.ndarray:
-        """_fly's parameters from the fit's x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, ln τ_a])."""
-        if not before_free:
+        """_fly's parameters from the fit's x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, a₂][, ln τ_a])."""
+        if not (before_free or after_free) and x.size == n_fit:
             return x
         ln_lag = x[n_fit] if x.size > n_fit else lag_prior
-        return np.concatenate([x[:6], [ln_lag], x[6:7]])
+        a0 = x[6] if before_free else vm.drag * x[2]
+        return np.concatenate([x[:6], [ln_lag, a0], x[n_fit - 1 : n_fit] if after_free else []])
 
     def resid(x: np.ndarray) -> np.ndarray:
-        """Residuals of x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, ln τ_a]); the disturbance's prior."""
-        traj, _, _ = _fly(theta(x), vm, thrust, t_end, t_switch)
+        """Residuals of x (theta's); the disturbance's prior."""
+        traj, _, _ = _fly(theta(x), vm, thrust, t_end, t_switch, t_exit)
         r = (_sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps) - ff) / s
         if thrust is not None and not pulse.held:
             return np.append(r, x[5] / DISTURBANCE_PRIOR_N)
+        if before_free and a0_prior is not None:
+            return np.append(r, (x[6] - a0_prior[0]) / max(a0_prior[1], 1e-3))
         return r
 
     t_end = float(tt[-1]) + 1e-6
@@ -420,8 +471,14 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     best: tuple[float, np.ndarray, OptimizeResult] | None = None
     starts = [(k_back, zeta0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
     k_warm = j - max(int(np.searchsorted(t, warm.t0, side="right")) - 1, 0) if warm is not None else 0
-    if warm is not None and 1 <= k_warm <= j:
+    if warm is not None and 1 <= k_warm <= j and (warm.before_free <= before_free) and (
+            (warm.t_exit is not None) <= after_free):
         starts = [(k_warm, warm.zeta)]
+        start = list(warm.params[:6])  # the levels it did not fit start where it held them
+        if before_free:
+            start.append(float(warm.params[6]) if warm.before_free else vm.drag * warm.v_in)
+        if after_free:
+            start.append(float(warm.params[-1]) if warm.t_exit is not None else float(warm.params[5]))
     else:
         warm = None
     for k_back, zeta0 in starts:
@@ -440,12 +497,13 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             lb.append(-5.0)
             ub.append(5.0)
         x0.append(0.0)
-        if before_free:
+        for level in ([vm.drag * v0 if a0_prior is None else a0_prior[0]] if before_free else []) + (
+                [0.0] if after_free else []):  # a₀, a₂
             lb.append(-vm.max_force)
             ub.append(vm.max_force)
-            x0.append(0.0)
+            x0.append(level)
         if warm is not None:
-            x0 = list(warm.params)
+            x0 = start
         x0 = list(np.clip(x0, lb, ub))
 
         try:
@@ -460,8 +518,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         return None
     cost, x_fit, res = best
     n = tt.size
-    x = np.append(x_fit, lag_prior)  # + ln τ_a, held at the vehicle's value
-    p = x.size
+    xc = np.append(x_fit, lag_prior)  # the fit's parameters, then ln τ_a (held at the vehicle's value)
+    p = xc.size
     jac = res.jac
     try:
         scale = max(2 * cost / max(n - x_fit.size, 1), 1.0)
@@ -480,33 +538,32 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         cov[-1, -1] = var_lag
     except np.linalg.LinAlgError:
         return None
-    # From here x is _fly's order (ln τ_a at LAG_PARAM, a₀ after it); cov and sens follow.
-    order = np.array(list(range(6)) + [p - 1] + list(range(6, p - 1)))
-    x, cov = x[order], cov[np.ix_(order, order)]
-    fitted = np.argsort(order)[: p - 1]  # the fitted parameters' places in x, in the fit's order
-    sens_full = np.zeros(p)
-    sens_full[fitted] = sens
-    traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])), t_switch)
+    x = theta(xc)  # _fly's order: ln τ_a at LAG_PARAM, a₀ and a₂ after it
+    traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])), t_switch, t_exit)
     impulse = _impulse(traj, x[3], t_sep if t_sep is not None else t_end)
     # Uncertainties of the impulse and of (v_in, Δv) through the fit's covariance.
-    grads = np.zeros((3, p))  # rows: J, v_in, Δv
+    grads = np.zeros((3, p))  # rows: J, v_in, Δv; columns: xc's
     grads[1, 2] = 1.0
     for i in range(p):
-        step = 1e-6 * max(abs(x[i]), 1e-3) if i != 3 else 1e-7
-        xp = x.copy()
+        step = 1e-6 * max(abs(xc[i]), 1e-3) if i != 3 else 1e-7
+        xp = xc.copy()
         xp[i] += step
-        trp, tsp, vsp = _fly(xp, vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3), t_switch)
+        trp, tsp, vsp = _fly(theta(xp), vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3),
+                             t_switch, t_exit)
         grads[0, i] = (_impulse(trp, xp[3], tsp if tsp is not None else t_end) - impulse) / step
         if v_sep is not None and vsp is not None:
-            grads[2, i] = ((xp[2] - vsp) - (x[2] - v_sep)) / step
+            grads[2, i] = ((xp[2] - vsp) - (xc[2] - v_sep)) / step
     full = grads @ cov @ grads.T
-    noise = grads[:, fitted] @ cov_fit @ grads[:, fitted].T
-    dv_lag = grads[1:] @ sens_full + grads[1:, LAG_PARAM]  # along the lag, x̂ moving with it
-    a_before = float(x[BEFORE_PARAM]) if before_free else vm.drag * float(x[2])
+    noise = grads[:, :-1] @ cov_fit @ grads[:, :-1].T
+    dv_lag = grads[1:, :-1] @ sens + grads[1:, -1]  # along the lag, x̂ moving with it
+    preload = None
+    if thrust is None:
+        a1 = float(x[5])
+        preload = (float(x[BEFORE_PARAM]), a1, float(x[AFTER_PARAM]) if after_free else a1)
     return PulseFit(k_contact=math.exp(x[0]), zeta=math.exp(x[1]), v_in=float(x[2]), t0=float(x[3]),
-                    lowpass_tau_s=float(x[4] * h), lowpass_substeps=substeps,
-                    preload=(a_before, float(x[5])) if thrust is None else None,
-                    t_switch=t_switch, actuator_lag_s=math.exp(float(x[LAG_PARAM])), cov=cov,
+                    lowpass_tau_s=float(x[4] * h), lowpass_substeps=substeps, preload=preload,
+                    t_switch=t_switch, t_exit=t_exit, before_free=before_free, a0_prior=a0_prior,
+                    actuator_lag_s=math.exp(float(x[LAG_PARAM])), cov=cov,
                     t_separation=t_sep, v_out=v_sep, impulse=impulse,
                     impulse_sigma=float(math.sqrt(max(full[0, 0], 0.0))), dv_cov=full[1:, 1:],
                     dv_noise_cov=noise[1:, 1:], dv_lag=dv_lag, lag_sigma=vm.actuator_lag_sigma,
@@ -541,13 +598,38 @@ def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray
 
 
 def _fitted_step(fit: PulseFit, t: np.ndarray) -> np.ndarray:
-    """The no-command thrust the pulse fit found: a₀, then toward a₁ from `t_switch`."""
+    """The no-command thrust the pulse fit found: a₀, then toward a₁ from `t_switch`
+    (and toward a₂ from `t_exit`), each through the actuator lag."""
     if fit.preload is None:
         return np.zeros(t.size)
-    a0, a1 = fit.preload
-    since = t - (fit.t_switch if fit.t_switch is not None else fit.t0)
-    lagged = a1 + (a0 - a1) * np.exp(-np.maximum(since, 0.0) / fit.actuator_lag_s)
-    return np.where(since < 0.0, a0, lagged)
+    a0, a1, a2 = fit.preload
+    out = np.full(t.size, a0, dtype=float)
+    steps = ((fit.t_switch if fit.t_switch is not None else fit.t0, a1 - a0), (fit.t_exit, a2 - a1))
+    for at, change in steps:  # the lag is linear: its step responses add
+        if at is not None:
+            out += change * -np.expm1(-np.maximum(t - at, 0.0) / fit.actuator_lag_s)
+    return out
+
+
+STATE_ENTRY_S = (-0.02, 0.05)  # the logged `impact` entry that belongs to a pulse: this near its onset
+
+
+def impact_window(state: Signal | None, t_onset: float, default: float) -> float:
+    """How long the controller held `impact` for the pulse at `t_onset`: from the logged
+    state (its exit less its entry, so the topic's own delay cancels), else `default`
+    (the vehicle's T_imp)."""
+    if state is None or len(state) < 2:
+        return default
+    t, impact = state.t, state.values.astype(int) == int(ControllerState.IMPACT)
+    entries = np.nonzero(impact[1:] & ~impact[:-1])[0] + 1
+    near = entries[(t[entries] >= t_onset + STATE_ENTRY_S[0]) & (t[entries] <= t_onset + STATE_ENTRY_S[1])]
+    if near.size == 0:
+        return default
+    after = np.nonzero(~impact[near[0]:])[0]
+    if after.size == 0:
+        return default
+    window = float(t[near[0] + after[0]] - t[near[0]])
+    return window if 0.0 < window < 1.0 else default
 
 
 def _impact_switch(t: np.ndarray, f: np.ndarray, pulse: Pulse, vm: VehicleModel) -> float | None:
@@ -619,7 +701,9 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         # fitted that far (at least to the separation), enough for its drop to place the
         # estimator's lag.
         t_sep = fit.t_separation if fit.t_separation is not None else t0
-        t_hi = min(t_hi, max(t_sep, (fit.t_switch if fit.t_switch is not None else t0) + vm.impact_window))
+        t_exit = fit.t_exit if fit.t_exit is not None else (
+            (fit.t_switch if fit.t_switch is not None else t0) + vm.impact_window)
+        t_hi = min(t_hi, max(t_sep, t_exit))
     t1 = fit.t_separation if fit.t_separation is not None else t0
     h = 2e-4
     n_back = int(math.ceil((t0 - t_lo) / h))
@@ -635,13 +719,11 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     b, m = vm.drag, vm.mass
     rho = math.exp(-b * h / m)
     gain = (1 - rho) / b if b > 0 else h / m
-    from scipy.signal import lfilter
-
     phi = rho ** np.arange(grid.size)
     # Responses of v, from rest at the grid start, to a constant disturbance and to the
     # known input (thrust minus the fitted contact force).
-    psi = np.concatenate([[0.0], lfilter([gain], [1.0, -rho], np.ones(mid.size))])
-    w = np.concatenate([[0.0], lfilter([gain], [1.0, -rho], known)])
+    psi = np.concatenate([[0.0], first_order(np.ones(mid.size), rho, gain)])
+    w = np.concatenate([[0.0], first_order(known, rho, gain)])
     basis = np.column_stack([phi, psi])
     tv, vv = vel.t, vel.values
     sel = (tv - lags.max() >= grid[0]) & (tv - lags.min() <= grid[-1])
@@ -649,16 +731,22 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     if tv.size < 8:
         return None
 
-    def design(lag: float) -> tuple[np.ndarray, np.ndarray]:
-        tq = tv - lag
-        X = np.column_stack([np.interp(tq, grid, basis[:, j]) for j in range(basis.shape[1])])
+    def design(lag: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """The design (…, n, 2) and targets (…, n) at each lag."""
+        tq = tv - np.asarray(lag, dtype=float)[..., None]
+        X = np.stack([np.interp(tq, grid, basis[:, j]) for j in range(basis.shape[1])], axis=-1)
         return X, vv - np.interp(tq, grid, w)
 
-    rss = np.full(lags.size, np.inf)
-    for i, lag in enumerate(lags):
-        X, y = design(float(lag))
-        coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-        rss[i] = float(np.sum((y - X @ coef) ** 2))
+    # Every lag's two-column least squares at once, by its normal equations.
+    X_all, y_all = design(lags)
+    xtx = np.einsum("lni,lnj->lij", X_all, X_all)
+    xty = np.einsum("lni,ln->li", X_all, y_all)
+    try:
+        coefs = np.linalg.solve(xtx, xty[..., None])[..., 0]
+        rss = np.einsum("ln,ln->l", y_all, y_all) - np.einsum("li,li->l", coefs, xty)
+    except np.linalg.LinAlgError:
+        rss = np.array([np.sum((y - X @ np.linalg.lstsq(X, y, rcond=None)[0]) ** 2) for X, y in zip(X_all, y_all)])
+    rss = np.maximum(rss, 0.0)
     lag = best_lag(lags, rss)
     X, y = design(lag)
     coef, *_ = np.linalg.lstsq(X, y, rcond=None)
@@ -681,7 +769,9 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     return VelocityFit(v_in, v_out, cov, lag, float(coef[1]), math.sqrt(s2), int(tv.size), chi2)
 
 
-VELOCITY_LAGS = np.arange(0.0, 0.0405, 0.0005)  # the estimator's lags searched, s
+# The estimator's lags searched, s. Below zero too: against a force on its receive times
+# (a Float64 has no stamp), a stamped velocity leads by the force's receive lag, 2–8 ms.
+VELOCITY_LAGS = np.arange(-0.010, 0.0405, 0.0005)
 
 
 def best_lag(lags: np.ndarray, cost: np.ndarray) -> float:
@@ -707,15 +797,46 @@ def pooled_velocity_lag(estimates: list[PulseEstimate]) -> float | None:
     return best_lag(VELOCITY_LAGS, np.sum(curves, axis=0))
 
 
-def _line_at(t: np.ndarray, v: np.ndarray, at: float) -> tuple[float, float] | None:
-    if t.size < 2:
-        return None
+def _line(t: np.ndarray, v: np.ndarray, at: float) -> tuple[np.ndarray, np.ndarray]:
+    """A line through (t, v): its (level at `at`, slope) and their covariance."""
     A_ = np.column_stack([np.ones_like(t), t - at])
     coef, *_ = np.linalg.lstsq(A_, v, rcond=None)
     resid = v - A_ @ coef
     s2 = float(resid @ resid / max(t.size - 2, 1))
-    var = float(np.linalg.pinv(A_.T @ A_)[0, 0] * s2)
-    return float(coef[0]), math.sqrt(max(var, 0.0))
+    return coef, np.linalg.pinv(A_.T @ A_) * s2
+
+
+def _line_at(t: np.ndarray, v: np.ndarray, at: float) -> tuple[float, float] | None:
+    if t.size < 2:
+        return None
+    coef, cov = _line(t, v, at)
+    return float(coef[0]), math.sqrt(max(float(cov[0, 0]), 0.0))
+
+
+THRUST_BEFORE_S = 0.06  # the velocity this long before a touch tells the thrust then
+THRUST_BEFORE_MIN_SAMPLES = 6
+THRUST_BEFORE_MARGIN_S = 0.002  # ... ending this long before it
+
+
+def thrust_before(vel: Signal | None, t_onset: float, t_free: float, vm: VehicleModel,
+                  lag: float) -> tuple[float, float] | None:
+    """The thrust at the touch, from the momentum equation before it: `a₀ = m·v̇ + b·v`
+    from a line through the velocity over the last THRUST_BEFORE_S (not before
+    `t_free`, the previous pulse's end; the velocity taken `lag` back), with its sigma;
+    None where too few samples. Soon after another touch the approach law is still
+    catching up (on our flights 1.2 N against drag·v⁻ = 0.02 N), and the pulse's own
+    samples barely tell it; the law eases as the speed comes up, so the line ends at
+    the touch."""
+    if vel is None:
+        return None
+    lo = max(t_onset - THRUST_BEFORE_S, t_free + 0.01)
+    tv = vel.t - lag
+    sel = (tv >= lo) & (tv <= t_onset - THRUST_BEFORE_MARGIN_S)
+    if int(sel.sum()) < THRUST_BEFORE_MIN_SAMPLES:
+        return None
+    coef, cov = _line(tv[sel], vel.values[sel], t_onset)
+    grad = np.array([vm.drag, vm.mass])
+    return float(grad @ coef), math.sqrt(max(float(grad @ cov @ grad), 0.0))
 
 
 @dataclass(kw_only=True)
@@ -773,6 +894,15 @@ def _guarded(what: str, pulse: Pulse, notes: list[str], func, *args):
 
 
 COR_RANGE = (0.0, 1.2)  # beyond it a CoR is a failed estimate, not a surface property
+
+
+def _better(fit: PulseFit, free: PulseFit | None, sigma: float) -> PulseFit:
+    """`free` (one more thrust level fitted) where the samples ask for it (a
+    likelihood-ratio test at 95%, scaled by the fit's own χ² per degree of freedom)."""
+    if free is None:
+        return fit
+    gain = _chi2(fit, sigma) - _chi2(free, sigma)
+    return free if gain > CHI2_95_ONE * max(_chi2(free, sigma) / max(free.n - free.params.size, 1), 1.0) else fit
 
 
 def _physical_cor(est: Estimate) -> Estimate:
@@ -834,6 +964,8 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     hi = seg.pulses[index + 1].i0 - 1 if index + 1 < len(seg.pulses) else f.size - 1
     command = flight.thrust_command()
     thrust = None
+    if command is None:
+        vm = replace(vm, impact_window=impact_window(flight.get("state"), pulse.t_onset, vm.impact_window))
     t_win_lo = seg.t[lo] if index > 0 else max(pulse.t_onset - 0.3, 0.0)
     t_win_hi = seg.t[hi] if index + 1 < len(seg.pulses) else pulse.t_separation + 0.3
     t_win_lo = max(t_win_lo, pulse.t_onset - 0.3)
@@ -846,19 +978,36 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                      f"(< {MIN_SAMPLES}): its estimates are less accurate")
     if first is not None:
         fit = first.fit
-    else:
+    elif warm is not None:
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
-                       warm, warm is not None and warm.params.size > 6)
+                       warm, warm.before_free, vm.impact_window if warm.t_exit is not None else None, warm.a0_prior)
+    else:
+        fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
         follows = index > 0 and pulse.t_onset - seg.pulses[index - 1].t_separation <= AFTER_TOUCH_S
-        if fit is not None and thrust is None and follows and warm is None:
+        if fit is not None and thrust is None and follows:
             # Soon after another touch the controller may still push (that touch's impact
             # feed-forward, or the approach law catching up): the thrust before the
-            # switch, fitted too, where the samples ask for it (a likelihood-ratio test).
-            free = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm,
-                            thrust, None, True)
-            if free is not None and _chi2(fit, seg.noise_n) - _chi2(free, seg.noise_n) > CHI2_95_ONE * max(
-                    _chi2(free, seg.noise_n) / max(free.n - free.params.size, 1), 1.0):
-                fit = free
+            # switch, fitted too, held to what the velocity before says, or else where
+            # the samples ask for it.
+            prior = None
+            vel = flight.get("velocity")
+            if vel is not None and len(vel) >= 4:  # the velocity's lag: the log's, or this pulse's own
+                lag_here = velocity_lag
+                if lag_here is None:
+                    own = _guarded("velocity fit", pulse, [], fit_velocity, vel, fit, vm, thrust, t_win_lo, t_win_hi,
+                                   VELOCITY_LAGS)
+                    lag_here = own.lag if own is not None else 0.0
+                prior = thrust_before(vel, pulse.t_onset, seg.pulses[index - 1].t_separation, vm, lag_here)
+            free = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
+                            vm, thrust, None, True, None, prior)
+            fit = (free or fit) if prior is not None else _better(fit, free, seg.noise_n)
+        if fit is not None and thrust is None and fit.t_switch is not None and (
+                fit.t_switch + vm.impact_window + 2.0 * vm.actuator_lag
+                < (fit.t_separation if fit.t_separation is not None else float(t[min(hi, pulse.i1)]))):
+            # A pulse that outlasts the impact window: the thrust after it, fitted too.
+            fit = _better(fit, _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
+                                        vm, thrust, fit, fit.before_free, vm.impact_window, fit.a0_prior),
+                          seg.noise_n)
     checks: dict[str, float | None] = {}
     vel = flight.get("velocity")
     vfit = None
@@ -921,8 +1070,8 @@ def _stiffness_and_surface_cor(pulse: Pulse, fit: PulseFit | None, thrust: Thrus
     k = fit.k_contact
     spread = math.exp(min(Z95 * sd[0], 50.0))
     # the actuator lag's signed part of each sigma (cov[·, L] = sensitivity · σ_lag²)
-    lag_sd = math.sqrt(max(float(fit.cov[LAG_PARAM, LAG_PARAM]), 1e-300))
-    k_common, z_common = float(fit.cov[0, LAG_PARAM]) / lag_sd, float(fit.cov[1, LAG_PARAM]) / lag_sd
+    lag_sd = math.sqrt(max(float(fit.cov[-1, -1]), 1e-300))
+    k_common, z_common = float(fit.cov[0, -1]) / lag_sd, float(fit.cov[1, -1]) / lag_sd
     k_est = Estimate(k, (k / spread, k * spread),
                      "whole-pulse least-squares fit of the no-tension Kelvin–Voigt model"
                      + (" (thrust from the logged command)" if thrust is not None
@@ -962,34 +1111,36 @@ def _apparent_cor(pulse: Pulse, fit: PulseFit | None, vfit: VelocityFit | None, 
         v_out_est = v_out_est or Estimate.absent("no velocity signal")
     if fit is None or vfit is None:
         return v_in_est, v_out_est, cor_est
-    # The actuator lag moves the fit's v⁻ and Δv together (`dv_lag`): the two measures of
-    # v⁻ are weighed by their independent (noise) errors, and the lag's common part is
-    # carried through to v⁻, v⁺ and the CoR with its signs.
-    v_fit, var_fit = fit.v_in, float(fit.dv_noise_cov[0, 0])
-    v_vel, var_vel = vfit.v_in, float(vfit.cov[0, 0])
-    w_fit, w_vel = 1.0 / max(var_fit, 1e-12), 1.0 / max(var_vel, 1e-12)
-    share = w_fit / (w_fit + w_vel)
-    v_in = share * v_fit + (1.0 - share) * v_vel
-    var_in = 1.0 / (w_fit + w_vel)
+    # The fit gives v⁻ and Δv together, and often their ratio far better than either (a
+    # free thrust trades the pulse's scale against its shape): the velocity signal's v⁻,
+    # independent of the force, updates both (a Gaussian update of the pair), so Δv moves
+    # with the v⁻ it belongs to. The actuator lag moves the fit's v⁻ and Δv together
+    # (`dv_lag`, the velocity not at all): its common part is carried through with its signs.
+    prior = np.asarray(fit.dv_noise_cov, dtype=float)
+    v_fit, v_vel, var_vel = fit.v_in, vfit.v_in, max(float(vfit.cov[0, 0]), 1e-12)
+    gain = prior[:, 0] / (max(float(prior[0, 0]), 1e-12) + var_vel)
+    dv_fit = fit.v_in - fit.v_out if fit.v_out is not None else 0.0
+    v_in, dv = np.array([v_fit, dv_fit]) + gain * (v_vel - v_fit)
+    post = prior - np.outer(gain, prior[0])
     birge = (v_fit - v_vel) ** 2 / (float(fit.dv_cov[0, 0]) + var_vel)
-    var_in *= max(birge, 1.0)
-    lag_in, lag_dv = share * float(fit.dv_lag[0]), float(fit.dv_lag[1])
+    post *= max(birge, 1.0)
+    lag_in, lag_dv = np.asarray(fit.dv_lag, dtype=float) - gain * float(fit.dv_lag[0])
     var_lag = fit.lag_sigma**2
     checks["approach_velocity_from_velocity_mps"] = v_vel
     checks["approach_velocity_from_force_fit_mps"] = v_fit
-    v_in_est = Estimate.normal(v_in, math.sqrt(var_in + lag_in**2 * var_lag),
+    v_in_est = Estimate.normal(float(v_in), math.sqrt(post[0, 0] + lag_in**2 * var_lag),
                                "velocity signal (lag-corrected) and force fit combined")
     if fit.separated and fit.v_out is not None and not pulse.held:
-        dv, var_dv = fit.v_in - fit.v_out, float(fit.dv_noise_cov[1, 1])
-        v_out_est = Estimate.normal(v_in - dv, math.sqrt(var_in + var_dv + (lag_in - lag_dv) ** 2 * var_lag),
+        var_out = post[0, 0] + post[1, 1] - 2.0 * post[0, 1]
+        v_out_est = Estimate.normal(float(v_in - dv), math.sqrt(max(var_out, 0.0) + (lag_in - lag_dv) ** 2 * var_lag),
                                     "v⁻ less the fitted change of velocity (force impulse and thrust)")
         e = dv / v_in - 1.0
-        var_e = (var_dv / v_in**2 + (dv / v_in**2) ** 2 * var_in
-                 + (lag_dv / v_in - dv / v_in**2 * lag_in) ** 2 * var_lag)
-        cor_est = Estimate.normal(e, math.sqrt(max(var_e, 0.0)),
+        grad = np.array([-dv / v_in**2, 1.0 / v_in])
+        var_e = float(grad @ post @ grad) + float(grad @ (lag_in, lag_dv)) ** 2 * var_lag
+        cor_est = Estimate.normal(float(e), math.sqrt(max(var_e, 0.0)),
                                   "−v⁺/v⁻ at the fitted onset and separation: v⁻ from the velocity "
                                   "signal and the force fit, Δv from the force impulse and the thrust",
-                                  common=(lag_dv / v_in - dv / v_in**2 * lag_in) * fit.lag_sigma)
+                                  common=float(grad @ (lag_in, lag_dv)) * fit.lag_sigma)
     checks["velocity_lag_s"] = vfit.lag
     if vfit.v_out is not None:
         checks["cor_velocity_level"] = -vfit.v_out / vfit.v_in

@@ -86,3 +86,25 @@ def _decayed_sums(node_t: np.ndarray, contribution: np.ndarray, y0: float, tau: 
 def cutoff_to_tau(cutoff_hz: float) -> float:
     """A first-order low-pass's time constant from its cut-off frequency (0: none)."""
     return 1.0 / (2.0 * np.pi * cutoff_hz) if cutoff_hz > 0 else 0.0
+
+
+def first_order(x: np.ndarray, rho: float, gain: float, zi: float = 0.0) -> np.ndarray:
+    """`y[n] = gain·x[n] + rho·y[n−1]`, `y[0] = gain·x[0] + zi` (scipy's
+    `lfilter([gain], [1, −rho], x, zi=[zi])`; scipy.signal costs 0.4 s to import).
+    In blocks short enough that `rho^−k` stays finite: within one, the recursion is a
+    cumulative sum of `x·rho^−k`, whose rounding stays relative to `y`."""
+    x = np.asarray(x, dtype=float)
+    y = np.empty_like(x)
+    if x.size == 0:
+        return y
+    if not 0.0 < rho <= 1.0:
+        raise ValueError(f"first_order needs 0 < rho ≤ 1 (got {rho})")
+    block = x.size if rho == 1.0 else max(1, min(x.size, int(300.0 / -np.log(rho))))
+    powers = rho ** np.arange(block)
+    carry = zi
+    for s in range(0, x.size, block):
+        n = min(block, x.size - s)
+        p = powers[:n]
+        y[s : s + n] = p * (carry + gain * np.cumsum(x[s : s + n] / p))
+        carry = rho * y[s + n - 1]
+    return y

@@ -168,6 +168,10 @@ class BagLog:
                 with self.path.open("rb") as fh:
                     payload = first_payload(fh, self._ros1_index, cids[0]) if cids else None
                 return frame_id(payload) if payload else None
+            if (mcap := self._mcap_file()) is not None:
+                from .mcaplog import McapLog
+
+                return McapLog(mcap, self.time)._first_frame(topic)
             import sqlite3
 
             for db in self._sqlite_files():
@@ -189,6 +193,30 @@ class BagLog:
         files = storage_files(self.path)
         return files if files and all(f.suffix == ".db3" for f in files) else []
 
+    def _mcap_file(self) -> Path | None:
+        """The one MCAP storage file of a ROS 2 bag directory (None: another storage, or split)."""
+        if not self.path.is_dir():
+            return None
+        files = storage_files(self.path)
+        return files[0] if len(files) == 1 and files[0].suffix == ".mcap" else None
+
+    def _read_fast_mcap(self, path: Path, collector: Collector) -> set[str]:
+        """MCAP storage through the MCAP fast path (rosbags decodes it message by message),
+        on the bag's clock; the topics left over, for rosbags."""
+        from .mcaplog import McapLog
+
+        try:
+            storage = McapLog(path, self.time)
+        except (UnreadableLog, OSError):
+            return set(collector.wanted)
+        if storage.recovered is not None:  # damage: rosbags says what it can read
+            return set(collector.wanted)
+        left = storage._decode_fast(collector, origin=self.origin)
+        if storage.bad_chunks:
+            self.warnings.append(f"{len(storage.bad_chunks)} damaged chunks were skipped: "
+                                 + "; ".join(storage.bad_chunks[:3]))
+        return left
+
     def _read_fast(self, collector: Collector) -> set[str]:
         """Bulk-decode the fixed-layout topics (SQLite3 storage, or a ROS 1 bag through its
         index records); return the topics left over for rosbags."""
@@ -197,6 +225,8 @@ class BagLog:
         from .layouts import supports
 
         wanted = collector.wanted
+        if (mcap := self._mcap_file()) is not None:
+            return self._read_fast_mcap(mcap, collector)
         files = self._sqlite_files()
         types = {t: ty for t, ty, _ in self._connections}
         fast = {topic for topic, items in wanted.items()

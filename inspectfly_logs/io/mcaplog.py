@@ -185,10 +185,13 @@ class McapLog:
                             collector.stamp_aligned)
         return Flight(source, signals)
 
-    def _decode_fast(self, collector: Collector) -> set[str]:
-        """Bulk-decode the fixed-layout topics (mcapfast.py); return the topics left over."""
+    def _decode_fast(self, collector: Collector, origin: int | None = None) -> set[str]:
+        """Bulk-decode the fixed-layout topics (mcapfast.py); return the topics left over.
+        `origin`: the clock's zero the times are taken from (a bag's, for its storage file)."""
         from . import mcapfast
         from .layouts import supports
+
+        origin = self.origin if origin is None else origin
 
         wanted = collector.wanted
         if self._summary is None or not self._summary.chunk_indexes or self.time == "header":
@@ -214,7 +217,7 @@ class McapLog:
         for cid, topic in fast.items():
             if cid in decoded:
                 times, values = decoded.pop(cid)  # one channel's columns at a time: memory
-                add_columns(collector, wanted[topic], times - self.origin, values, topic, self.origin)
+                add_columns(collector, wanted[topic], times - origin, values, topic, origin)
         self.decoded_fast = set(fast.values())
         return set(wanted) - set(fast.values())
 

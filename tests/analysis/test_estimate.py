@@ -1,5 +1,7 @@
 """Estimators on simulated impacts with known truth."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from analysis_helpers import sim_and_analyze, simulated
@@ -328,3 +330,92 @@ def test_a_bounce_without_a_command_fits_the_push_it_began_under():
     assert bounce.t_onset - an.pulses[0].t_separation < 0.05 and bounce.fit.params.size == 7  # a₀ fitted
     assert bounce.cor_surface.ci[0] <= e_s <= bounce.cor_surface.ci[1]
     assert an.pulses[0].fit.params.size == 6  # the first touch, after a steady approach: drag·v⁻
+
+
+_LONG_CARDBOARD = {  # a flight of the accuracy sweep (seed 2026, no. 233): a 52 ms pulse, T_imp 30 ms
+    "surface": {"material": "cardboard", "surface_stiffness_n_per_m": 12654.506577523194,
+                "cor_surface": 0.3627911974664983},
+    "flight": {"mode": "exploratory", "seed": 1218711479},
+    "vehicle": {"mass_kg": 3.393858874305921, "tool_stiffness_n_per_m": 89895.57376184536,
+                "actuator_lag_s": 0.008100650348193988},
+    "controller": {"approach_velocity_mps": 0.2077544506066691, "force_on_n": 0.9525043892256424,
+                   "force_off_n": 0.304192643172422, "desired_force_n": 3.724498001370153,
+                   "hover_time_s": 1.7467878860405628, "hover_between_s": 1.9784750265434317,
+                   "approaches": 1, "contact_time_s": 0.0},
+    "sensors": {"force_rate_hz": 1061.1776185283688, "force_noise_n": 0.07364603373994218,
+                "force_bias_n": 0.050073912517534125, "force_drift_n_per_s": -0.005770819143039825,
+                "velocity_rate_hz": 120.35525610208661, "velocity_noise_mps": 0.009708491486781802,
+                "velocity_lag_s": 0.006818290163377907, "position_rate_hz": 67.83834838306777,
+                "position_noise_m": 0.0022396051618986134, "force_sign": -1.0},
+    "disturbance": {"sigma_n": 0.08992059469054993, "tau_s": 0.30636462102463957}}
+
+
+@pytest.mark.parametrize("with_state", [True, False])
+def test_a_pulse_that_outlasts_the_impact_window_fits_the_thrust_after_it(with_state):
+    """Without a command, a soft pulse longer than T_imp is pushed by the law the
+    controller switches to after it (here `retreat`, −1.6 N against the feed-forward's
+    +3 N). Held to the feed-forward, its K_t came out 56% off; with the thrust after the
+    window fitted too (the window from the logged state, else the vehicle's T_imp),
+    within 3%, and the intervals hold the truth."""
+    res = simulated(_LONG_CARDBOARD)
+    del res.flight.signals["command"]
+    if not with_state:
+        del res.flight.signals["state"]
+    vehicle = replace(res.scenario.vehicle, vehicle=replace(res.scenario.vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    est, surface = an.pulses[0], res.truth["surface"]
+    assert est.fit.t_exit is not None and est.fit.t_exit - est.fit.t_switch == pytest.approx(0.03, abs=0.003)
+    assert est.fit.preload[2] < 0.0 < est.fit.preload[1]  # the retreat's pull after the feed-forward's push
+    assert est.k_contact.value == pytest.approx(surface["contact_stiffness_n_per_m"], rel=0.03)
+    for value, truth in ((est.k_contact, surface["contact_stiffness_n_per_m"]),
+                         (est.cor_surface, surface["cor_surface"]), (est.cor, res.truth["pulses"][0]["cor"])):
+        assert value.ci[0] <= truth <= value.ci[1]
+
+
+def test_a_second_hit_without_a_command_takes_its_push_from_the_velocity_before():
+    """The second hit of an approach, 0.19 s after the first bounce: the approach law is
+    still catching up (1.24 N, against drag·v⁻ = 0.02 N), which the pulse's 25 samples
+    barely tell. The velocity's slope before the touch gives it (`thrust_before`), and
+    the fit holds its a₀ to that: held to drag·v⁻, the CoR came out 0.014 off at 3 σ."""
+    spec = {"surface": {"material": "drywall"}, "flight": {"seed": 12},
+            "controller": {"approaches": 2, "hits_per_approach": 2, "hover_between_s": 0.6},
+            "sensors": {"velocity_lag_s": 0.015}}
+    res = simulated(spec)
+    command = res.flight.signals.pop("command")
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    second, truth = an.pulses[1], res.truth["pulses"][1]
+    pushed = float(np.interp(second.t_onset - 0.005, command.t, command.values))
+    assert pushed > 1.0 and second.fit.before_free
+    assert second.fit.preload[0] == pytest.approx(pushed, abs=0.25)
+    assert second.cor.ci[0] <= truth["cor"] <= second.cor.ci[1]
+    assert second.cor.value == pytest.approx(truth["cor"], abs=0.008)
+
+
+def test_the_impact_window_is_read_off_the_logged_state():
+    """Its exit less its entry: the state topic's own delay cancels."""
+    from inspectfly_logs.analysis.estimate import impact_window
+    from inspectfly_logs.flight import Signal
+
+    t = np.arange(0.0, 1.0, 0.002) + 0.006  # a 6 ms delay on every message
+    codes = np.where((t >= 0.506) & (t < 0.626), 2, 1)
+    state = Signal(np.round(t * 1e9).astype(np.int64), codes, "", "state")
+    assert impact_window(state, 0.502, 0.03) == pytest.approx(0.12, abs=1e-9)
+    assert impact_window(state, 0.2, 0.03) == 0.03  # no entry near that onset: the vehicle's
+    assert impact_window(None, 0.502, 0.03) == 0.03
+
+
+def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocity():
+    """A 250 Hz sensor on foam, no command: the free thrust trades the pulse's scale
+    against its shape, so the fit alone knows v⁻ and Δv to ±50% but their ratio to a
+    few percent. The velocity signal's v⁻ updates the pair together; Δv combined alone
+    with that v⁻ gave CoRs of 0.5–0.7 (truth 0.25) inside intervals ±5 wide."""
+    for seed in (3, 4, 5):
+        spec = {"surface": {"material": "foam"}, "flight": {"seed": seed},
+                "sensors": {"force_rate_hz": 250.0, "velocity_rate_hz": 200.0}}
+        res = simulated(spec)
+        del res.flight.signals["command"]
+        an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+        est, truth = an.pulses[0], res.truth["pulses"][0]["cor"]
+        half = 0.5 * (est.cor.ci[1] - est.cor.ci[0])
+        assert abs(est.cor.value - truth) < 0.025 and half < 0.03
+        assert abs(est.cor.value - truth) < 1.5 * half  # an interval of the error's size, not 100 times it

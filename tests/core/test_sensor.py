@@ -71,3 +71,14 @@ def test_the_running_sums_are_the_recurrence(tau: float) -> None:
     for i in range(nodes.size - 1):
         ref[i + 1] = np.exp(-(nodes[i + 1] - nodes[i]) / tau) * ref[i] + contribution[i]
     np.testing.assert_allclose(y, ref, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("rho", [0.99997, 0.9, 0.1, 1e-5, 1.0])
+def test_the_first_order_recursion_is_scipys_lfilter(rho):
+    from scipy.signal import lfilter
+
+    from inspectfly_logs.core.sensor import first_order
+
+    x = np.random.default_rng(0).normal(size=5000)
+    expected = lfilter([0.3], [1.0, -rho], x, zi=[0.7])[0]
+    assert np.allclose(first_order(x, rho, 0.3, 0.7), expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
