@@ -42,6 +42,19 @@ def test_bag_round_trip_is_exact(simulated, written, name):
         np.testing.assert_array_equal(back.values, original.values, err_msg=f"{name} {role}")
 
 
+@pytest.mark.parametrize("name", ["ros1", "ros2_sqlite3", "ros2_mcap"])
+def test_a_bags_fixed_layout_topics_are_decoded_in_bulk(written, name):
+    """MCAP storage too goes through the MCAP fast path (rosbags decodes it message by
+    message: 0.5 s of a 15 s validation flight's 1.3)."""
+    reader = open_log(written[name])
+    reports = choose_signals(reader, {})
+    read_flight(reader, reports)
+    topics = {t.name for t in reader.topics()}
+    wanted = {t for t in topics for role in ("force", "velocity")
+              if reports[role].choice.selector.path.startswith(t + ".")}
+    assert len(wanted) == 2 and wanted <= reader.decoded_fast
+
+
 def test_same_impacts_in_every_format(simulated, written):
     results = {}
     for name, path in written.items():
