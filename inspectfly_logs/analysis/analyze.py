@@ -25,6 +25,7 @@ from .estimate import (
     PulseEstimate,
     SurfaceEstimate,
     VehicleModel,
+    VelocityLag,
     combine_surface,
     contact_metrics,
     estimate_pulse,
@@ -65,7 +66,7 @@ def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
 PARALLEL_MIN_PULSES = 16  # below this a process pool costs more than it saves
 
 
-def _estimate(shared: tuple[Flight, Segmentation, VehicleModel, float | None, list[PulseEstimate] | None],
+def _estimate(shared: tuple[Flight, Segmentation, VehicleModel, VelocityLag | None, list[PulseEstimate] | None],
               index: int) -> PulseEstimate:
     """One pulse's estimates; a failure anywhere in them fails that pulse alone. Again at
     the log's velocity and actuator lags, its fit started from the first pass's."""
@@ -92,7 +93,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
     measured = None
     if lag is not None:
         try:
-            measured = actuator_lag_from_log(flight.thrust_command(), flight.get("velocity"), seg, model, lag)
+            measured = actuator_lag_from_log(flight.thrust_command(), flight.get("velocity"), seg, model, lag.lag)
         except NUMERIC_ERRORS:
             measured = None  # the vehicle's lag stands
     if measured is not None and lag is not None:

@@ -4,16 +4,19 @@ Pure numerics on a Flight and its Segmentation. Per pulse:
 
 - **whole-pulse fit**: the no-tension Kelvin–Voigt model (contact.py) flown exactly
   (dynamics.py) from the touch, with the applied thrust reconstructed from the
-  logged command through the actuator lag (a constant fitted preload when no
-  command is logged), fitted to the bias-corrected force samples by non-linear
-  least squares: `K_t`, `ζ`, `v⁻` and the onset time free. It gives `K_t`, the
+  logged command through the actuator lag, fitted to the bias-corrected force
+  samples by non-linear least squares: `K_t`, `ζ`, `v⁻` and the onset time free.
+  Without a command the thrust is the controller's (physics.md §4) as levels to fit:
+  a₀ until it switches to `impact` (drag·v⁻ after a steady approach; soon after
+  another touch fitted, held to the velocity's slope before it), a₁ for its impact
+  window, and a₂ after it where the pulse outlasts the window. It gives `K_t`, the
   surface CoR `e_s = e(ζ)`, the separation and the impulse, with their covariance.
 - **apparent CoR** `−v⁺/v⁻`: the vehicle's momentum equation `m·v̇ = a + d − b·v − F`
   with the fitted force and the reconstructed thrust, fitted to the velocity
   samples for the velocity's level, a constant disturbance `d` and the estimator's
-  lag; `v⁻`, `v⁺` are its values at the fitted onset and separation. The velocity
-  signal alone leaves about ±0.05 at 100 Hz and 5 mm/s; the force impulse carries
-  the change of velocity far more precisely.
+  lag (the log's, pooled). Its v⁻ updates the pulse fit's (v⁻, Δv) together, and
+  `−v⁺/v⁻ = Δv/v⁻ − 1`. The velocity signal alone leaves about ±0.05 at 100 Hz and
+  5 mm/s; the force impulse carries the change of velocity far more precisely.
 - cross-checks: the velocity-only ratio (lag-corrected), impulse–momentum
   `(J − A)/(m·v⁻) − 1`, the fit's own CoR, `K_t` from duration and from peak force.
 """
@@ -692,8 +695,9 @@ class VelocityFit:
 
 
 def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | None,
-                 t_lo: float, t_hi: float, lags: np.ndarray) -> VelocityFit | None:
-    """The momentum equation fitted to the velocity samples (module doc)."""
+                 t_lo: float, t_hi: float, lags: np.ndarray, lag_sigma: float = 0.0) -> VelocityFit | None:
+    """The momentum equation fitted to the velocity samples (module doc). `lag_sigma`:
+    the uncertainty of a single given lag (the log's), carried into v⁻ and v⁺."""
     t0 = fit.t0
     if thrust is None:
         # Without a command the thrust is the pulse fit's step, which holds only while the
@@ -765,6 +769,16 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         v_out = None
         G = g_in[None, :]
     cov = G @ cov_p @ G.T
+    if lag_sigma > 0:
+        # v⁻ (and v⁺) where the velocity drops fast move with the lag: its uncertainty
+        # adds, along the same direction for both
+        moved = []
+        for shifted in (lag - lag_sigma, lag + lag_sigma):
+            Xs, ys = design(shifted)
+            cs, *_ = np.linalg.lstsq(Xs, ys, rcond=None)
+            moved.append(G @ cs + (np.array([w[k0], np.interp(t1, grid, w)])[: G.shape[0]]))
+        shift = 0.5 * (moved[1] - moved[0])
+        cov = cov + np.outer(shift, shift)
     chi2 = rss / max(float(rss.min()) / dof, 1e-30)
     return VelocityFit(v_in, v_out, cov, lag, float(coef[1]), math.sqrt(s2), int(tv.size), chi2)
 
@@ -786,15 +800,29 @@ def best_lag(lags: np.ndarray, cost: np.ndarray) -> float:
     return lag
 
 
-def pooled_velocity_lag(estimates: list[PulseEstimate]) -> float | None:
+VELOCITY_LAG_SIGMA_FLOOR_S = 0.0005  # the grid's step: the pooled lag is not known better
+
+
+@dataclass(frozen=True)
+class VelocityLag:
+    lag: float
+    sigma: float  # from the pooled χ²'s curvature (Δχ² = 1), never under the floor
+
+
+def pooled_velocity_lag(estimates: list[PulseEstimate]) -> VelocityLag | None:
     """The velocity estimator's lag is the log's, not an impact's (issue 10, item 4):
-    the lag whose χ², summed over every pulse's velocity fit, is least. None with fewer
-    than two fits."""
+    the lag whose χ², summed over every pulse's velocity fit, is least, with its
+    uncertainty. None with fewer than two fits."""
     curves = [e.velocity_fit.chi2 for e in estimates if e.velocity_fit is not None
               and e.velocity_fit.chi2 is not None and e.velocity_fit.chi2.size == VELOCITY_LAGS.size]
     if len(curves) < 2:
         return None
-    return best_lag(VELOCITY_LAGS, np.sum(curves, axis=0))
+    total = np.sum(curves, axis=0)
+    i, step = int(np.argmin(total)), float(VELOCITY_LAGS[1] - VELOCITY_LAGS[0])
+    sigma = 4.0 * step  # at the grid's edge, or flat: a few steps
+    if 0 < i < total.size - 1 and (curvature := total[i - 1] - 2 * total[i] + total[i + 1]) > 0:
+        sigma = step * math.sqrt(2.0 / curvature)
+    return VelocityLag(best_lag(VELOCITY_LAGS, total), max(sigma, VELOCITY_LAG_SIGMA_FLOOR_S))
 
 
 def _line(t: np.ndarray, v: np.ndarray, at: float) -> tuple[np.ndarray, np.ndarray]:
@@ -896,6 +924,16 @@ def _guarded(what: str, pulse: Pulse, notes: list[str], func, *args):
 COR_RANGE = (0.0, 1.2)  # beyond it a CoR is a failed estimate, not a surface property
 
 
+def _thrust_levels(fit: PulseFit) -> str:
+    """How the no-command thrust was fitted, for an estimate's method."""
+    said = ["a lagged step when the force passed F_on"]
+    if fit.before_free:
+        said.insert(0, "the push before the touch" + (" (held to the velocity's slope)" if fit.a0_prior else ""))
+    if fit.t_exit is not None:
+        said.append(f"another {fit.t_exit - (fit.t_switch or fit.t0):.3f} s later (the impact window's end)")
+    return " (no command logged: thrust fitted as " + ", ".join(said) + ")"
+
+
 def _better(fit: PulseFit, free: PulseFit | None, sigma: float) -> PulseFit:
     """`free` (one more thrust level fitted) where the samples ask for it (a
     likelihood-ratio test at 95%, scaled by the fit's own χ² per degree of freedom)."""
@@ -952,7 +990,7 @@ def _velocity_checks(vel: Signal, vfit: VelocityFit | None, fit: PulseFit | None
 
 
 def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleModel,
-                   velocity_lag: float | None = None, first: PulseEstimate | None = None,
+                   velocity_lag: VelocityLag | None = None, first: PulseEstimate | None = None,
                    warm: PulseFit | None = None) -> PulseEstimate:
     """Every estimate of one pulse (module doc); each fit guarded, so that a degenerate
     pulse loses only what that fit gives. Again with the log's `velocity_lag`, `first`
@@ -992,7 +1030,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             prior = None
             vel = flight.get("velocity")
             if vel is not None and len(vel) >= 4:  # the velocity's lag: the log's, or this pulse's own
-                lag_here = velocity_lag
+                lag_here = velocity_lag.lag if velocity_lag is not None else None
                 if lag_here is None:
                     own = _guarded("velocity fit", pulse, [], fit_velocity, vel, fit, vm, thrust, t_win_lo, t_win_hi,
                                    VELOCITY_LAGS)
@@ -1012,8 +1050,9 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     vel = flight.get("velocity")
     vfit = None
     if fit is not None and vel is not None and len(vel) >= 4:
-        lags = VELOCITY_LAGS if velocity_lag is None else np.array([velocity_lag])
-        vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_win_lo, t_win_hi, lags)
+        lags = VELOCITY_LAGS if velocity_lag is None else np.array([velocity_lag.lag])
+        vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_win_lo, t_win_hi, lags,
+                        velocity_lag.sigma if velocity_lag is not None else 0.0)
     unfit = "the contact model could not be fitted to this pulse"
     if fit is not None and not ZETA_BOUNDS[0] * 1.05 < fit.zeta < ZETA_BOUNDS[1] / 1.05:
         # A damping run to its bound is no estimate: the model (its thrust, without a
@@ -1074,8 +1113,7 @@ def _stiffness_and_surface_cor(pulse: Pulse, fit: PulseFit | None, thrust: Thrus
     k_common, z_common = float(fit.cov[0, -1]) / lag_sd, float(fit.cov[1, -1]) / lag_sd
     k_est = Estimate(k, (k / spread, k * spread),
                      "whole-pulse least-squares fit of the no-tension Kelvin–Voigt model"
-                     + (" (thrust from the logged command)" if thrust is not None
-                        else " (no command logged: thrust fitted as a lagged step when the force passed F_on)"),
+                     + (" (thrust from the logged command)" if thrust is not None else _thrust_levels(fit)),
                      common=k_common)
     zspread = math.exp(min(Z95 * sd[1], 50.0))
     zl, zh = fit.zeta / zspread, fit.zeta * zspread
