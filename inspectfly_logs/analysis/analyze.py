@@ -63,7 +63,9 @@ def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
                         actuator_lag_sigma=ACTUATOR_LAG_SIGMA_LN_FILE if from_file else ACTUATOR_LAG_SIGMA_LN)
 
 
-PARALLEL_MIN_PULSES = 16  # below this a process pool costs more than it saves
+PARALLEL_MIN_PULSES = 16  # below this a process pool costs more than it saves ...
+PARALLEL_MIN_SPAN_S = 300.0  # ... except on a flight this long: its pulses are few and far between, each fit
+# costs 0.5–1 s (its noise keeps the fits from stopping early), and the fork's 0.1–0.2 s is small beside them
 
 
 def _estimate(shared: tuple[Flight, Segmentation, VehicleModel, VelocityLag | None, list[PulseEstimate] | None],
@@ -88,7 +90,8 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
     with a command logged, the actuator's from the whole flight (analysis/actuator.py),
     with which every pulse is fitted again."""
     indices = list(range(len(seg.pulses)))
-    done = fork_map(_estimate, indices, (flight, seg, model, None, None), PARALLEL_MIN_PULSES)
+    few = 2 if flight.source.duration_s >= PARALLEL_MIN_SPAN_S else PARALLEL_MIN_PULSES
+    done = fork_map(_estimate, indices, (flight, seg, model, None, None), few)
     lag = pooled_velocity_lag(done)
     measured = None
     if lag is not None:
@@ -100,7 +103,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
         tau, sigma = combined_lag(model.actuator_lag, model.actuator_lag_sigma, measured,
                                   ACTUATOR_LAG_SIGMA_LN_FILE)
         model = replace(model, actuator_lag=tau, actuator_lag_sigma=sigma)
-        done = fork_map(_estimate, indices, (flight, seg, model, lag, done), PARALLEL_MIN_PULSES)
+        done = fork_map(_estimate, indices, (flight, seg, model, lag, done), few)
     elif lag is not None:  # again with the log's velocity lag; the pulse fits are kept
         for index, first in enumerate(done):
             if first.velocity_fit is not None:

@@ -39,3 +39,25 @@ def test_parallel_fits_equal_sequential(monkeypatch):
 def test_small_flights_stay_in_process(monkeypatch):
     monkeypatch.delenv("INSPECTFLY_JOBS", raising=False)
     assert parallel.jobs_for(analysis.PARALLEL_MIN_PULSES - 1, analysis.PARALLEL_MIN_PULSES) == 1
+
+
+def test_a_long_flights_few_pulses_are_fitted_in_workers(monkeypatch):
+    """A 30-minute outing's ten pulses, about 1 s of fitting each, went one by one below
+    the pool's 16 (analyze 1.7× the bare MCAP iteration; in workers 2.2×)."""
+    reader = open_log(FIXTURES / "wood_multi.csv")
+    flight = read_flight(reader, choose_signals(reader, {}))
+    vehicle = load_vehicle(FIXTURES / "wood_multi.vehicle.toml")
+    asked: list[int] = []
+    real = analysis.fork_map
+
+    def recording(func, items, shared, min_items):
+        asked.append(min_items)
+        return real(func, items, shared, min_items)
+
+    monkeypatch.setattr(analysis, "fork_map", recording)
+    analysis.analyze_flight(flight, vehicle, load_library())
+    assert asked and all(m == analysis.PARALLEL_MIN_PULSES for m in asked)  # a short flight: 16
+    asked.clear()
+    monkeypatch.setattr(analysis, "PARALLEL_MIN_SPAN_S", flight.source.duration_s)
+    analysis.analyze_flight(flight, vehicle, load_library())
+    assert asked and all(m == 2 for m in asked)
