@@ -419,3 +419,27 @@ def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocit
         half = 0.5 * (est.cor.ci[1] - est.cor.ci[0])
         assert abs(est.cor.value - truth) < 0.025 and half < 0.03
         assert abs(est.cor.value - truth) < 1.5 * half  # an interval of the error's size, not 100 times it
+
+
+def test_the_logs_velocity_lag_carries_its_uncertainty():
+    """The pooled lag is an estimate: its σ (the pooled χ²'s curvature, never under the
+    grid's step) is carried into v⁻ where the velocity drops fast after the touch."""
+    from inspectfly_logs.analysis.estimate import (
+        VELOCITY_LAG_SIGMA_FLOOR_S,
+        estimate_pulse,
+        fit_velocity,
+        pooled_velocity_lag,
+    )
+
+    spec = {"surface": {"material": "drywall"}, "flight": {"seed": 12},
+            "controller": {"approaches": 2, "hits_per_approach": 2, "hover_between_s": 0.6},
+            "sensors": {"velocity_lag_s": 0.015}}
+    res, an = sim_and_analyze(spec)
+    first = [estimate_pulse(an.flight, an.segmentation, i, an.model) for i in range(len(an.pulses))]
+    pooled = pooled_velocity_lag(first)  # over the first pass's lag grids
+    assert pooled is not None and pooled.sigma >= VELOCITY_LAG_SIGMA_FLOOR_S
+    assert abs(pooled.lag - 0.015) < 3 * pooled.sigma + 0.001
+    est, vel = an.pulses[0], an.flight.get("velocity")
+    args = (vel, est.fit, an.model, None, est.t_onset - 0.3, est.t_separation + 0.3, np.array([pooled.lag]))
+    held, carried = fit_velocity(*args), fit_velocity(*args, lag_sigma=0.002)
+    assert carried.v_in == held.v_in and carried.cov[0, 0] > held.cov[0, 0]
