@@ -1000,7 +1000,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     t, f = seg.t, seg.force - pulse.baseline_n
     lo = seg.pulses[index - 1].i1 + 1 if index > 0 else 0
     hi = seg.pulses[index + 1].i0 - 1 if index + 1 < len(seg.pulses) else f.size - 1
-    command = flight.thrust_command()
+    command, vel = flight.thrust_command(), flight.get("velocity")
     thrust = None
     if command is None:
         vm = replace(vm, impact_window=impact_window(flight.get("state"), pulse.t_onset, vm.impact_window))
@@ -1028,7 +1028,6 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             # switch, fitted too, held to what the velocity before says, or else where
             # the samples ask for it.
             prior = None
-            vel = flight.get("velocity")
             if vel is not None and len(vel) >= 4:  # the velocity's lag: the log's, or this pulse's own
                 lag_here = velocity_lag.lag if velocity_lag is not None else None
                 if lag_here is None:
@@ -1047,7 +1046,6 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                                         vm, thrust, fit, fit.before_free, vm.impact_window, fit.a0_prior),
                           seg.noise_n)
     checks: dict[str, float | None] = {}
-    vel = flight.get("velocity")
     vfit = None
     if fit is not None and vel is not None and len(vel) >= 4:
         lags = VELOCITY_LAGS if velocity_lag is None else np.array([velocity_lag.lag])

@@ -14,6 +14,7 @@ the `messages` table, a batch at a time, and fixed-layout CDR messages decoded i
 from __future__ import annotations
 
 import struct
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -168,10 +169,8 @@ class BagLog:
                 with self.path.open("rb") as fh:
                     payload = first_payload(fh, self._ros1_index, cids[0]) if cids else None
                 return frame_id(payload) if payload else None
-            if (mcap := self._mcap_file()) is not None:
-                from .mcaplog import McapLog
-
-                return McapLog(mcap, self.time)._first_frame(topic)
+            if (storage := self._mcap_storage) is not None:
+                return storage._first_frame(topic)
             import sqlite3
 
             for db in self._sqlite_files():
@@ -193,24 +192,25 @@ class BagLog:
         files = storage_files(self.path)
         return files if files and all(f.suffix == ".db3" for f in files) else []
 
-    def _mcap_file(self) -> Path | None:
-        """The one MCAP storage file of a ROS 2 bag directory (None: another storage, or split)."""
-        if not self.path.is_dir():
+    @cached_property
+    def _mcap_storage(self) -> Any:
+        """The one MCAP storage file of a ROS 2 bag directory, opened once (its summary
+        read for the fast path and the velocity's frame alike); None: another storage,
+        split, or damaged (rosbags then says what it can read)."""
+        files = storage_files(self.path) if self.path.is_dir() else []
+        if len(files) != 1 or files[0].suffix != ".mcap":
             return None
-        files = storage_files(self.path)
-        return files[0] if len(files) == 1 and files[0].suffix == ".mcap" else None
-
-    def _read_fast_mcap(self, path: Path, collector: Collector) -> set[str]:
-        """MCAP storage through the MCAP fast path (rosbags decodes it message by message),
-        on the bag's clock; the topics left over, for rosbags."""
         from .mcaplog import McapLog
 
         try:
-            storage = McapLog(path, self.time)
+            storage = McapLog(files[0], self.time)
         except (UnreadableLog, OSError):
-            return set(collector.wanted)
-        if storage.recovered is not None:  # damage: rosbags says what it can read
-            return set(collector.wanted)
+            return None
+        return storage if storage.recovered is None else None
+
+    def _read_fast_mcap(self, storage: Any, collector: Collector) -> set[str]:
+        """MCAP storage through the MCAP fast path (rosbags decodes it message by message),
+        on the bag's clock; the topics left over, for rosbags."""
         left = storage._decode_fast(collector, origin=self.origin)
         if storage.bad_chunks:
             self.warnings.append(f"{len(storage.bad_chunks)} damaged chunks were skipped: "
@@ -225,8 +225,8 @@ class BagLog:
         from .layouts import supports
 
         wanted = collector.wanted
-        if (mcap := self._mcap_file()) is not None:
-            return self._read_fast_mcap(mcap, collector)
+        if (storage := self._mcap_storage) is not None:
+            return self._read_fast_mcap(storage, collector)
         files = self._sqlite_files()
         types = {t: ty for t, ty, _ in self._connections}
         fast = {topic for topic, items in wanted.items()
