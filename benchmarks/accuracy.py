@@ -41,12 +41,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from inspectfly_logs.analysis.analyze import analyze_flight  # noqa: E402
 from inspectfly_logs.config.materials import load_library  # noqa: E402
+from inspectfly_logs.core.contact import series_stiffness  # noqa: E402
 from inspectfly_logs.sim import scenario_from_dict, simulate  # noqa: E402
 
 MATCH_S = 0.005
 
 
-def draw_scenario(i: int, seed: int) -> dict:
+def draw_scenario(i: int, seed: int, drawn_window: bool = False) -> dict:
     rng = np.random.default_rng([seed, i])
     library = load_library()
     names = list(library)
@@ -56,7 +57,7 @@ def draw_scenario(i: int, seed: int) -> dict:
     k_e = float(np.exp(rng.uniform(*np.log(mat.stiffness_range))))
     e_s = float(rng.uniform(*mat.cor_range))
     f_on = float(rng.uniform(0.6, 1.2))
-    return {
+    spec = {
         "surface": {"material": material, "surface_stiffness_n_per_m": k_e, "cor_surface": e_s},
         "flight": {"mode": mode, "seed": int(rng.integers(1 << 31))},
         "vehicle": {"mass_kg": float(rng.uniform(1.8, 3.5)),
@@ -80,6 +81,23 @@ def draw_scenario(i: int, seed: int) -> dict:
                     "force_bias_walk_n": float(rng.uniform(0.0, 0.02)) if rng.random() < 0.5 else 0.0},
         "disturbance": {"sigma_n": float(rng.uniform(0.0, 0.15)), "tau_s": float(rng.uniform(0.3, 1.5))},
     }
+    if drawn_window:
+        spec["controller"]["impact_window_s"] = draw_impact_window(spec, i, seed)
+    return spec
+
+
+def draw_impact_window(spec: dict, i: int, seed: int) -> float:
+    """`--drawn-impact-window`: the controller's impact window T_imp as a designer might
+    set it, to cover the impact expected of the surface (physics.md §4: the
+    feed-forward is spread over it), from 0.7 to 3 times the free collision's duration
+    π·√(m/K_t), never under 20 ms. By default the sweep keeps the controller's 30 ms,
+    which every foam and most cardboard pulses outlast; the validation flights'
+    controllers set it to about 1–3 times their pulses. Its own random stream: the
+    flights' other draws stay as they were."""
+    rng = np.random.default_rng([seed, i, 11])
+    k_t = series_stiffness(spec["vehicle"]["tool_stiffness_n_per_m"], spec["surface"]["surface_stiffness_n_per_m"])
+    t_free = np.pi * np.sqrt(spec["vehicle"]["mass_kg"] / k_t)
+    return float(max(0.02, np.exp(rng.uniform(np.log(0.7), np.log(3.0))) * t_free))
 
 
 def paper_baseline(flight, t_onset: float, t_sep: float | None, mass: float) -> tuple[float | None, float | None]:
@@ -107,7 +125,7 @@ def nearest_material(cor: float | None, library) -> str | None:
     return min(library.values(), key=gap).name
 
 
-def run_one(args: tuple[int, int]) -> dict:
+def run_one(args: tuple[int, int, bool]) -> dict:
     try:
         return _run_one(args)
     except Exception as exc:  # a crash is a finding: count it, keep the sweep going
@@ -172,9 +190,9 @@ def delivered(res, kind: dict, i: int):
     return flight, vehicle
 
 
-def _run_one(args: tuple[int, int]) -> dict:
-    i, seed = args
-    spec = draw_scenario(i, seed)
+def _run_one(args: tuple[int, int, bool]) -> dict:
+    i, seed, drawn_window = args
+    spec = draw_scenario(i, seed, drawn_window)
     kind = draw_kind(i, seed)
     t0 = time.perf_counter()
     res = simulate(scenario_from_dict(spec))
@@ -209,6 +227,7 @@ def _run_one(args: tuple[int, int]) -> dict:
                "degraded": spec["sensors"]["force_quantum_n"] > 0 or spec["sensors"]["force_drop_fraction"] > 0,
                "reversed": spec["sensors"]["force_sign"] < 0,
                "float64_force": kind["receive_lag"] and kind["types"]["force"] == "Float64",
+               "outlasts_window": dur > res.scenario.vehicle.controller.impact_window_s,
                "first_of_impact": tp["t_onset"] in first_onsets}
         if best is not None:
             used.add(best)
@@ -257,7 +276,9 @@ KINDS = (("all", lambda r: True),
          ("force low-pass", lambda r: r["lowpass"]), ("velocity < 100 Hz", lambda r: r.get("velocity_hz", 200) < 100),
          ("force quantised or samples dropped", lambda r: r.get("degraded", False)),
          ("sensor mounted reversed", lambda r: r.get("reversed", False)),
-         ("force as Float64 (MCAP, no stamp)", lambda r: r.get("float64_force", False)))
+         ("force as Float64 (MCAP, no stamp)", lambda r: r.get("float64_force", False)),
+         ("pulse outlasts the impact window", lambda r: r.get("outlasts_window", False)),
+         ("... and no command", lambda r: r.get("outlasts_window", False) and not r.get("command", True)))
 
 
 def _median_text(a: list[float]) -> str:
@@ -365,6 +386,8 @@ def main() -> None:
     ap.add_argument("--flights", type=int, default=300)
     ap.add_argument("--seed", type=int, default=2026)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--drawn-impact-window", action="store_true",
+                    help="draw the controller's T_imp from the surface's pulse (0.7–3×) instead of its 30 ms")
     ap.add_argument("--json", type=Path, default=None, help="write every pulse's figures here")
     ap.add_argument("--from-json", type=Path, default=None, help="summarise a saved run instead of flying one")
     ap.add_argument("--validation", type=Path, default=None,
@@ -380,7 +403,7 @@ def main() -> None:
     if args.from_json:
         print(summarise(json.loads(args.from_json.read_text())))
         return
-    work = [(i, args.seed) for i in range(args.flights)]
+    work = [(i, args.seed, args.drawn_impact_window) for i in range(args.flights)]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.jobs) as pool:
         results = list(pool.map(run_one, work, chunksize=1))

@@ -1,6 +1,6 @@
 """The actuator lag τ_a from the log itself: the command, the force and the velocity.
 
-A pulse barely tells τ_a (its fit holds it at the vehicle's value), yet it moves every
+A pulse barely tells τ_a (its fit holds it to the vehicle's value), yet it moves every
 CoR by up to a few hundredths: the thrust's share of Δv goes through it. Over a flight
 it is plain to see: the vehicle's velocity follows `Λ·v̇ = a − F − b·v + d`, with `a`
 the logged command through the first-order lag. Integrated on a fine grid and

@@ -60,6 +60,7 @@ def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
     c = vehicle.controller
     return VehicleModel(lam, v.tool_stiffness_n_per_m, v.drag_n_s_per_m, v.actuator_lag_s, c.max_force_n,
                         force_on=c.force_on_n, controller_rate=c.rate_hz, impact_window=c.impact_window_s,
+                        velocity_gain=c.kp_velocity,
                         actuator_lag_sigma=ACTUATOR_LAG_SIGMA_LN_FILE if from_file else ACTUATOR_LAG_SIGMA_LN)
 
 

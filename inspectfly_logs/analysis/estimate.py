@@ -5,12 +5,14 @@ Pure numerics on a Flight and its Segmentation. Per pulse:
 - **whole-pulse fit**: the no-tension Kelvin–Voigt model (contact.py) flown exactly
   (dynamics.py) from the touch, with the applied thrust reconstructed from the
   logged command through the actuator lag, fitted to the bias-corrected force
-  samples by non-linear least squares: `K_t`, `ζ`, `v⁻` and the onset time free.
-  Without a command the thrust is the controller's (physics.md §4) as levels to fit:
-  a₀ until it switches to `impact` (drag·v⁻ after a steady approach; soon after
-  another touch fitted, held to the velocity's slope before it), a₁ for its impact
-  window, and a₂ after it where the pulse outlasts the window. It gives `K_t`, the
-  surface CoR `e_s = e(ζ)`, the separation and the impulse, with their covariance.
+  samples by non-linear least squares: `K_t`, `ζ`, `v⁻`, the onset time and the
+  actuator lag τ_a (held to the vehicle's) free. Without a command the thrust is the
+  controller's (physics.md §4) as levels to fit: a₀ until it switches to `impact`
+  (drag·v⁻ after a steady approach; soon after another touch fitted, held to the
+  velocity's slope before it), a₁ for its impact window, and a₂ after it where the
+  pulse outlasts the window (the next law's velocity gain, unknown, carried into the
+  covariance). It gives `K_t`, the surface CoR `e_s = e(ζ)`, the separation and the
+  impulse, with their covariance.
 - **apparent CoR** `−v⁺/v⁻`: the vehicle's momentum equation `m·v̇ = a + d − b·v − F`
   with the fitted force and the reconstructed thrust, fitted to the velocity
   samples for the velocity's level, a constant disturbance `d` and the estimator's
@@ -54,9 +56,10 @@ from .segment import ContactSpan, Pulse, Segmentation
 Z95 = 1.959963984540054
 MIN_SAMPLES = 8  # fewer force samples a pulse and the estimates degrade (see README)
 HELD_FIT_WINDOW_S = 0.15
-LAG_PARAM = 6  # ln τ_a's place in the fit's parameters (held, not fitted)
+LAG_PARAM = 6  # ln τ_a's place in _fly's parameters (the fit's last: fitted, held to its prior)
 BEFORE_PARAM = 7  # without a command: the thrust before the switch, a₀ (after ln τ_a; drag·v⁻ unless fitted)
 AFTER_PARAM = 8  # ... and after the impact window, a₂ (the thrust holds a₁ to the window's end unless fitted)
+GAIN_PARAM = 9  # ... and the next law's velocity gain there, g: u = a₂ + g·(v − v at the window's end)
 AFTER_TOUCH_S = 0.5  # a pulse this soon after another's end may begin under the controller's push
 CHI2_95_ONE = 3.84  # χ²(1) at 95%: one more parameter must earn its place
 
@@ -123,6 +126,7 @@ class VehicleModel:
     actuator_lag_sigma: float = ACTUATOR_LAG_SIGMA_LN  # of ln τ_a: the prior the fit's τ_a is held to
     controller_rate: float = 500.0  # its ticks, Hz
     impact_window: float = 0.03  # T_imp: how long it holds its impact feed-forward, s
+    velocity_gain: float = 8.0  # K_pv of its approach and retreat laws, N per m/s
 
 
 class Thrust:
@@ -197,8 +201,8 @@ class PulseFit:
     t_exit: float | None  # ... and when it stepped again to a₂ (the impact window's end), if fitted
     before_free: bool  # a₀ fitted (else drag·v⁻)
     a0_prior: tuple[float, float] | None  # ... held to this (mean, sigma)
-    actuator_lag_s: float  # τ_a: the vehicle's, held (its uncertainty is in `cov`)
-    cov: np.ndarray  # of `params` and then ln τ_a (last)
+    actuator_lag_s: float  # τ_a as the pulse fitted it, held to the vehicle's (its prior)
+    cov: np.ndarray  # of `params`, ln τ_a last
     t_separation: float | None
     v_out: float | None
     impulse: float
@@ -206,11 +210,12 @@ class PulseFit:
     dv_cov: np.ndarray  # covariance of (v_in, Δv = v_in − v_out) from the fit, the actuator lag's part included
     dv_noise_cov: np.ndarray  # ... from the samples' noise alone
     dv_lag: np.ndarray  # d(v_in, Δv)/d ln τ_a: the actuator lag's common part (σ: `lag_sigma`)
-    lag_sigma: float
+    lag_sigma: float  # of the fitted ln τ_a
+    dv_gain: np.ndarray | None  # (v_in, Δv) moved by the unknown law after the window at 1σ (its gain)
     rms_n: float
     n: int
     trajectory: Trajectory
-    params: np.ndarray  # the fitted x (module doc), a warm start for a fit at another τ_a
+    params: np.ndarray  # the fitted x (fit_pulse's theta), ln τ_a last: a warm start for another fit
 
     @property
     def separated(self) -> bool:
@@ -267,12 +272,21 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         if exit_ < t_end:
             commands = np.where(points < exit_, commands, theta[AFTER_PARAM])
     traj._modal = contact.modal  # the force at the samples comes from the same closed form
+    gain = float(theta[GAIN_PARAM]) if thrust is None and len(theta) > GAIN_PARAM else 0.0
+    v_exit: float | None = None
     i, n = 0, points.size - 1
     while i < n:  # contact: runs of steps under one command
         j = i + 1
-        while j < n and commands[j] == commands[i]:
-            j += 1
-        z[U] = commands[i]
+        if gain and points[i] >= exit_:
+            # After the window the next law feeds the velocity back: each step's command
+            # from the state at its start (the controller's tick, at 1 ms).
+            v_exit = float(z[V]) if v_exit is None else v_exit
+            z[U] = commands[i] + gain * (float(z[V]) - v_exit)
+            commands[i] = z[U]
+        else:
+            while j < n and commands[j] == commands[i] and not (gain and points[j] >= exit_):
+                j += 1
+            z[U] = commands[i]
         traj.append(float(points[i]), Mode.CONTACT, z)
         if j == i + 1 and (ahead := contact.step_without_separation(z, float(points[j] - points[i]))) is not None:
             z, i = ahead, j  # a logged command's step: most are, and most stay in contact
@@ -292,6 +306,8 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         seg = int(np.searchsorted(points, t_sep, side="right")) - 1
         bounds = [t_sep, *points[seg + 1 : n].tolist(), float(points[n])]
         held = commands[seg:n].tolist()
+        if gain:  # the free flight's commands held at the last the feedback gave
+            held = [h if p < exit_ else float(z[U]) for h, p in zip(held, points[seg:n])]
         k = 0
         while k < len(held):  # runs under one command, on a grid no coarser than a quarter step
             m = k + 1
@@ -432,6 +448,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     h = float(np.median(np.diff(tt)))  # the filter's constant is fitted in samples
     t_switch = _impact_switch(t, f, pulse, vm) if thrust is None else None
     lag_prior = math.log(min(max(vm.actuator_lag, MIN_ACTUATOR_LAG_S), MAX_ACTUATOR_LAG_S))
+    lag_sigma = max(vm.actuator_lag_sigma, 1e-3)
     s = max(sigma, 1e-3)
 
     before_free = follows and thrust is None
@@ -440,22 +457,25 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     n_fit = 6 + before_free + after_free
 
     def theta(x: np.ndarray) -> np.ndarray:
-        """_fly's parameters from the fit's x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, a₂][, ln τ_a])."""
-        if not (before_free or after_free) and x.size == n_fit:
+        """_fly's parameters from the fit's x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, a₂], ln τ_a)."""
+        if thrust is not None:
             return x
-        ln_lag = x[n_fit] if x.size > n_fit else lag_prior
         a0 = x[6] if before_free else vm.drag * x[2]
-        return np.concatenate([x[:6], [ln_lag, a0], x[n_fit - 1 : n_fit] if after_free else []])
+        return np.concatenate([x[:6], [x[n_fit], a0], x[n_fit - 1 : n_fit] if after_free else []])
 
     def resid(x: np.ndarray) -> np.ndarray:
-        """Residuals of x (theta's); the disturbance's prior."""
+        """Residuals of x (theta's), then the priors': the disturbance's or a₀'s, and τ_a's.
+        τ_a is fitted, held to the vehicle's: a pulse tells it a little (the thrust's rise
+        against the contact's), and held fixed at a wrong value it biased K_t and ζ by
+        more than their intervals on our flights with the defaults' 10 ms."""
         traj, _, _ = _fly(theta(x), vm, thrust, t_end, t_switch, t_exit)
         r = (_sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps) - ff) / s
+        priors = [(x[n_fit] - lag_prior) / lag_sigma]
         if thrust is not None and not pulse.held:
-            return np.append(r, x[5] / DISTURBANCE_PRIOR_N)
+            priors.append(x[5] / DISTURBANCE_PRIOR_N)
         if before_free and a0_prior is not None:
-            return np.append(r, (x[6] - a0_prior[0]) / max(a0_prior[1], 1e-3))
-        return r
+            priors.append((x[6] - a0_prior[0]) / max(a0_prior[1], 1e-3))
+        return np.append(r, priors)
 
     t_end = float(tt[-1]) + 1e-6
     # Initial guesses from the pulse's duration and peak.
@@ -481,7 +501,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         if before_free:
             start.append(float(warm.params[6]) if warm.before_free else vm.drag * warm.v_in)
         if after_free:
-            start.append(float(warm.params[-1]) if warm.t_exit is not None else float(warm.params[5]))
+            start.append(float(warm.params[-2]) if warm.t_exit is not None else float(warm.params[5]))
+        start.append(float(warm.params[-1]))
     else:
         warm = None
     for k_back, zeta0 in starts:
@@ -505,6 +526,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             lb.append(-vm.max_force)
             ub.append(vm.max_force)
             x0.append(level)
+        lb.append(math.log(MIN_ACTUATOR_LAG_S))
+        ub.append(math.log(MAX_ACTUATOR_LAG_S))
+        x0.append(lag_prior)
         if warm is not None:
             x0 = start
         x0 = list(np.clip(x0, lb, ub))
@@ -519,22 +543,26 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             break  # a fit at the noise: no need for the other starting points
     if best is None:
         return None
-    cost, x_fit, res = best
+    _, xc, res = best
     n = tt.size
-    xc = np.append(x_fit, lag_prior)  # the fit's parameters, then ln τ_a (held at the vehicle's value)
     p = xc.size
     jac = res.jac
     try:
-        scale = max(2 * cost / max(n - x_fit.size, 1), 1.0)
-        cov_fit = np.linalg.pinv(jac.T @ jac) * scale
-        cov_fit = _widened_for_correlation(cov_fit, jac, res.fun, n)
-        # The actuator lag is not known to better than its prior (physics.md: 5–20 ms) and a
-        # pulse barely tells it: it is held at the vehicle's value and its uncertainty is
-        # carried into the others (linearised: x̂ moves by s = dx̂/d ln τ_a).
-        step = 1e-3
-        r_lag = resid(np.append(x_fit, lag_prior + step)) - res.fun
-        sens = -np.linalg.pinv(jac.T @ jac) @ (jac.T @ (r_lag / step))
-        var_lag = vm.actuator_lag_sigma ** 2
+        # The samples' rows scaled by their reduced χ² where the fit is worse than the
+        # noise (Birge); the other priors' rows as they are. The interval treats τ_a as the
+        # pulse not telling it: the covariance at τ_a held, and τ_a's prior carried in
+        # (linearised, x̂ moving by sens = dx̂/d ln τ_a). Its value is the fit's, but the
+        # little a pulse tells of it is mostly the model's misfit: the fit's own posterior
+        # held the truth in 0.82–0.87 of our flights' intervals, against 0.88–0.89 so.
+        n_prior = jac.shape[0] - n
+        scale = max(float(res.fun[:n] @ res.fun[:n]) / max(n - p + n_prior, 1), 1.0)
+        rows = np.ones(jac.shape[0], dtype=bool)
+        rows[n] = False  # τ_a's prior (resid's first prior row)
+        weighted = jac[rows] / np.where(np.arange(rows.sum()) < n, math.sqrt(scale), 1.0)[:, None]
+        bread = np.linalg.pinv(weighted[:, :-1].T @ weighted[:, :-1])
+        cov_fit = _widened_for_correlation(bread, jac[rows][:, :-1], res.fun[rows], n)
+        sens = -bread @ (weighted[:, :-1].T @ weighted[:, -1])
+        var_lag = lag_sigma**2
         cov = np.zeros((p, p))
         cov[:-1, :-1] = cov_fit + np.outer(sens, sens) * var_lag
         cov[:-1, -1] = cov[-1, :-1] = sens * var_lag
@@ -557,8 +585,33 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         if v_sep is not None and vsp is not None:
             grads[2, i] = ((xp[2] - vsp) - (xc[2] - v_sep)) / step
     full = grads @ cov @ grads.T
-    noise = grads[:, :-1] @ cov_fit @ grads[:, :-1].T
-    dv_lag = grads[1:, :-1] @ sens + grads[1:, -1]  # along the lag, x̂ moving with it
+    gain_shift = None  # (J, v_in, Δv) moved by the next law's gain at 1σ
+    if after_free and vm.velocity_gain > 0:
+        # After the window the controller runs its next law, which feeds the velocity
+        # back (approach, retreat: u = K_pv·(v_ref − v)); the fit's constant a₂ is that
+        # law at g = 0, and where the pulse cannot tell g (a soft pulse at the noise
+        # either way, K_t off by half on our 250 Hz foam), its uncertainty is carried
+        # in: g ~ N(0, K_pv²), linearised like τ_a's (x̂ moving by dx̂/dg), a secant over 1σ.
+        g = vm.velocity_gain
+        x_g = np.append(x, g)
+        trg, _, _ = _fly(x_g, vm, thrust, t_end, t_switch, t_exit)
+        dr = np.zeros(int(rows.sum()))
+        dr[:n] = (_sensed(trg, tt, xc[3], xc[4] * h, before, t_before, substeps) - ff) / s / math.sqrt(scale)
+        dr[:n] -= res.fun[:n] / math.sqrt(scale)
+        sens_g = -bread @ (weighted[:, :-1].T @ (dr / g))
+        trg, tsg, vsg = _fly(x_g, vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3), t_switch, t_exit)
+        direct = np.array([(_impulse(trg, xc[3], tsg if tsg is not None else t_end) - impulse) / g, 0.0,
+                           (v_sep - vsg) / g if v_sep is not None and vsg is not None else 0.0])
+        gain_shift = (grads[:, :-1] @ sens_g + direct) * g
+        cov[:-1, :-1] += np.outer(sens_g, sens_g) * g**2
+    # Split into the actuator lag's part (shared by the flight's pulses: one τ_a) and the
+    # rest (each pulse's own): the regression of (J, v_in, Δv) on ln τ_a.
+    var_lag = max(float(cov[-1, -1]), 1e-300)
+    along = grads @ cov[:, -1]
+    noise = full - np.outer(along, along) / var_lag
+    dv_lag = along[1:] / var_lag
+    if gain_shift is not None:  # apart from the samples' noise: the velocity does not tell it
+        full += np.outer(gain_shift, gain_shift)
     preload = None
     if thrust is None:
         a1 = float(x[5])
@@ -569,8 +622,10 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                     actuator_lag_s=math.exp(float(x[LAG_PARAM])), cov=cov,
                     t_separation=t_sep, v_out=v_sep, impulse=impulse,
                     impulse_sigma=float(math.sqrt(max(full[0, 0], 0.0))), dv_cov=full[1:, 1:],
-                    dv_noise_cov=noise[1:, 1:], dv_lag=dv_lag, lag_sigma=vm.actuator_lag_sigma,
-                    rms_n=float(s * math.sqrt(2 * cost / n)), n=n, trajectory=traj, params=x_fit.copy())
+                    dv_noise_cov=noise[1:, 1:], dv_lag=dv_lag, lag_sigma=math.sqrt(var_lag),
+                    dv_gain=None if gain_shift is None else gain_shift[1:],
+                    rms_n=float(s * math.sqrt(float(res.fun[:n] @ res.fun[:n]) / n)), n=n, trajectory=traj,
+                    params=xc.copy())
 
 
 def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray, n: int) -> np.ndarray:
@@ -1039,9 +1094,12 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                             vm, thrust, None, True, None, prior)
             fit = (free or fit) if prior is not None else _better(fit, free, seg.noise_n)
         if fit is not None and thrust is None and fit.t_switch is not None and (
-                fit.t_switch + vm.impact_window + 2.0 * vm.actuator_lag
+                fit.t_switch + vm.impact_window
                 < (fit.t_separation if fit.t_separation is not None else float(t[min(hi, pulse.i1)]))):
-            # A pulse that outlasts the impact window: the thrust after it, fitted too.
+            # A pulse that outlasts the impact window: the thrust after it, fitted too
+            # (where the likelihood-ratio test asks for it). Even its last few ms matter:
+            # tried only with 2 τ_a of the pulse left, a 50 ms pulse 20 ms past the
+            # window came out 40% low in K_t.
             fit = _better(fit, _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
                                         vm, thrust, fit, fit.before_free, vm.impact_window, fit.a0_prior),
                           seg.noise_n)
@@ -1162,17 +1220,23 @@ def _apparent_cor(pulse: Pulse, fit: PulseFit | None, vfit: VelocityFit | None, 
     post *= max(birge, 1.0)
     lag_in, lag_dv = np.asarray(fit.dv_lag, dtype=float) - gain * float(fit.dv_lag[0])
     var_lag = fit.lag_sigma**2
+    # The law after the window moves the fit's v⁻ and Δv the velocity's v⁻ does not see:
+    # carried through the update like the lag, its own part (not shared by the pulses).
+    shift = np.zeros(2) if fit.dv_gain is None else np.asarray(fit.dv_gain, dtype=float)
+    law_in, law_dv = shift - gain * float(shift[0])
     checks["approach_velocity_from_velocity_mps"] = v_vel
     checks["approach_velocity_from_force_fit_mps"] = v_fit
-    v_in_est = Estimate.normal(float(v_in), math.sqrt(post[0, 0] + lag_in**2 * var_lag),
+    v_in_est = Estimate.normal(float(v_in), math.sqrt(post[0, 0] + lag_in**2 * var_lag + law_in**2),
                                "velocity signal (lag-corrected) and force fit combined")
     if fit.separated and fit.v_out is not None and not pulse.held:
         var_out = post[0, 0] + post[1, 1] - 2.0 * post[0, 1]
-        v_out_est = Estimate.normal(float(v_in - dv), math.sqrt(max(var_out, 0.0) + (lag_in - lag_dv) ** 2 * var_lag),
+        v_out_est = Estimate.normal(float(v_in - dv), math.sqrt(max(var_out, 0.0) + (lag_in - lag_dv) ** 2 * var_lag
+                                                            + (law_in - law_dv) ** 2),
                                     "v⁻ less the fitted change of velocity (force impulse and thrust)")
         e = dv / v_in - 1.0
         grad = np.array([-dv / v_in**2, 1.0 / v_in])
-        var_e = float(grad @ post @ grad) + float(grad @ (lag_in, lag_dv)) ** 2 * var_lag
+        var_e = (float(grad @ post @ grad) + float(grad @ (lag_in, lag_dv)) ** 2 * var_lag
+                 + float(grad @ (law_in, law_dv)) ** 2)
         cor_est = Estimate.normal(float(e), math.sqrt(max(var_e, 0.0)),
                                   "−v⁺/v⁻ at the fitted onset and separation: v⁻ from the velocity "
                                   "signal and the force fit, Δv from the force impulse and the thrust",

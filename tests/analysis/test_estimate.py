@@ -1,6 +1,8 @@
 """Estimators on simulated impacts with known truth."""
 
+import json
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,6 +10,10 @@ from analysis_helpers import sim_and_analyze, simulated
 
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
+
+# Flights of the accuracy sweep (benchmarks/accuracy.py, seed 2026), by number, as drawn
+# before it drew the impact window (the controller's default 30 ms).
+SWEEP_FLIGHTS = json.loads((Path(__file__).parent / "sweep_flights.json").read_text())
 
 
 def _check_pulse(est, truth, tol_cor=0.03, tol_es=0.03, tol_k=0.05):
@@ -100,12 +106,18 @@ def test_without_command_the_thrust_is_fitted():
 
 
 def test_a_poor_fit_is_said():
-    # A soft surface's long pulse spans the controller's state changes: without the
-    # command the thrust cannot be modelled, and the report must say its fit is poor.
+    # A command logged with the wrong sign (a thrust the pulse cannot have had): the
+    # model cannot fit the pulse, and the report must say its fit is poor. (Once a soft
+    # pulse without a command was such a case; its thrust after the window is fitted now.)
     res = simulated({"surface": {"material": "cardboard"}, "flight": {"seed": 21}})
-    del res.flight.signals["command"]
+    command = res.flight.signals["command"]
+    res.flight.signals["command"] = replace(command, values=-command.values)
     an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
     assert any("fits poorly" in w for w in an.warnings)
+    del res.flight.signals["command"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    assert not any("fits poorly" in w for w in an.warnings)
+    assert an.pulses[0].k_contact.value == pytest.approx(res.truth["surface"]["contact_stiffness_n_per_m"], rel=0.03)
 
 
 def test_no_impact_gives_empty_results_and_a_warning():
@@ -307,47 +319,18 @@ def test_a_bounce_without_a_command_fits_the_push_it_began_under():
     Held to the steady approach's drag·v⁻, the bounce's `e_s` came out 0.29 off at 192 σ;
     with its thrust before the switch fitted (where a likelihood-ratio test asks for
     it), its interval holds the truth. (A flight of the accuracy sweep, seed 2026, no. 37.)"""
-    spec = {"surface": {"material": "drywall", "surface_stiffness_n_per_m": 203254.13726919758,
-                        "cor_surface": 0.5197107826378787},
-            "flight": {"mode": "contact", "seed": 491260996},
-            "vehicle": {"mass_kg": 1.9159549651580543, "tool_stiffness_n_per_m": 40841.04913011096,
-                        "actuator_lag_s": 0.012240612938959679},
-            "controller": {"approach_velocity_mps": 0.214626309542444, "force_on_n": 0.9237537947134454,
-                           "force_off_n": 0.5385831024157122, "desired_force_n": 3.05537501468273,
-                           "hover_time_s": 1.7470991258685764, "hover_between_s": 1.3816539406941057,
-                           "approaches": 2, "contact_time_s": 1.5},
-            "sensors": {"force_rate_hz": 490.7727583463465, "force_noise_n": 0.027144725379794316,
-                        "force_bias_n": -0.36900037465976154, "force_drift_n_per_s": 0.00929312910497936,
-                        "velocity_rate_hz": 162.37133530823502, "velocity_noise_mps": 0.004029426935285923,
-                        "velocity_lag_s": 0.013409734029198364, "position_rate_hz": 58.29558648519667,
-                        "position_noise_m": 0.0013251954066273257, "force_sign": -1.0},
-            "disturbance": {"sigma_n": 0.036215679426450605, "tau_s": 1.1869534760171814}}
+    spec = SWEEP_FLIGHTS["37"]
     res = simulated(spec)
     del res.flight.signals["command"]
     an = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=False)
     e_s = res.truth["surface"]["cor_surface"]
     bounce = an.pulses[1]
-    assert bounce.t_onset - an.pulses[0].t_separation < 0.05 and bounce.fit.params.size == 7  # a₀ fitted
+    assert bounce.t_onset - an.pulses[0].t_separation < 0.05 and bounce.fit.before_free  # a₀ fitted
     assert bounce.cor_surface.ci[0] <= e_s <= bounce.cor_surface.ci[1]
-    assert an.pulses[0].fit.params.size == 6  # the first touch, after a steady approach: drag·v⁻
+    assert not an.pulses[0].fit.before_free  # the first touch, after a steady approach: drag·v⁻
 
 
-_LONG_CARDBOARD = {  # a flight of the accuracy sweep (seed 2026, no. 233): a 52 ms pulse, T_imp 30 ms
-    "surface": {"material": "cardboard", "surface_stiffness_n_per_m": 12654.506577523194,
-                "cor_surface": 0.3627911974664983},
-    "flight": {"mode": "exploratory", "seed": 1218711479},
-    "vehicle": {"mass_kg": 3.393858874305921, "tool_stiffness_n_per_m": 89895.57376184536,
-                "actuator_lag_s": 0.008100650348193988},
-    "controller": {"approach_velocity_mps": 0.2077544506066691, "force_on_n": 0.9525043892256424,
-                   "force_off_n": 0.304192643172422, "desired_force_n": 3.724498001370153,
-                   "hover_time_s": 1.7467878860405628, "hover_between_s": 1.9784750265434317,
-                   "approaches": 1, "contact_time_s": 0.0},
-    "sensors": {"force_rate_hz": 1061.1776185283688, "force_noise_n": 0.07364603373994218,
-                "force_bias_n": 0.050073912517534125, "force_drift_n_per_s": -0.005770819143039825,
-                "velocity_rate_hz": 120.35525610208661, "velocity_noise_mps": 0.009708491486781802,
-                "velocity_lag_s": 0.006818290163377907, "position_rate_hz": 67.83834838306777,
-                "position_noise_m": 0.0022396051618986134, "force_sign": -1.0},
-    "disturbance": {"sigma_n": 0.08992059469054993, "tau_s": 0.30636462102463957}}
+_LONG_CARDBOARD = SWEEP_FLIGHTS["233"]  # a 52 ms pulse, T_imp 30 ms
 
 
 @pytest.mark.parametrize("with_state", [True, False])
@@ -408,7 +391,9 @@ def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocit
     """A 250 Hz sensor on foam, no command: the free thrust trades the pulse's scale
     against its shape, so the fit alone knows v⁻ and Δv to ±50% but their ratio to a
     few percent. The velocity signal's v⁻ updates the pair together; Δv combined alone
-    with that v⁻ gave CoRs of 0.5–0.7 (truth 0.25) inside intervals ±5 wide."""
+    with that v⁻ gave CoRs of 0.5–0.7 (truth 0.25) inside intervals ±5 wide. (The
+    pulse outlasts the 30 ms window threefold and the law after it is not the fit's
+    constant: the sweep's weakest kind, where errors of 0.02–0.04 remain.)"""
     for seed in (3, 4, 5):
         spec = {"surface": {"material": "foam"}, "flight": {"seed": seed},
                 "sensors": {"force_rate_hz": 250.0, "velocity_rate_hz": 200.0}}
@@ -417,8 +402,8 @@ def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocit
         an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
         est, truth = an.pulses[0], res.truth["pulses"][0]["cor"]
         half = 0.5 * (est.cor.ci[1] - est.cor.ci[0])
-        assert abs(est.cor.value - truth) < 0.025 and half < 0.03
-        assert abs(est.cor.value - truth) < 1.5 * half  # an interval of the error's size, not 100 times it
+        assert abs(est.cor.value - truth) < 0.04 and half < 0.06
+        assert abs(est.cor.value - truth) < 2.5 * half  # an interval of the error's size, not 100 times it
 
 
 def test_the_logs_velocity_lag_carries_its_uncertainty():
@@ -443,3 +428,51 @@ def test_the_logs_velocity_lag_carries_its_uncertainty():
     args = (vel, est.fit, an.model, None, est.t_onset - 0.3, est.t_separation + 0.3, np.array([pooled.lag]))
     held, carried = fit_velocity(*args), fit_velocity(*args, lag_sigma=0.002)
     assert carried.v_in == held.v_in and carried.cov[0, 0] > held.cov[0, 0]
+
+
+def test_a_pulse_fits_the_actuator_lag_held_to_the_vehicles():
+    """Without a command or a vehicle file (the defaults' τ_a of 10 ms, the flight's
+    18 ms), a 71 ms cardboard pulse: held at 10 ms, its K_t came out 47% low and e_s
+    0.026 off; fitted (held to the prior by its σ), 4% and 0.001. (Sweep flight 128.)"""
+    res = simulated(SWEEP_FLIGHTS["128"])
+    del res.flight.signals["command"]
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    est, surface = an.pulses[0], res.truth["surface"]
+    assert est.fit.actuator_lag_s > 0.012  # moved from the prior's 10 ms toward the flight's 18
+    assert est.k_contact.value == pytest.approx(surface["contact_stiffness_n_per_m"], rel=0.15)
+    assert est.cor_surface.value == pytest.approx(surface["cor_surface"], abs=0.01)
+
+
+def test_a_pulse_just_past_the_impact_window_fits_the_thrust_after_it():
+    """A concrete wall behind a soft tool (K_t ≈ K_u = 22 kN/m): 50 ms pulses, the
+    impact window 30 ms, no command, the defaults' τ_a. The next law's thrust was tried
+    only where 2 τ_a of the pulse were left after the window; held to the feed-forward
+    to the end, K_t came out 40% low at 24 σ. (Sweep flight 85.)"""
+    res = simulated(SWEEP_FLIGHTS["85"])
+    del res.flight.signals["command"]
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    est, k_t = an.pulses[0], res.truth["surface"]["contact_stiffness_n_per_m"]
+    assert est.fit.t_exit is not None
+    assert est.k_contact.value == pytest.approx(k_t, rel=0.05)
+    assert est.k_contact.ci[0] <= k_t <= est.k_contact.ci[1]
+
+
+def test_without_a_command_the_unknown_law_after_the_window_widens_k_t():
+    """250 Hz foam, no command: the 100 ms pulse outlasts the 30 ms window, after which
+    the retreat law's thrust follows the velocity (−2.3 N falling to −0.8 N). The fit's
+    constant there finds K_t 1.5–2 times the truth at the noise (the samples cannot
+    tell); its interval held to the constant was ±20% and missed the truth. With the
+    law's unknown velocity gain carried in, the interval holds it."""
+    for seed in (3, 4):
+        spec = {"surface": {"material": "foam"}, "flight": {"seed": seed},
+                "sensors": {"force_rate_hz": 250.0, "velocity_rate_hz": 200.0}}
+        res = simulated(spec)
+        del res.flight.signals["command"]
+        an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+        est, k_t = an.pulses[0], res.truth["surface"]["contact_stiffness_n_per_m"]
+        assert est.fit.t_exit is not None
+        assert est.k_contact.ci[0] <= k_t <= est.k_contact.ci[1]
