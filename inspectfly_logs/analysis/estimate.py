@@ -552,8 +552,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         # noise (Birge); the other priors' rows as they are. The interval treats τ_a as the
         # pulse not telling it: the covariance at τ_a held, and τ_a's prior carried in
         # (linearised, x̂ moving by sens = dx̂/d ln τ_a). Its value is the fit's, but the
-        # little a pulse tells of it is mostly the model's misfit: the fit's own posterior
-        # held the truth in 0.82–0.87 of our flights' intervals, against 0.88–0.89 so.
+        # little a pulse tells of it is mostly the model's misfit: with the fit's own
+        # posterior on τ_a, our sweep's intervals held the truth 0.82–0.87 of the time;
+        # so, 0.87–0.91.
         n_prior = jac.shape[0] - n
         scale = max(float(res.fun[:n] @ res.fun[:n]) / max(n - p + n_prior, 1), 1.0)
         rows = np.ones(jac.shape[0], dtype=bool)
