@@ -67,6 +67,7 @@ CHI2_95_ONE = 3.84  # χ²(1) at 95%: one more parameter must earn its place
 def _chi2(fit: PulseFit, sigma: float) -> float:
     return fit.n * (fit.rms_n / max(sigma, 1e-3)) ** 2
 ZETA_BOUNDS = (1e-3, 8.0)  # the fit's damping ratio is searched inside these
+OVERDAMPED_ZETA = 2.0  # no library surface lies above it (e_s < 0.01): without a command, a damper
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
 ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
 ACTUATOR_LAG_SIGMA_LN_FILE = 0.15  # τ_a from the user's vehicle file: a specification, ±15%
@@ -1119,6 +1120,15 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                  + ("; no command was logged and the guessed thrust does not fit this pulse" if thrust is None else ""))
         notes.append(f"pulse at {pulse.t_onset:.3f} s: {unfit}: its K_t, e_s and CoR are left out")
         fit, vfit = None, None
+    if fit is not None and thrust is None and fit.zeta > OVERDAMPED_ZETA:
+        # Without a command, the fitted thrust and a damper (K_t of a few N/m) explain a
+        # soft pulse at the noise as well as a spring does (our 250 Hz–1 kHz foam: CoR
+        # 0.004 ± 0.0004 for 0.24): the surface is not told apart from the thrust.
+        unfit = (f"the contact model fitted a damper (ζ = {fit.zeta:.3g}, K_t = {fit.k_contact:.3g} N/m); without "
+                 "a command the guessed thrust and a damper fit this pulse as well as a spring, so the surface "
+                 "is not told")
+        notes.append(f"pulse at {pulse.t_onset:.3f} s: {unfit}: its K_t, e_s and CoR are left out")
+        fit, vfit = None, None
     if fit is not None and fit.rms_n > 2.0 * max(seg.noise_n, 1e-3):
         notes.append(f"pulse at {pulse.t_onset:.3f} s: the contact model fits poorly (residual {fit.rms_n:.3f} N RMS "
                      f"against a noise floor of {seg.noise_n:.3f} N); its estimates are doubtful"
@@ -1136,14 +1146,14 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     if v_out_est is None:
         v_out_est = Estimate.absent("the velocity after the separation could not be estimated")
     if cor_est is None:
-        ratio, ratio_sigma = checks.get("cor_velocity"), checks.get("cor_velocity_sigma")
-        if ratio is not None and ratio_sigma is not None:
-            # the fallback carries the interval its own method supports: the two velocity levels' errors
-            cor_est = Estimate.normal(ratio, ratio_sigma,
-                                      "velocity ratio −v⁺/v⁻ of the levels before and after (the contact model "
-                                      "did not fit)")
-        else:
-            cor_est = Estimate.absent("no rebound velocity could be estimated")
+        # No fallback number: the velocity levels' ratio (in `checks`) is moved by the
+        # thrust between the levels, which its interval does not hold (on the validation
+        # flights it missed right CoRs by over 4σ on one pulse in eight, by up to 0.4).
+        ratio = checks.get("cor_velocity")
+        cor_est = Estimate.absent(
+            (f"{unfit}; " if fit is None else "") + "no CoR without the contact model's change of velocity"
+            + (f" (the velocity levels' ratio, checks.cor_velocity, is {ratio:.3f}: the thrust moves the levels "
+               "by an unknown amount)" if ratio is not None else ""))
     cor_est = _physical_cor(cor_est)
     energy = (0.5 * vm.mass * v_out_est.value**2) if v_out_est.value is not None else None
     return PulseEstimate(pulse=pulse, t_onset=t_onset, t_separation=t_sep, peak_force_n=pulse.peak_force_n,

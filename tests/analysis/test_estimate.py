@@ -476,3 +476,22 @@ def test_without_a_command_the_unknown_law_after_the_window_widens_k_t():
         est, k_t = an.pulses[0], res.truth["surface"]["contact_stiffness_n_per_m"]
         assert est.fit.t_exit is not None
         assert est.k_contact.ci[0] <= k_t <= est.k_contact.ci[1]
+
+
+def test_a_soft_pulse_fitted_as_a_damper_gives_no_numbers():
+    """Foam without a command: with the thrust after the window free, a damper (ζ ≈ 7,
+    K_t ≈ 3 N/m against the truth's 364) fits the first pulse at the noise. It gave
+    CoR 0.004 ± 0.0004 for 0.24 and e_s 0.004 for 0.17; now K_t, e_s and the CoR are
+    null with the reason, and no velocity-ratio fallback stands in (its interval does
+    not hold the thrust's push on the levels). The second pulse, a spring, keeps its
+    numbers. (Sweep flight 204.)"""
+    res = simulated(SWEEP_FLIGHTS["204"])
+    del res.flight.signals["command"]
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    first, second = an.pulses[0], an.pulses[1]
+    for est in (first.k_contact, first.cor_surface, first.cor):
+        assert est.value is None and "damper" in est.reason
+    assert second.cor.value == pytest.approx(res.truth["pulses"][1]["cor"], abs=0.03)
+    assert second.k_contact.ci[0] <= res.truth["surface"]["contact_stiffness_n_per_m"] <= second.k_contact.ci[1]
