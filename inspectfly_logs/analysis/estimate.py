@@ -595,13 +595,12 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         # either way, K_t off by half on our 250 Hz foam), its uncertainty is carried
         # in: g ~ N(0, K_pv²), linearised like τ_a's (x̂ moving by dx̂/dg), a secant over 1σ.
         g = vm.velocity_gain
-        x_g = np.append(x, g)
-        trg, _, _ = _fly(x_g, vm, thrust, t_end, t_switch, t_exit)
+        trg, tsg, vsg = _fly(np.append(x, g), vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3),
+                             t_switch, t_exit)  # one flight serves the samples (to t_end) and the separation
         dr = np.zeros(int(rows.sum()))
         dr[:n] = (_sensed(trg, tt, xc[3], xc[4] * h, before, t_before, substeps) - ff) / s / math.sqrt(scale)
         dr[:n] -= res.fun[:n] / math.sqrt(scale)
         sens_g = -bread @ (weighted[:, :-1].T @ (dr / g))
-        trg, tsg, vsg = _fly(x_g, vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3), t_switch, t_exit)
         direct = np.array([(_impulse(trg, xc[3], tsg if tsg is not None else t_end) - impulse) / g, 0.0,
                            (v_sep - vsg) / g if v_sep is not None and vsg is not None else 0.0])
         gain_shift = (grads[:, :-1] @ sens_g + direct) * g
@@ -1112,21 +1111,9 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_win_lo, t_win_hi, lags,
                         velocity_lag.sigma if velocity_lag is not None else 0.0)
     unfit = "the contact model could not be fitted to this pulse"
-    if fit is not None and not ZETA_BOUNDS[0] * 1.05 < fit.zeta < ZETA_BOUNDS[1] / 1.05:
-        # A damping run to its bound is no estimate: the model (its thrust, without a
-        # command) cannot fit this pulse, and the interval of a parameter at a bound means
-        # nothing. Every estimate from the fit is left out.
-        unfit = (f"the contact model's damping ran to its bound (ζ = {fit.zeta:.3g})"
-                 + ("; no command was logged and the guessed thrust does not fit this pulse" if thrust is None else ""))
-        notes.append(f"pulse at {pulse.t_onset:.3f} s: {unfit}: its K_t, e_s and CoR are left out")
-        fit, vfit = None, None
-    if fit is not None and thrust is None and fit.zeta > OVERDAMPED_ZETA:
-        # Without a command, the fitted thrust and a damper (K_t of a few N/m) explain a
-        # soft pulse at the noise as well as a spring does (our 250 Hz–1 kHz foam: CoR
-        # 0.004 ± 0.0004 for 0.24): the surface is not told apart from the thrust.
-        unfit = (f"the contact model fitted a damper (ζ = {fit.zeta:.3g}, K_t = {fit.k_contact:.3g} N/m); without "
-                 "a command the guessed thrust and a damper fit this pulse as well as a spring, so the surface "
-                 "is not told")
+    rejected = _rejected_fit(fit, thrust) if fit is not None else None
+    if rejected is not None:
+        unfit = rejected
         notes.append(f"pulse at {pulse.t_onset:.3f} s: {unfit}: its K_t, e_s and CoR are left out")
         fit, vfit = None, None
     if fit is not None and fit.rms_n > 2.0 * max(seg.noise_n, 1e-3):
@@ -1160,6 +1147,22 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                          approach_velocity=v_in_est, rebound_velocity=v_out_est, cor=cor_est, cor_surface=es_est,
                          k_contact=k_est, k_surface=k_surf, k_surface_lower=k_lower, paper_energy_index_j=energy,
                          checks=checks, fit=fit, velocity_fit=vfit, notes=notes)
+
+
+def _rejected_fit(fit: PulseFit, thrust: Thrust | None) -> str | None:
+    """Why the fit is no estimate, or None. A damping run to its bound: the model (its
+    thrust, without a command) cannot fit the pulse, and the interval of a parameter at
+    a bound means nothing. Without a command, a damper (ζ > 2, K_t of a few N/m): the
+    guessed thrust and a damper explain a soft pulse at the noise as well as a spring
+    does (our 250 Hz–1 kHz foam: CoR 0.004 ± 0.0004 for 0.24)."""
+    if not ZETA_BOUNDS[0] * 1.05 < fit.zeta < ZETA_BOUNDS[1] / 1.05:
+        return (f"the contact model's damping ran to its bound (ζ = {fit.zeta:.3g})"
+                + ("; no command was logged and the guessed thrust does not fit this pulse" if thrust is None else ""))
+    if thrust is None and fit.zeta > OVERDAMPED_ZETA:
+        return (f"the contact model fitted a damper (ζ = {fit.zeta:.3g}, K_t = {fit.k_contact:.3g} N/m); without "
+                "a command the guessed thrust and a damper fit this pulse as well as a spring, so the surface "
+                "is not told")
+    return None
 
 
 def _stiffness_and_surface_cor(pulse: Pulse, fit: PulseFit | None, thrust: Thrust | None, vm: VehicleModel,
