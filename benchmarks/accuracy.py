@@ -278,7 +278,9 @@ KINDS = (("all", lambda r: True),
          ("sensor mounted reversed", lambda r: r.get("reversed", False)),
          ("force as Float64 (MCAP, no stamp)", lambda r: r.get("float64_force", False)),
          ("pulse outlasts the impact window", lambda r: r.get("outlasts_window", False)),
-         ("... and no command", lambda r: r.get("outlasts_window", False) and not r.get("command", True)))
+         ("... and no command", lambda r: r.get("outlasts_window", False) and not r.get("command", True)),
+         ("pulse ends in contact (held)", lambda r: r.get("held", False)),
+         ("held, and no command", lambda r: r.get("held", False) and not r.get("command", True)))
 
 
 def _median_text(a: list[float]) -> str:

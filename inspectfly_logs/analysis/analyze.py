@@ -18,6 +18,7 @@ from .classify import Classification, classify
 from .estimate import (
     ACTUATOR_LAG_SIGMA_LN,
     ACTUATOR_LAG_SIGMA_LN_FILE,
+    FORCE_GAIN_SIGMA_FILE,
     MIN_SAMPLES,
     NUMERIC_ERRORS,
     ContactMetrics,
@@ -52,15 +53,20 @@ class Analysis:
 
 def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
     """The vehicle as the fits see it. An actuator lag from the user's vehicle file is
-    trusted to ±15%; the default's only to physics.md's range."""
+    trusted to ±15%, the default's only to physics.md's range; the contact law's F_d
+    and gains from the file to ±15%, the defaults' to ±100%."""
     v = vehicle.vehicle
     if v.mass_kg is None:
         raise ValueError("the vehicle has no mass")  # the pipeline asks for one before analysing
     lam = operational_inertia(float(v.mass_kg), v.inertia_kg_m2, v.arm_offset_m)
     c = vehicle.controller
+    spread = FORCE_GAIN_SIGMA_FILE if from_file else 1.0  # the contact law's F_d and gains, relative
     return VehicleModel(lam, v.tool_stiffness_n_per_m, v.drag_n_s_per_m, v.actuator_lag_s, c.max_force_n,
                         force_on=c.force_on_n, controller_rate=c.rate_hz, impact_window=c.impact_window_s,
-                        velocity_gain=c.kp_velocity,
+                        velocity_gain=c.kp_velocity, force_off=c.force_off_n, contact_time=c.contact_time_s,
+                        desired_force=c.desired_force_n, desired_force_sigma=spread * c.desired_force_n,
+                        force_gains=(c.kp_force, c.ki_force),
+                        force_gains_sigma=(spread * c.kp_force, spread * c.ki_force),
                         actuator_lag_sigma=ACTUATOR_LAG_SIGMA_LN_FILE if from_file else ACTUATOR_LAG_SIGMA_LN)
 
 

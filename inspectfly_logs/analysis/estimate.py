@@ -9,10 +9,13 @@ Pure numerics on a Flight and its Segmentation. Per pulse:
   actuator lag τ_a (held to the vehicle's) free. Without a command the thrust is the
   controller's (physics.md §4) as levels to fit: a₀ until it switches to `impact`
   (drag·v⁻ after a steady approach; soon after another touch fitted, held to the
-  velocity's slope before it), a₁ for its impact window, and a₂ after it where the
-  pulse outlasts the window (the next law's velocity gain, unknown, carried into the
-  covariance). It gives `K_t`, the surface CoR `e_s = e(ζ)`, the separation and the
-  impulse, with their covariance.
+  velocity's slope before it), a₁ for its impact window, and after it, where the
+  pulse outlasts the window, the law the controller runs next: `contact`'s force PI
+  toward a fitted F_d (held to the vehicle's) while the force is on and the task has a
+  contact time, else the approach or retreat law as a level a₂; the gains of either,
+  unknown, carried into the covariance. Where its v⁻ disagrees with the velocity's
+  level before the touch, it is fitted again with v⁻ held to it. It gives `K_t`, the
+  surface CoR `e_s = e(ζ)`, the separation and the impulse, with their covariance.
 - **apparent CoR** `−v⁺/v⁻`: the vehicle's momentum equation `m·v̇ = a + d − b·v − F`
   with the fitted force and the reconstructed thrust, fitted to the velocity
   samples for the velocity's level, a constant disturbance `d` and the estimator's
@@ -59,7 +62,8 @@ HELD_FIT_WINDOW_S = 0.15
 LAG_PARAM = 6  # ln τ_a's place in _fly's parameters (the fit's last: fitted, held to its prior)
 BEFORE_PARAM = 7  # without a command: the thrust before the switch, a₀ (after ln τ_a; drag·v⁻ unless fitted)
 AFTER_PARAM = 8  # ... and after the impact window, a₂ (the thrust holds a₁ to the window's end unless fitted)
-GAIN_PARAM = 9  # ... and the next law's velocity gain there, g: u = a₂ + g·(v − v at the window's end)
+GAIN_PARAM = 9  # ... and the approach law's velocity gain there, g: u = a₂ + g·(v − v at the window's end)
+FORCE_GAIN_PARAMS = (10, 11)  # ... or the contact law's gains' offsets from the vehicle's (ΔK_pf, ΔK_if)
 AFTER_TOUCH_S = 0.5  # a pulse this soon after another's end may begin under the controller's push
 CHI2_95_ONE = 3.84  # χ²(1) at 95%: one more parameter must earn its place
 
@@ -71,6 +75,7 @@ OVERDAMPED_ZETA = 2.0  # no library surface lies above it (e_s < 0.01): without 
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
 ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
 ACTUATOR_LAG_SIGMA_LN_FILE = 0.15  # τ_a from the user's vehicle file: a specification, ±15%
+FORCE_GAIN_SIGMA_FILE = 0.15  # the contact law's gains from the vehicle file, relative (without one: ±100%)
 MAX_LOWPASS_TAU_SAMPLES = 20.0  # a 100 Hz filter on a 2 kHz sensor is τ ≈ 3 samples
 LOWPASS_SUBSTEPS = (2, 16)  # the model force is linear between nodes 1/2 to 1/16 of a sample apart (core/sensor.py)
 
@@ -128,6 +133,12 @@ class VehicleModel:
     controller_rate: float = 500.0  # its ticks, Hz
     impact_window: float = 0.03  # T_imp: how long it holds its impact feed-forward, s
     velocity_gain: float = 8.0  # K_pv of its approach and retreat laws, N per m/s
+    force_off: float = 0.4  # F_off: above it at the window's end, the controller enters `contact` ...
+    contact_time: float = 3.0  # ... for its task time (0: it retreats at once)
+    desired_force: float = 2.0  # F_d of its contact law: without a command the fit finds it, held to this
+    desired_force_sigma: float = 2.0  # ... this loosely (the defaults': wholly)
+    force_gains: tuple[float, float] = (0.1, 3.0)  # (K_pf, K_if) of its contact law
+    force_gains_sigma: tuple[float, float] = (0.1, 3.0)  # ... how far they may be off (the defaults': wholly)
 
 
 class Thrust:
@@ -202,6 +213,7 @@ class PulseFit:
     t_exit: float | None  # ... and when it stepped again to a₂ (the impact window's end), if fitted
     before_free: bool  # a₀ fitted (else drag·v⁻)
     a0_prior: tuple[float, float] | None  # ... held to this (mean, sigma)
+    v_prior: tuple[float, float] | None  # v⁻ held to the velocity's level (mean, sigma): it is in v_in already
     actuator_lag_s: float  # τ_a as the pulse fitted it, held to the vehicle's (its prior)
     cov: np.ndarray  # of `params`, ln τ_a last
     t_separation: float | None
@@ -212,7 +224,7 @@ class PulseFit:
     dv_noise_cov: np.ndarray  # ... from the samples' noise alone
     dv_lag: np.ndarray  # d(v_in, Δv)/d ln τ_a: the actuator lag's common part (σ: `lag_sigma`)
     lag_sigma: float  # of the fitted ln τ_a
-    dv_gain: np.ndarray | None  # (v_in, Δv) moved by the unknown law after the window at 1σ (its gain)
+    dv_gain: np.ndarray  # (v_in, Δv) moved by each unknown gain of the law after the window at 1σ (rows)
     rms_n: float
     n: int
     trajectory: Trajectory
@@ -246,6 +258,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     traj = Trajectory(model, matrices)
     z = np.zeros(N_STATE)
     z[ONE], z[V] = 1.0, v_in
+    exit_ = math.inf
     if thrust is not None:
         z[A], z[U] = float(thrust.at(t0)[0]), float(thrust.command(t0)[0])
         breaks = thrust.breaks(t0, t_end)
@@ -254,15 +267,22 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         # pulse's a₀, fitted) until the controller switches to its impact feed-forward at
         # `t_switch` (it saw the force pass F_on), then steps to a₁, reached through the
         # actuator lag.
-        # With `t_exit` (the window's end, T_imp later) it steps again, to a₂: the
-        # contact law's push if the force is still on.
+        # With `t_exit` (the window's end, T_imp later) the controller's next law takes
+        # over, at its ticks (physics.md §4): `contact` if the force is still above F_off
+        # (and the task has a contact time), its force PI toward F_d (theta's
+        # AFTER_PARAM); otherwise the approach or retreat law, a constant a₂ there
+        # (AFTER_PARAM) with its velocity feedback g (GAIN_PARAM).
         z[A] = z[U] = vm.drag * v_in if len(theta) <= BEFORE_PARAM else theta[BEFORE_PARAM]
         switch = t0 if t_switch is None else max(t_switch, t0)
         exit_ = t_exit if t_exit is not None and len(theta) > AFTER_PARAM else math.inf
-        breaks = np.arange(t0 + step, t_end, step)
+        tick = 1.0 / vm.controller_rate
+        breaks = np.arange(t0 + step, min(t_end, exit_), step)
+        if exit_ < t_end:
+            breaks = np.append(breaks, exit_ + tick * np.arange(1, int((t_end - exit_) / tick) + 1))
         for at in (switch, exit_):
             if t0 < at < t_end:
                 breaks = np.sort(np.append(breaks, at))
+        breaks = breaks[breaks < t_end]
     if thrust is not None:
         z[D] = theta[5]  # the fitted constant disturbance
     points = np.concatenate([[t0], breaks, [t_end]])
@@ -273,19 +293,31 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         if exit_ < t_end:
             commands = np.where(points < exit_, commands, theta[AFTER_PARAM])
     traj._modal = contact.modal  # the force at the samples comes from the same closed form
-    gain = float(theta[GAIN_PARAM]) if thrust is None and len(theta) > GAIN_PARAM else 0.0
-    v_exit: float | None = None
+    extra = theta[GAIN_PARAM:] if thrust is None else ()
+    gain, d_kp, d_ki = (float(extra[q]) if len(extra) > q else 0.0 for q in range(3))
+    k_pf, k_if = vm.force_gains[0] + d_kp, vm.force_gains[1] + d_ki
+    traj.law = None  # after the window: "contact" or "approach" (physics.md §4)
+    v_exit = 0.0
+    integral = 0.0
     i, n = 0, points.size - 1
     while i < n:  # contact: runs of steps under one command
         j = i + 1
-        if gain and points[i] >= exit_:
-            # After the window the next law feeds the velocity back: each step's command
-            # from the state at its start (the controller's tick, at 1 ms).
-            v_exit = float(z[V]) if v_exit is None else v_exit
-            z[U] = commands[i] + gain * (float(z[V]) - v_exit)
+        if points[i] >= exit_ and traj.law is None:
+            force = model.k_contact * float(z[Y]) + model.c_contact * float(z[V])
+            traj.law = "contact" if force > vm.force_off and vm.contact_time > 0 else "approach"
+            v_exit = float(z[V])
+        if traj.law == "contact":
+            # Each tick's command from the state at its start: I ← I + e·Δt, then
+            # u = F_d + K_pf·e + K_if·I with e = F_d − F.
+            error = theta[AFTER_PARAM] - max(model.k_contact * float(z[Y]) + model.c_contact * float(z[V]), 0.0)
+            integral += error * float(points[j] - points[i])
+            z[U] = min(max(theta[AFTER_PARAM] + k_pf * error + k_if * integral, -vm.max_force), vm.max_force)
+            commands[i] = z[U]
+        elif traj.law == "approach" and gain:
+            z[U] = commands[i] + gain * (float(z[V]) - v_exit)  # its velocity feedback, each tick
             commands[i] = z[U]
         else:
-            while j < n and commands[j] == commands[i] and not (gain and points[j] >= exit_):
+            while j < n and commands[j] == commands[i] and (points[j] < exit_) == (points[i] < exit_):
                 j += 1
             z[U] = commands[i]
         traj.append(float(points[i]), Mode.CONTACT, z)
@@ -307,7 +339,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         seg = int(np.searchsorted(points, t_sep, side="right")) - 1
         bounds = [t_sep, *points[seg + 1 : n].tolist(), float(points[n])]
         held = commands[seg:n].tolist()
-        if gain:  # the free flight's commands held at the last the feedback gave
+        if traj.law == "contact" or gain:  # the free flight's commands held at the last the feedback gave
             held = [h if p < exit_ else float(z[U]) for h, p in zip(held, points[seg:n])]
         k = 0
         while k < len(held):  # runs under one command, on a grid no coarser than a quarter step
@@ -423,7 +455,8 @@ class _ContactRun:
 def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int,
               vm: VehicleModel, thrust: Thrust | None, warm: PulseFit | None = None,
               follows: bool = False, window: float | None = None,
-              a0_prior: tuple[float, float] | None = None) -> PulseFit | None:
+              a0_prior: tuple[float, float] | None = None,
+              v_prior: tuple[float, float] | None = None) -> PulseFit | None:
     """Whole-pulse least-squares fit of the contact model (module doc). `warm`: the same
     pulse's fit at another actuator lag, or with fewer thrust levels free, the one start
     (its touch's sample interval kept). Without a command:
@@ -435,7 +468,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
       (mean, sigma; `thrust_before`) holds it to what the velocity before says.
     - `window`: the controller's impact window T_imp; the thrust after it (a₂, from the
       switch plus T_imp) is fitted too. A pulse that outlasts the window is pushed by
-      the contact law from there: held to a₁, soft surfaces' K_t came out 30–50% off."""
+      the contact law from there: held to a₁, soft surfaces' K_t came out 30–50% off.
+    - `v_prior` (mean, sigma): v⁻ held to the velocity's level (`_held_to_velocity`)."""
     i0 = pulse.i0
     if i0 < 2:
         return None
@@ -456,6 +490,10 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     t_exit = t_switch + window if thrust is None and t_switch is not None and window is not None else None
     after_free = t_exit is not None
     n_fit = 6 + before_free + after_free
+    # a₂'s start: the contact law's F_d where the force is still on at the window's end
+    on_at_exit = t_exit is not None and vm.contact_time > 0 and (
+        float(f[min(int(np.searchsorted(t, t_exit)), f.size - 1)]) > vm.force_off)
+    a2_start = vm.desired_force if on_at_exit else 0.0
 
     def theta(x: np.ndarray) -> np.ndarray:
         """_fly's parameters from the fit's x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, a₂], ln τ_a)."""
@@ -476,6 +514,11 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             priors.append(x[5] / DISTURBANCE_PRIOR_N)
         if before_free and a0_prior is not None:
             priors.append((x[6] - a0_prior[0]) / max(a0_prior[1], 1e-3))
+        if v_prior is not None:
+            priors.append((x[2] - v_prior[0]) / max(v_prior[1], 1e-6))
+        if after_free:  # the contact law's F_d, held to the vehicle's (a row of 0 under the approach law)
+            priors.append((x[n_fit - 1] - vm.desired_force) / max(vm.desired_force_sigma, 1e-3)
+                          if traj.law == "contact" else 0.0)
         return np.append(r, priors)
 
     t_end = float(tt[-1]) + 1e-6
@@ -488,25 +531,33 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     k0 = vm.mass * (math.pi / period) ** 2
     substeps = lowpass_substeps(int(round(period / h)), float(ff[peak_i]), s)
     v0 = max(float(ff[peak_i]) / math.sqrt(k0 * vm.mass), 0.02)
+    if v_prior is not None:  # the peak of a collision at v⁻ is about v⁻·√(K·m): K from the velocity's v⁻
+        v0 = max(v_prior[0], 1e-3)
+        k0 = min(max(float(ff[peak_i]) ** 2 / (vm.mass * v0**2), 10.0), 1e8)
     # The touch lies in one of the sample intervals before the first sample clearly
     # above the noise (the baseline-crossing boundary may hold noise samples).
     clear = np.nonzero(f[i0 : pulse.i1 + 1] > max(4.0 * sigma, 0.1))[0]
     j = i0 + (int(clear[0]) if clear.size else 0)
     best: tuple[float, np.ndarray, OptimizeResult] | None = None
-    starts = [(k_back, zeta0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
+    starts = [(k_back, zeta0, 0.0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
+    if thrust is None:
+        # and, where those fit poorly, a push near u_max: a contact-mode feed-forward
+        # (k_vf ≈ 1) saturates, and from no push the fit stops at a slack, damped
+        # contact (K_t a hundredth of the truth's on our flights)
+        starts += [(k_back, zeta0, PUSH_START * vm.max_force) for k_back, zeta0, _ in starts]
     k_warm = j - max(int(np.searchsorted(t, warm.t0, side="right")) - 1, 0) if warm is not None else 0
     if warm is not None and 1 <= k_warm <= j and (warm.before_free <= before_free) and (
             (warm.t_exit is not None) <= after_free):
-        starts = [(k_warm, warm.zeta)]
+        starts = [(k_warm, warm.zeta, 0.0)]
         start = list(warm.params[:6])  # the levels it did not fit start where it held them
         if before_free:
             start.append(float(warm.params[6]) if warm.before_free else vm.drag * warm.v_in)
         if after_free:
-            start.append(float(warm.params[-2]) if warm.t_exit is not None else float(warm.params[5]))
+            start.append(float(warm.params[-2]) if warm.t_exit is not None else a2_start)
         start.append(float(warm.params[-1]))
     else:
         warm = None
-    for k_back, zeta0 in starts:
+    for k_back, zeta0, push in starts:
         if j - k_back < 0 or j - k_back + 1 >= t.size:
             continue
         t_lo, t_hi = float(t[j - k_back]), float(t[j - k_back + 1])
@@ -521,9 +572,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         else:  # the slow disturbance: a few percent of v⁻ over a slow hit, and it shifts a held force
             lb.append(-5.0)
             ub.append(5.0)
-        x0.append(0.0)
+        x0.append(push)
         for level in ([vm.drag * v0 if a0_prior is None else a0_prior[0]] if before_free else []) + (
-                [0.0] if after_free else []):  # a₀, a₂
+                [a2_start] if after_free else []):  # a₀, a₂ (or F_d)
             lb.append(-vm.max_force)
             ub.append(vm.max_force)
             x0.append(level)
@@ -587,15 +638,22 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         if v_sep is not None and vsp is not None:
             grads[2, i] = ((xp[2] - vsp) - (xc[2] - v_sep)) / step
     full = grads @ cov @ grads.T
-    gain_shift = None  # (J, v_in, Δv) moved by the next law's gain at 1σ
-    if after_free and vm.velocity_gain > 0:
-        # After the window the controller runs its next law, which feeds the velocity
-        # back (approach, retreat: u = K_pv·(v_ref − v)); the fit's constant a₂ is that
-        # law at g = 0, and where the pulse cannot tell g (a soft pulse at the noise
-        # either way, K_t off by half on our 250 Hz foam), its uncertainty is carried
-        # in: g ~ N(0, K_pv²), linearised like τ_a's (x̂ moving by dx̂/dg), a secant over 1σ.
-        g = vm.velocity_gain
-        trg, tsg, vsg = _fly(np.append(x, g), vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3),
+    # After the window the controller runs its next law with gains the pulse cannot tell
+    # (a soft pulse at the noise either way; K_t off by half on our 250 Hz foam with the
+    # approach law's held at 0): the contact law's (K_pf, K_if) about the vehicle's, or
+    # the approach law's velocity feedback g about 0 (the fit's constant a₂ is that law
+    # at g = 0). Each is carried in, g ~ N(0, σ²), linearised like τ_a's (x̂ moving by
+    # dx̂/dg), a secant over 1σ.
+    nuisances: list[tuple[int, float]] = []
+    if traj.law == "contact":
+        nuisances = [(q, sd_q) for q, sd_q in zip(FORCE_GAIN_PARAMS, vm.force_gains_sigma) if sd_q > 0]
+    elif traj.law == "approach" and vm.velocity_gain > 0:
+        nuisances = [(GAIN_PARAM, vm.velocity_gain)]
+    gain_shifts = []  # (J, v_in, Δv) moved by each of the next law's gains at 1σ
+    for q, g in nuisances:
+        extra = np.zeros(len(FORCE_GAIN_PARAMS) + 1)
+        extra[q - GAIN_PARAM] = g
+        trg, tsg, vsg = _fly(np.append(x, extra), vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3),
                              t_switch, t_exit)  # one flight serves the samples (to t_end) and the separation
         dr = np.zeros(int(rows.sum()))
         dr[:n] = (_sensed(trg, tt, xc[3], xc[4] * h, before, t_before, substeps) - ff) / s / math.sqrt(scale)
@@ -603,7 +661,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         sens_g = -bread @ (weighted[:, :-1].T @ (dr / g))
         direct = np.array([(_impulse(trg, xc[3], tsg if tsg is not None else t_end) - impulse) / g, 0.0,
                            (v_sep - vsg) / g if v_sep is not None and vsg is not None else 0.0])
-        gain_shift = (grads[:, :-1] @ sens_g + direct) * g
+        gain_shifts.append((grads[:, :-1] @ sens_g + direct) * g)
         cov[:-1, :-1] += np.outer(sens_g, sens_g) * g**2
     # Split into the actuator lag's part (shared by the flight's pulses: one τ_a) and the
     # rest (each pulse's own): the regression of (J, v_in, Δv) on ln τ_a.
@@ -611,20 +669,23 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     along = grads @ cov[:, -1]
     noise = full - np.outer(along, along) / var_lag
     dv_lag = along[1:] / var_lag
-    if gain_shift is not None:  # apart from the samples' noise: the velocity does not tell it
-        full += np.outer(gain_shift, gain_shift)
+    for shift in gain_shifts:  # apart from the samples' noise: the velocity does not tell them
+        full += np.outer(shift, shift)
     preload = None
     if thrust is None:
         a1 = float(x[5])
-        preload = (float(x[BEFORE_PARAM]), a1, float(x[AFTER_PARAM]) if after_free else a1)
+        a2 = float(x[AFTER_PARAM]) if after_free else a1
+        if traj.law == "contact" and t_exit is not None:  # the contact law's first command (x holds its F_d)
+            a2 = float(traj.state_at(t_exit + 1e-9)[0][0, U])
+        preload = (float(x[BEFORE_PARAM]), a1, a2)
     return PulseFit(k_contact=math.exp(x[0]), zeta=math.exp(x[1]), v_in=float(x[2]), t0=float(x[3]),
                     lowpass_tau_s=float(x[4] * h), lowpass_substeps=substeps, preload=preload,
-                    t_switch=t_switch, t_exit=t_exit, before_free=before_free, a0_prior=a0_prior,
+                    t_switch=t_switch, t_exit=t_exit, before_free=before_free, a0_prior=a0_prior, v_prior=v_prior,
                     actuator_lag_s=math.exp(float(x[LAG_PARAM])), cov=cov,
                     t_separation=t_sep, v_out=v_sep, impulse=impulse,
                     impulse_sigma=float(math.sqrt(max(full[0, 0], 0.0))), dv_cov=full[1:, 1:],
                     dv_noise_cov=noise[1:, 1:], dv_lag=dv_lag, lag_sigma=math.sqrt(var_lag),
-                    dv_gain=None if gain_shift is None else gain_shift[1:],
+                    dv_gain=np.array([shift[1:] for shift in gain_shifts]).reshape(-1, 2),
                     rms_n=float(s * math.sqrt(float(res.fun[:n] @ res.fun[:n]) / n)), n=n, trajectory=traj,
                     params=xc.copy())
 
@@ -658,7 +719,8 @@ def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray
 
 def _fitted_step(fit: PulseFit, t: np.ndarray) -> np.ndarray:
     """The no-command thrust the pulse fit found: a₀, then toward a₁ from `t_switch`
-    (and toward a₂ from `t_exit`), each through the actuator lag."""
+    (and toward a₂ from `t_exit`, or the contact law as the fit flew it), each through
+    the actuator lag."""
     if fit.preload is None:
         return np.zeros(t.size)
     a0, a1, a2 = fit.preload
@@ -667,6 +729,10 @@ def _fitted_step(fit: PulseFit, t: np.ndarray) -> np.ndarray:
     for at, change in steps:  # the lag is linear: its step responses add
         if at is not None:
             out += change * -np.expm1(-np.maximum(t - at, 0.0) / fit.actuator_lag_s)
+    if fit.trajectory.law == "contact" and fit.t_exit is not None:  # the contact law's thrust, as flown
+        flown = (t >= fit.t_exit) & (t <= fit.trajectory.t_end)
+        if flown.any():
+            out[flown] = fit.trajectory.state_at(t[flown])[0][:, A]
     return out
 
 
@@ -990,6 +1056,44 @@ def _thrust_levels(fit: PulseFit) -> str:
     return " (no command logged: thrust fitted as " + ", ".join(said) + ")"
 
 
+PUSH_START = 0.9  # of u_max: the last starting point of a fit's thrust without a command
+V_LEVEL_S = 0.1  # the velocity's level at a touch: a line through this long before it
+V_LEVEL_FLOOR = 0.1  # ... trusted to this fraction of itself (the approach's own slow changes)
+V_HELD_SIGMAS = 3.0  # a no-command fit's v⁻ this far from that level is refitted, held to it
+
+
+def _velocity_level(vel: Signal, t_onset: float, lag: float) -> tuple[float, float] | None:
+    """The velocity at the onset from a line through its samples over V_LEVEL_S before
+    it (taken `lag` back), and its sigma."""
+    sel = (vel.t - lag > t_onset - V_LEVEL_S) & (vel.t - lag <= t_onset)
+    return _line_at(vel.t[sel] - lag, vel.values[sel], t_onset)
+
+
+def _held_to_velocity(fit: PulseFit, vel: Signal, velocity_lag: VelocityLag | None, t: np.ndarray,
+                      f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int, vm: VehicleModel,
+                      notes: list[str]) -> PulseFit:
+    """Without a command the thrust's levels are free, and where the feed-forward is
+    large (contact mode: saturated at u_max) a pulse's force is fitted as well by a
+    faster touch under a weaker push, K_t a fifth of the truth's at a tight interval on
+    our flights. The velocity before the touch tells v⁻ apart: where the fit's v⁻ is
+    more than V_HELD_SIGMAS from it, the pulse is fitted again with v⁻ held to it (a
+    prior row), and that fit's v⁻ carries the velocity already."""
+    lag = velocity_lag.lag if velocity_lag is not None else 0.0
+    level = _velocity_level(vel, pulse.t_onset, lag)
+    if level is None or not level[0] > 0:
+        return fit
+    prior = (level[0], math.hypot(level[1], V_LEVEL_FLOOR * level[0]))
+    if abs(fit.v_in - prior[0]) <= V_HELD_SIGMAS * math.hypot(prior[1], math.sqrt(max(fit.dv_cov[0, 0], 0.0))):
+        return fit
+    held = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, sigma, pulse, lo, hi, vm, None, None,
+                    fit.before_free, vm.impact_window if fit.t_exit is not None else None, fit.a0_prior, prior)
+    if held is None:
+        return fit
+    notes.append(f"pulse at {pulse.t_onset:.3f} s: the contact model's v⁻ ({fit.v_in:.3f} m/s) disagreed with the "
+                 f"velocity before the touch ({prior[0]:.3f} ± {prior[1]:.3f} m/s): fitted again, held to it")
+    return held
+
+
 def _better(fit: PulseFit, free: PulseFit | None, sigma: float) -> PulseFit:
     """`free` (one more thrust level fitted) where the samples ask for it (a
     likelihood-ratio test at 95%, scaled by the fit's own χ² per degree of freedom)."""
@@ -1023,8 +1127,7 @@ def _velocity_checks(vel: Signal, vfit: VelocityFit | None, fit: PulseFit | None
     """The cross-checks from the velocity's level before and after the pulse (added to
     `checks`); the level before the onset and its sigma, when it is an approach."""
     lag = vfit.lag if vfit is not None else 0.0
-    before = _line_at(vel.t[(vel.t - lag > t_onset - 0.1) & (vel.t - lag <= t_onset)] - lag,
-                      vel.values[(vel.t - lag > t_onset - 0.1) & (vel.t - lag <= t_onset)], t_onset)
+    before = _velocity_level(vel, t_onset, lag)
     if before is not None and before[0] > 0:
         if t_sep is not None:
             after_sel = (vel.t - lag >= t_sep) & (vel.t - lag < t_sep + 0.05)
@@ -1074,7 +1177,8 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         fit = first.fit
     elif warm is not None:
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
-                       warm, warm.before_free, vm.impact_window if warm.t_exit is not None else None, warm.a0_prior)
+                       warm, warm.before_free, vm.impact_window if warm.t_exit is not None else None, warm.a0_prior,
+                       warm.v_prior)
     else:
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
         follows = index > 0 and pulse.t_onset - seg.pulses[index - 1].t_separation <= AFTER_TOUCH_S
@@ -1104,6 +1208,8 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             fit = _better(fit, _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
                                         vm, thrust, fit, fit.before_free, vm.impact_window, fit.a0_prior),
                           seg.noise_n)
+        if fit is not None and thrust is None and vel is not None and len(vel) >= 4:
+            fit = _held_to_velocity(fit, vel, velocity_lag, t, f, seg.noise_n, pulse, lo, hi, vm, notes)
     checks: dict[str, float | None] = {}
     vfit = None
     if fit is not None and vel is not None and len(vel) >= 4:
@@ -1154,10 +1260,15 @@ def _rejected_fit(fit: PulseFit, thrust: Thrust | None) -> str | None:
     thrust, without a command) cannot fit the pulse, and the interval of a parameter at
     a bound means nothing. Without a command, a damper (ζ > 2, K_t of a few N/m): the
     guessed thrust and a damper explain a soft pulse at the noise as well as a spring
-    does (our 250 Hz–1 kHz foam: CoR 0.004 ± 0.0004 for 0.24)."""
+    does (our 250 Hz–1 kHz foam: CoR 0.004 ± 0.0004 for 0.24). A fit whose K_t or ζ
+    has no variance left."""
     if not ZETA_BOUNDS[0] * 1.05 < fit.zeta < ZETA_BOUNDS[1] / 1.05:
         return (f"the contact model's damping ran to its bound (ζ = {fit.zeta:.3g})"
                 + ("; no command was logged and the guessed thrust does not fit this pulse" if thrust is None else ""))
+    if not min(float(fit.cov[0, 0]), float(fit.cov[1, 1])) > 1e-12:
+        # a parameter the samples' Jacobian lost (pinv gives it no variance): an interval of
+        # zero width would present the fit's point as exact
+        return "the contact model's fit left K_t or ζ without an uncertainty (a degenerate fit)"
     if thrust is None and fit.zeta > OVERDAMPED_ZETA:
         return (f"the contact model fitted a damper (ζ = {fit.zeta:.3g}, K_t = {fit.k_contact:.3g} N/m); without "
                 "a command the guessed thrust and a damper fit this pulse as well as a spring, so the surface "
@@ -1227,30 +1338,33 @@ def _apparent_cor(pulse: Pulse, fit: PulseFit | None, vfit: VelocityFit | None, 
     prior = np.asarray(fit.dv_noise_cov, dtype=float)
     v_fit, v_vel, var_vel = fit.v_in, vfit.v_in, max(float(vfit.cov[0, 0]), 1e-12)
     gain = prior[:, 0] / (max(float(prior[0, 0]), 1e-12) + var_vel)
+    if fit.v_prior is not None:  # the fit holds the velocity's v⁻ already: not counted twice
+        gain = np.zeros(2)
     dv_fit = fit.v_in - fit.v_out if fit.v_out is not None else 0.0
     v_in, dv = np.array([v_fit, dv_fit]) + gain * (v_vel - v_fit)
     post = prior - np.outer(gain, prior[0])
-    birge = (v_fit - v_vel) ** 2 / (float(fit.dv_cov[0, 0]) + var_vel)
+    birge = (v_fit - v_vel) ** 2 / (float(fit.dv_cov[0, 0]) + var_vel) if fit.v_prior is None else 1.0
     post *= max(birge, 1.0)
     lag_in, lag_dv = np.asarray(fit.dv_lag, dtype=float) - gain * float(fit.dv_lag[0])
     var_lag = fit.lag_sigma**2
     # The law after the window moves the fit's v⁻ and Δv the velocity's v⁻ does not see:
     # carried through the update like the lag, its own part (not shared by the pulses).
-    shift = np.zeros(2) if fit.dv_gain is None else np.asarray(fit.dv_gain, dtype=float)
-    law_in, law_dv = shift - gain * float(shift[0])
+    law = np.asarray(fit.dv_gain, dtype=float).reshape(-1, 2)
+    law = law - np.outer(law[:, 0], gain)  # rows: (v⁻, Δv) at each gain's 1σ
+    law_in, law_dv = law[:, 0], law[:, 1]
     checks["approach_velocity_from_velocity_mps"] = v_vel
     checks["approach_velocity_from_force_fit_mps"] = v_fit
-    v_in_est = Estimate.normal(float(v_in), math.sqrt(post[0, 0] + lag_in**2 * var_lag + law_in**2),
+    v_in_est = Estimate.normal(float(v_in), math.sqrt(post[0, 0] + lag_in**2 * var_lag + float(law_in @ law_in)),
                                "velocity signal (lag-corrected) and force fit combined")
     if fit.separated and fit.v_out is not None and not pulse.held:
         var_out = post[0, 0] + post[1, 1] - 2.0 * post[0, 1]
         v_out_est = Estimate.normal(float(v_in - dv), math.sqrt(max(var_out, 0.0) + (lag_in - lag_dv) ** 2 * var_lag
-                                                            + (law_in - law_dv) ** 2),
+                                                            + float(np.sum((law_in - law_dv) ** 2))),
                                     "v⁻ less the fitted change of velocity (force impulse and thrust)")
         e = dv / v_in - 1.0
         grad = np.array([-dv / v_in**2, 1.0 / v_in])
         var_e = (float(grad @ post @ grad) + float(grad @ (lag_in, lag_dv)) ** 2 * var_lag
-                 + float(grad @ (law_in, law_dv)) ** 2)
+                 + float(np.sum((law @ grad) ** 2)))
         cor_est = Estimate.normal(float(e), math.sqrt(max(var_e, 0.0)),
                                   "−v⁺/v⁻ at the fitted onset and separation: v⁻ from the velocity "
                                   "signal and the force fit, Δv from the force impulse and the thrust",

@@ -147,6 +147,7 @@ class Trajectory:
         self._n = 0
         self._phi_cache: dict[tuple[int, int], np.ndarray] = {}
         self._modal: ModalMotion | None = None
+        self.law: str | None = None  # a fit's: the controller's law after its impact window
 
     def _phi(self, mode: int, tau: np.ndarray) -> np.ndarray:
         """Transition matrices; offsets (rounded to 1 ps) recur, so small batches are cached,

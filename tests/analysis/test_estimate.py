@@ -10,6 +10,7 @@ from analysis_helpers import sim_and_analyze, simulated
 
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
+from inspectfly_logs.core.dynamics import U
 
 # Flights of the accuracy sweep (benchmarks/accuracy.py, seed 2026), by number, as drawn
 # before it drew the impact window (the controller's default 30 ms).
@@ -495,3 +496,59 @@ def test_a_soft_pulse_fitted_as_a_damper_gives_no_numbers():
         assert est.value is None and "damper" in est.reason
     assert second.cor.value == pytest.approx(res.truth["pulses"][1]["cor"], abs=0.03)
     assert second.k_contact.ci[0] <= res.truth["surface"]["contact_stiffness_n_per_m"] <= second.k_contact.ci[1]
+
+
+def test_without_a_command_the_contact_law_follows_the_window():
+    """Contact mode, no command, no vehicle file: the feed-forward saturates at u_max
+    (15 N) for 30 ms, then the controller's contact law pushes toward F_d. Fitted from no
+    push with a constant after the window, the 1.6 s contact came out a slack, damped
+    spring: K_t 82% low, e_s 0.21 for 0.33, both far outside their intervals. Started
+    near u_max too, with the contact law's PI (its F_d fitted, held to the vehicle's)
+    after the window, both hold, and the fit's command there follows the controller's.
+    (Sweep flight 248.)"""
+    res = simulated(SWEEP_FLIGHTS["248"])
+    logged = res.flight.signals.pop("command")
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    est, surface = an.pulses[0], res.truth["surface"]
+    fit = est.fit
+    assert est.pulse.held and fit.trajectory.law == "contact"
+    k_t, e_s = surface["contact_stiffness_n_per_m"], surface["cor_surface"]
+    assert est.k_contact.value == pytest.approx(k_t, rel=0.1)
+    assert est.k_contact.ci[0] <= k_t <= est.k_contact.ci[1]
+    assert est.cor_surface.value == pytest.approx(e_s, abs=0.03)
+    assert est.cor_surface.ci[0] <= e_s <= est.cor_surface.ci[1]
+    ticks = np.arange(fit.t_exit + 0.005, fit.t0 + 0.15, 0.002)
+    fitted = fit.trajectory.state_at(ticks)[0][:, U]
+    flown = logged.values[np.searchsorted(logged.t, ticks, side="right") - 1]
+    assert np.max(np.abs(fitted - flown)) < 0.5 < np.ptp(flown)  # the law's own change, followed
+
+
+def test_with_no_contact_time_the_controller_retreats_after_the_window():
+    """An exploratory flight's task has no contact time: at the window's end the
+    controller passes through `contact` to `retreat` at once (physics.md §4), so the law
+    flown after it is the retreat's, not the contact PI. Fitted with the contact law, the
+    CoR of this 57-sample cardboard pulse came out 0.34 for 0.24. (Sweep flight 73.)"""
+    res = simulated(SWEEP_FLIGHTS["73"])
+    del res.flight.signals["command"]
+    vehicle = res.scenario.vehicle
+    assert vehicle.controller.contact_time_s == 0.0
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    est = an.pulses[0]
+    assert est.fit.t_exit is not None and est.fit.trajectory.law == "approach"
+    assert est.cor.value == pytest.approx(res.truth["pulses"][0]["cor"], abs=0.02)
+
+
+def test_a_fit_without_an_uncertainty_gives_no_numbers():
+    """A fit whose K_t or ζ lost its variance (pinv gives a parameter the Jacobian lost
+    none) would show a zero-width interval: it is no estimate."""
+    from inspectfly_logs.analysis.estimate import _rejected_fit
+
+    _, an = sim_and_analyze({"surface": {"material": "wood"}, "flight": {"seed": 1}})
+    fit = an.pulses[0].fit
+    assert _rejected_fit(fit, None) is None
+    cov = fit.cov.copy()
+    cov[0, :] = cov[:, 0] = 0.0
+    assert "uncertainty" in _rejected_fit(replace(fit, cov=cov), None)

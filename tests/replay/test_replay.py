@@ -156,9 +156,10 @@ NO_COMMAND_CONTACT = {"surface": {"material": "cardboard"}, "flight": {"mode": "
 def test_without_a_command_the_vehicle_files_controller_gives_the_thrust():
     """A contact flight's pulse outlasts the impact window: a step held through it
     missed the contact law after it, `K_t` 40–80% off, and a second fitted level after
-    the window (the law's push taken as constant) still leaves 10–15%. The vehicle
-    file's controller, replayed on the logged force and velocity, gives the thrust as a
-    logged command would."""
+    the window (the law's push taken as constant) still left 10–15%; the contact law
+    fitted after it (its F_d free) leaves 4%. The vehicle file's controller, replayed
+    on the logged force and velocity, gives the thrust as a logged command would, and
+    `K_t` within 2%."""
     from inspectfly_logs.replay.replay import replayed_command
 
     res = simulated(NO_COMMAND_CONTACT)
@@ -171,8 +172,9 @@ def test_without_a_command_the_vehicle_files_controller_gives_the_thrust():
     fitted = analyze_flight(res.flight, res.scenario.vehicle, load_library())
     res.flight.signals["replayed_command"] = command
     replayed = analyze_flight(res.flight, res.scenario.vehicle, load_library())
-    assert all(abs(p.k_contact.value / k_true - 1) < 0.02 for p in replayed.pulses)
-    assert max(abs(p.k_contact.value / k_true - 1) for p in fitted.pulses) > 0.05
+    errors = [abs(p.k_contact.value / k_true - 1) for p in replayed.pulses]
+    assert max(errors) < 0.02
+    assert max(abs(p.k_contact.value / k_true - 1) for p in fitted.pulses) > max(errors)
 
 
 def test_a_replay_the_logged_state_disowns_is_not_used():
