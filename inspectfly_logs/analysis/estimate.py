@@ -73,6 +73,7 @@ def _chi2(fit: PulseFit, sigma: float) -> float:
 ZETA_BOUNDS = (1e-3, 8.0)  # the fit's damping ratio is searched inside these
 OVERDAMPED_ZETA = 2.0  # no library surface lies above it (e_s < 0.01): without a command, a damper
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
+PUSH_START = 0.9  # of u_max: the last starting points of a fit's thrust without a command
 ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
 ACTUATOR_LAG_SIGMA_LN_FILE = 0.15  # τ_a from the user's vehicle file: a specification, ±15%
 FORCE_GAIN_SIGMA_FILE = 0.15  # the contact law's gains from the vehicle file, relative (without one: ±100%)
@@ -542,8 +543,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     starts = [(k_back, zeta0, 0.0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
     if thrust is None:
         # and, where those fit poorly, a push near u_max: a contact-mode feed-forward
-        # (k_vf ≈ 1) saturates, and from no push the fit stops at a slack, damped
-        # contact (K_t a hundredth of the truth's on our flights)
+        # (k_vf ≈ 1) saturates, and from no push the fit stopped at a slack, damped
+        # contact (K_t a sixth of the truth's on our flights)
         starts += [(k_back, zeta0, PUSH_START * vm.max_force) for k_back, zeta0, _ in starts]
     k_warm = j - max(int(np.searchsorted(t, warm.t0, side="right")) - 1, 0) if warm is not None else 0
     if warm is not None and 1 <= k_warm <= j and (warm.before_free <= before_free) and (
@@ -1056,7 +1057,6 @@ def _thrust_levels(fit: PulseFit) -> str:
     return " (no command logged: thrust fitted as " + ", ".join(said) + ")"
 
 
-PUSH_START = 0.9  # of u_max: the last starting point of a fit's thrust without a command
 V_LEVEL_S = 0.1  # the velocity's level at a touch: a line through this long before it
 V_LEVEL_FLOOR = 0.1  # ... trusted to this fraction of itself (the approach's own slow changes)
 V_HELD_SIGMAS = 3.0  # a no-command fit's v⁻ this far from that level is refitted, held to it
@@ -1074,8 +1074,8 @@ def _held_to_velocity(fit: PulseFit, vel: Signal, velocity_lag: VelocityLag | No
                       notes: list[str]) -> PulseFit:
     """Without a command the thrust's levels are free, and where the feed-forward is
     large (contact mode: saturated at u_max) a pulse's force is fitted as well by a
-    faster touch under a weaker push, K_t a fifth of the truth's at a tight interval on
-    our flights. The velocity before the touch tells v⁻ apart: where the fit's v⁻ is
+    faster touch under a weaker push, K_t an eighth of the truth's at a tight interval
+    on our flights. The velocity before the touch tells v⁻ apart: where the fit's v⁻ is
     more than V_HELD_SIGMAS from it, the pulse is fitted again with v⁻ held to it (a
     prior row), and that fit's v⁻ carries the velocity already."""
     lag = velocity_lag.lag if velocity_lag is not None else 0.0
