@@ -50,6 +50,7 @@ from ..core.dynamics import (
     U,
     V,
     Y,
+    contact_force,
     mode_matrix,
 )
 from ..core.sensor import first_order, lowpass_samples
@@ -304,13 +305,13 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     while i < n:  # contact: runs of steps under one command
         j = i + 1
         if points[i] >= exit_ and traj.law is None:
-            force = model.k_contact * float(z[Y]) + model.c_contact * float(z[V])
-            traj.law = "contact" if force > vm.force_off and vm.contact_time > 0 else "approach"
+            on = float(contact_force(model, z)) > vm.force_off
+            traj.law = "contact" if on and vm.contact_time > 0 else "approach"
             v_exit = float(z[V])
         if traj.law == "contact":
             # Each tick's command from the state at its start: I ← I + e·Δt, then
             # u = F_d + K_pf·e + K_if·I with e = F_d − F.
-            error = theta[AFTER_PARAM] - max(model.k_contact * float(z[Y]) + model.c_contact * float(z[V]), 0.0)
+            error = theta[AFTER_PARAM] - float(contact_force(model, z))
             integral += error * float(points[j] - points[i])
             z[U] = min(max(theta[AFTER_PARAM] + k_pf * error + k_if * integral, -vm.max_force), vm.max_force)
             commands[i] = z[U]
