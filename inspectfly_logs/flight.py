@@ -111,6 +111,7 @@ class SourceInfo:
     warnings: list[str] = field(default_factory=list)
     clock_offsets: dict[str, float] = field(default_factory=dict)  # topic → median log − header stamp, s
     stamp_aligned: list[str] = field(default_factory=list)  # topics placed at their header stamps (`--time log`)
+    own_clock: list[str] = field(default_factory=list)  # roles whose times are not on the force's clock
 
 
 @dataclass

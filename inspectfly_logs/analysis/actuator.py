@@ -1,4 +1,12 @@
-"""The actuator lag τ_a from the log itself: the command, the force and the velocity.
+"""The command's clock and the actuator lag τ_a from the log itself: the command, the
+force and the velocity.
+
+A command logged without a header stamp (or beside a force without one) carries only
+its receive time, which trails the force's by a few ms of its own: the thrust the
+fits see comes that much late, a delay no first-order τ_a makes up. The controller
+tells the offset (physics.md §4): it switches to `impact`, and its command steps, at
+its first tick after a force sample above F_on. So at every impact the step trails
+that sample by 0 to one tick; pooled, the impacts bound the command's offset.
 
 A pulse barely tells τ_a (its fit holds it to the vehicle's value), yet it moves every
 CoR by up to a few hundredths: the thrust's share of Δv goes through it. Over a flight
@@ -26,6 +34,63 @@ WINDOW_S = 0.3  # a window's slow part (a quadratic in time) is the disturbance'
 AROUND_S = (2.0, 1.0)  # each impact's stretch: the approach before it, the rebound after
 MAX_STRETCHES = 30  # a long log's impacts, evenly chosen: the cost stays bounded
 MIN_SAMPLES = 200  # velocity samples needed over all stretches
+
+
+STEP_WINDOW_S = 0.02  # either side of the F_on crossing, where the command's step is sought ...
+STEP_WINDOW_SHARE = 0.4  # ... and within this share of the impact window (its end steps too)
+STEP_BEFORE_S = 0.3  # the command's ordinary changes, before the window (an earlier impact's steps
+STEP_ORDINARY_PERCENTILE = 90.0  # among them are left out by a percentile) ...
+STEP_OVER_ORDINARY = 5.0  # ... and a step is this many times larger
+
+
+@dataclass(frozen=True)
+class CommandOffset:
+    offset_s: float  # the command's times less the force's clock
+    sigma_s: float
+    impacts: int  # the impacts whose steps agree
+
+
+def _step_delays(command: Signal, seg: Segmentation, vm: VehicleModel) -> list[float]:
+    """Per impact: its command step's time less that of its first force sample above F_on."""
+    tc, u = command.t, command.values.astype(np.float64)
+    window = min(STEP_WINDOW_S, STEP_WINDOW_SHARE * vm.impact_window)
+    out = []
+    for imp in seg.impacts:
+        p = imp.pulses[0]
+        above = np.nonzero(seg.corrected[p.i0 : p.i1 + 1] > vm.force_on)[0]
+        if above.size == 0:
+            continue
+        t_on = float(seg.t[p.i0 + above[0]])
+        lo, hi = np.searchsorted(tc, [t_on - window, t_on + window])
+        b0 = np.searchsorted(tc, t_on - window - STEP_BEFORE_S)
+        if hi - lo < 3 or lo - b0 < 10:
+            continue
+        du = np.abs(np.diff(u[lo:hi]))
+        j = int(np.argmax(du))
+        if du[j] <= STEP_OVER_ORDINARY * float(np.percentile(np.abs(np.diff(u[b0:lo])), STEP_ORDINARY_PERCENTILE)):
+            continue  # no step stands out from the command's own changes
+        out.append(float(tc[lo + j + 1]) - t_on)
+    return out
+
+
+def command_offset(command: Signal, seg: Segmentation, vm: VehicleModel) -> CommandOffset | None:
+    """The command's clock less the force's, from its steps at the impacts (each trails
+    its force sample by 0 to one command period): the middle of the offsets all the steps
+    allow, 0 where that is one of them; None where no step shows."""
+    delays = np.sort(np.array(_step_delays(command, seg, vm)))
+    if delays.size == 0 or len(command) < 2:
+        return None
+    period = float(np.median(np.diff(command.t)))
+    sample = float(np.median(np.diff(seg.t))) if seg.t.size > 1 else period
+    # The most steps that agree within a period (and a force sample: the crossing itself
+    # may differ by one); an impact whose largest change was another's is left out.
+    counts = np.searchsorted(delays, delays + period + sample, side="right") - np.arange(delays.size)
+    k = int(np.argmax(counts))
+    agree = delays[k : k + counts[k]]
+    lo, hi = float(agree[-1]) - period, float(agree[0])  # the offset lies in (lo, hi]
+    if lo <= 0.0 <= hi:  # the clocks agree as far as the steps tell: none is measured
+        return CommandOffset(0.0, max(hi - lo, sample) / math.sqrt(12.0), int(agree.size))
+    return CommandOffset(0.5 * (lo + hi), max(hi - lo, sample) / math.sqrt(12.0), int(agree.size))
 
 
 @dataclass(frozen=True)

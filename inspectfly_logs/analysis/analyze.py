@@ -11,9 +11,9 @@ from ..config.materials import Material
 from ..config.params import Vehicle
 from ..core.control import operational_inertia
 from ..defaults import BOUNCE_GAP_S
-from ..flight import Flight
+from ..flight import Flight, Signal
 from ..parallel import fork_map
-from .actuator import LagEstimate, actuator_lag_from_log, combined_lag
+from .actuator import CommandOffset, LagEstimate, actuator_lag_from_log, combined_lag, command_offset
 from .classify import Classification, classify
 from .estimate import (
     ACTUATOR_LAG_SIGMA_LN,
@@ -49,6 +49,7 @@ class Analysis:
     contacts: list[ContactMetrics]
     warnings: list[str] = field(default_factory=list)
     actuator_lag: LagEstimate | None = None  # τ_a as the log tells it (the model holds the combined)
+    command_offset: CommandOffset | None = None  # a command on its own clock: its offset from the force's
 
 
 def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
@@ -123,6 +124,21 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
     return done, model, measured
 
 
+def on_force_clock(flight: Flight, seg: Segmentation, model: VehicleModel
+                   ) -> tuple[Flight, CommandOffset | None]:
+    """The flight with a command whose times are not the force's (io: `own_clock`) moved
+    onto the force's clock by its offset measured at the impacts (where one shows); else
+    as it was. The offset, where measured."""
+    command = flight.get("command")
+    if command is None or "command" not in flight.source.own_clock:
+        return flight, None
+    offset = command_offset(command, seg, model)
+    if offset is None or offset.offset_s == 0.0:
+        return flight, offset
+    moved = Signal(command.t_ns - round(offset.offset_s * 1e9), command.values, command.unit, command.selector)
+    return replace(flight, signals={**flight.signals, "command": moved}), offset
+
+
 def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material],
                    bounce_gap_s: float = BOUNCE_GAP_S, force_sign: float | None = None,
                    vehicle_from_file: bool = True) -> Analysis:
@@ -132,6 +148,15 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
     seg = segment(flight, params, sign=force_sign)
     warnings = list(flight.source.warnings) + list(seg.warnings)
     model = vehicle_model(vehicle, vehicle_from_file)
+    flight, moved = on_force_clock(flight, seg, model)
+    if moved is not None and moved.offset_s != 0.0:
+        warnings.append(f"{flight.signals['command'].selector}: no stamps on the force's clock; its times were "
+                        f"{moved.offset_s * 1e3:+.1f} ± {moved.sigma_s * 1e3:.1f} ms off the force's (its steps "
+                        f"at {moved.impacts} impact(s), a controller tick after the force passed F_on), "
+                        "and were moved onto it")
+    elif moved is None and flight.get("command") is not None and "command" in flight.source.own_clock:
+        warnings.append(f"{flight.signals['command'].selector}: no stamps on the force's clock, and no step at an "
+                        "impact tells its offset: its receive times were taken as the force's clock")
     pulses, model, measured_lag = estimate_pulses(flight, seg, model)
     for p in pulses:
         warnings += p.notes
@@ -172,4 +197,4 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
             warnings.append(f"contact at {cm.span.t_start:.2f} s: the force error ({cm.force_error_rms_n:.3f} N RMS) "
                             f"is within twice the sensor's noise floor ({cm.noise_floor_n:.3f} N)")
     return Analysis(flight, vehicle, model, seg, pulses, impacts, surface, classification, contacts, warnings,
-                    measured_lag)
+                    measured_lag, moved)

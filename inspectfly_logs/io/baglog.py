@@ -326,7 +326,7 @@ class BagLog:
         signals = collector.signals(self.warnings, (frame, velocity_topic) if velocity_topic is not None else None)
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self._start) * 1e-9,
                             self.topics(), self.recovered, list(self.warnings), collector.clock_offsets,
-                            collector.stamp_aligned)
+                            collector.stamp_aligned, collector.own_clock)
         return Flight(source, signals)
 
 
@@ -481,6 +481,7 @@ class SplitLog:
         warnings = list(self.warnings)
         offsets: dict[str, float] = {}
         aligned: list[str] = []
+        own: set[str] = set()
         for part in self.parts:
             have = {t.name for t in part.topics()}
             mine = {r: c for r, c in choices.items() if any(c.selector.path.startswith(h) for h in have)}
@@ -493,6 +494,7 @@ class SplitLog:
             warnings += flight.source.warnings
             offsets.update(flight.source.clock_offsets)
             aligned += [t for t in flight.source.stamp_aligned if t not in aligned]
+            own.update(flight.source.own_clock)
         signals = {}
         for role, sigs in pieces.items():
             t = np.concatenate([s.t_ns for s in sigs])
@@ -501,5 +503,5 @@ class SplitLog:
             signals[role] = Signal(t[order], v[order], sigs[0].unit, sigs[0].selector)
         end = max(t.last_ns for t in self.topics() if t.last_ns is not None)
         source = SourceInfo(str(self.path), self.format, self.origin, (end - self.origin) * 1e-9, self.topics(),
-                            None, warnings, offsets, aligned)
+                            None, warnings, offsets, aligned, sorted(own))
         return Flight(source, signals)

@@ -182,7 +182,7 @@ class McapLog:
         span = self._span
         source = SourceInfo(str(self.path), LogFormat.MCAP, self.origin, (span[1] - span[0]) * 1e-9, self.topics(),
                             self.recovered, list(self.warnings), collector.clock_offsets,
-                            collector.stamp_aligned)
+                            collector.stamp_aligned, collector.own_clock)
         return Flight(source, signals)
 
     def _decode_fast(self, collector: Collector, origin: int | None = None) -> set[str]:

@@ -400,7 +400,7 @@ class ScannedBag:
         signals = collector.signals(warnings, frame)
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self.origin) * 1e-9,
                             self.topics(), self.recovered, warnings, collector.clock_offsets,
-                            collector.stamp_aligned)
+                            collector.stamp_aligned, collector.own_clock)
         return Flight(source, signals)
 
 

@@ -132,15 +132,17 @@ class Collector:
     """Fields of the chosen signals, gathered message by message or in bulk."""
 
     def __init__(self, wanted: dict[str, list[tuple[str, list[str | int], Selector]]], where: str,
-                 align_stamps: bool = False) -> None:
+                 align_stamps: bool = False, on_headers: bool = False) -> None:
         self.wanted = wanted
         self.where = where
+        self.on_headers = on_headers  # `--time header`: the samples are at their raw stamps where they have them
         # Place samples at their header stamps carried onto the log clock (`--time log`):
         # role → header stamps less the origin, alongside the samples (NO_STAMP: none)
         self.align_stamps = align_stamps
         self.stamps: dict[str, list[int]] = {}
         self.stamp_blocks: dict[str, list[np.ndarray]] = {}
         self.stamp_aligned: list[str] = []  # the topics whose samples were placed at their stamps
+        self.own_clock: list[str] = []  # the roles whose times are not on the force's clock
         # role → (times, values (a list, or a dict by axis), selector), and bulk blocks of (times, values)
         self.acc: dict[str, tuple[list[int], Any, Selector]] = {}
         self.blocks: dict[str, list[tuple[np.ndarray, Any]]] = {}
@@ -158,7 +160,7 @@ class Collector:
         for role, choice in choices.items():
             topic, fields = split_path(choice.selector.path, topics, where)
             wanted.setdefault(topic, []).append((role, fields, choice.selector))
-        return cls(wanted, where, align_stamps=time == "log")
+        return cls(wanted, where, align_stamps=time == "log", on_headers=time == "header")
 
     def topic_of(self, role: str) -> str | None:
         return next((t for t, items in self.wanted.items() if any(r == role for r, _, _ in items)), None)
@@ -243,9 +245,14 @@ class Collector:
         consistent (every sample has one; their receive lag spreads less than
         SAME_CLOCK_S), every topic with consistent stamps on the same clock is placed at
         `stamp + c`, `c` the force's median receive lag: one clock, the header's, that
-        reads as the log's. The other topics stay in receive time."""
+        reads as the log's. The other topics stay in receive time, and are noted as on
+        clocks of their own (`own_clock`), as are all but the stamps' under `--time header`."""
         stamps = {role: self._stamps(role) for role in arrays}
-        if not self.align_stamps:
+        topic_of = {role: topic for topic, items in self.wanted.items() for role, _, _ in items}
+        stamped = {role: s.size > 0 and s.size == arrays[role][0].size and not np.any(s == NO_STAMP)
+                   for role, s in stamps.items()}
+        if not self.align_stamps:  # the stamped topics share the stamps' clock; receive times, none
+            self._own_clocks(topic_of, stamped if self.on_headers else {})
             return
         self._on_regular_clocks(arrays, stamps, warnings)
         if "force" not in arrays:
@@ -262,17 +269,25 @@ class Collector:
             return float(mid)
 
         c = lag_of("force")
-        if c is None:
-            return
-        topic_of = {role: topic for topic, items in self.wanted.items() for role, _, _ in items}
+        aligned: dict[str, bool] = {}
         for role in list(arrays):
             lag = c if role == "force" else lag_of(role)
-            if lag is None or abs(lag - c) > SAME_CLOCK_S * 1e9:
+            if c is None or lag is None or abs(lag - c) > SAME_CLOCK_S * 1e9:
                 continue
             arrays[role] = (stamps[role] + int(round(c)), arrays[role][1])
+            aligned[role] = True
             if topic_of[role] not in self.stamp_aligned:
                 self.stamp_aligned.append(topic_of[role])
         self.stamp_aligned.sort()
+        self._own_clocks(topic_of, aligned)
+
+    def _own_clocks(self, topic_of: dict[str, str], on_stamps: dict[str, bool]) -> None:
+        """The roles whose times are not the force's clock: another topic's receive times
+        (each topic trails by a lag of its own), or stamps beside a force without them.
+        The analysis measures such a command's offset from the force (analysis/actuator.py)."""
+        force_topic = topic_of.get("force")
+        self.own_clock = sorted(role for role in topic_of if topic_of[role] != force_topic
+                                and not (on_stamps.get("force") and on_stamps.get(role)))
 
     def _on_regular_clocks(self, arrays: dict[str, tuple[np.ndarray, Any]], stamps: dict[str, np.ndarray],
                            warnings: list[str]) -> None:

@@ -67,6 +67,8 @@ class SourceSection(TypedDict, total=False):
     recovered: dict[str, Any]
     header_lag_s: dict[str, float | None]
     stamp_aligned_topics: list[str]
+    command_offset_s: float | None  # a command on its own clock: its times less the force's, as measured
+    command_offset_sigma_s: float | None
 
 
 class PhaseRow(TypedDict):
@@ -108,6 +110,9 @@ def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from:
         source["header_lag_s"] = {t: _num(v) for t, v in src.clock_offsets.items()}
     if src.stamp_aligned:
         source["stamp_aligned_topics"] = list(src.stamp_aligned)
+    if an.command_offset is not None:  # measured at the impacts' steps (analysis/actuator.py); moved by it
+        source["command_offset_s"] = _num(an.command_offset.offset_s)
+        source["command_offset_sigma_s"] = _num(an.command_offset.sigma_s)
     impacts = []
     warnings = list(an.warnings)
     for k, imp in enumerate(an.impacts):

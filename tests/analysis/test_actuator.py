@@ -4,12 +4,14 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import numpy as np
 import pytest
 from analysis_helpers import simulated
 
 from inspectfly_logs.analysis.actuator import actuator_lag_from_log
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
+from inspectfly_logs.report.analysis import build_report
 
 SPEC = {"surface": {"material": "wood"}, "flight": {"seed": 21},
         "vehicle": {"actuator_lag_s": 0.018},
@@ -43,3 +45,56 @@ def test_without_a_command_the_lag_stays_the_vehicles():
     an = analyze_flight(res.flight, _held_at_ten_ms(res), load_library(), vehicle_from_file=False)
     assert an.actuator_lag is None and an.model.actuator_lag == 0.010
     assert actuator_lag_from_log(None, res.flight.get("velocity"), an.segmentation, an.model, 0.0) is None
+
+
+def _through_mcap(flight, path, lags: dict, types: dict):
+    from inspectfly_logs.io import choose_signals, open_log, read_flight
+    from inspectfly_logs.io.mcaplog import write_mcap
+
+    write_mcap(flight, path, receive_lag_s=lags, seed=5, types=types)
+    reader = open_log(path)
+    return read_flight(reader, choose_signals(reader, {}))
+
+
+def test_a_command_on_its_own_clock_is_moved_onto_the_forces(tmp_path):
+    """A `Float64` command has only its receive time, 5 ms later than the force's here:
+    the fits saw the thrust 5 ms late, a delay no τ_a makes up (the sweep's intervals
+    held the truth 0.78–0.82 of the time in such logs). Its steps at the impacts, a
+    controller tick after the force passed F_on, tell the offset."""
+    res = simulated(SPEC)
+    lags = {"force": (0.002, 0.0003), "velocity": (0.003, 0.0003), "position": (0.003, 0.0003),
+            "state": (0.004, 0.0003), "command": (0.007, 0.0003)}
+    flight = _through_mcap(res.flight, tmp_path / "late.mcap", lags, {"command": "Float64"})
+    assert flight.source.own_clock == ["command", "state"]
+    vehicle = res.scenario.vehicle
+    an = analyze_flight(flight, vehicle, load_library())
+    tick = 1.0 / vehicle.controller.rate_hz
+    assert an.command_offset is not None and an.command_offset.impacts == len(res.truth["impacts"])
+    assert an.command_offset.offset_s == pytest.approx(0.005, abs=0.6 * tick)
+    assert any("moved onto it" in w for w in an.warnings)
+    source = build_report(an, {}, "test")["source"]
+    assert source["command_offset_s"] == pytest.approx(an.command_offset.offset_s, abs=1e-9)
+    flight.source.own_clock = []  # as before: the receive times taken as the force's clock
+    unmoved = analyze_flight(flight, vehicle, load_library())
+    k_true = res.truth["surface"]["contact_stiffness_n_per_m"]
+    es_true = res.truth["surface"]["cor_surface"]
+    for p in an.pulses:
+        assert p.k_contact.ci[0] <= k_true <= p.k_contact.ci[1]
+        assert p.cor_surface.ci[0] <= es_true <= p.cor_surface.ci[1]
+    err = {name: max(abs(p.k_contact.value / k_true - 1) for p in a.pulses) for name, a in
+           (("moved", an), ("unmoved", unmoved))}
+    assert err["moved"] < 0.5 * err["unmoved"]
+    assert sum(not (p.k_contact.ci[0] <= k_true <= p.k_contact.ci[1]) for p in unmoved.pulses) >= 2
+
+
+def test_a_command_on_the_forces_clock_stays_where_it_is(tmp_path):
+    """Stamped, the command and the force share the stamps' clock: nothing is measured
+    or moved, whatever the receive times."""
+    res = simulated(SPEC)
+    lags = {role: (0.002 + 0.001 * k, 0.0003) for k, role in
+            enumerate(("force", "velocity", "position", "state", "command"))}
+    flight = _through_mcap(res.flight, tmp_path / "stamped.mcap", lags, {"command": "WrenchStamped"})
+    assert flight.source.own_clock == ["state"]
+    an = analyze_flight(flight, res.scenario.vehicle, load_library())
+    assert an.command_offset is None
+    assert np.array_equal(an.flight.signals["command"].t_ns, flight.signals["command"].t_ns)

@@ -54,3 +54,9 @@ def test_a_float64_force_is_read_on_its_own_clock(tmp_path):
         spread = np.std(off - np.median(off)) / 1e3
         assert (spread < tol_us) if tol_us else (spread > 100)
     assert any("regular clock" in w for w in got["log"].source.warnings)
+    # Without the force's stamps every other topic is on a clock of its own, stamped or not
+    others = ["command", "orientation", "position", "state", "velocity"]
+    assert got["log"].source.own_clock == others
+    reader = open_log(path, "header")
+    on_headers = read_flight(reader, choose_signals(reader, {}))
+    assert on_headers.source.own_clock == others

@@ -275,6 +275,9 @@ def test_receive_times_that_lag_their_stamps_are_put_back_on_the_stamps(simulate
     assert est.fit.rms_n < 1.5 * simulated.scenario.sensors.force_noise_n
     assert late.fit.rms_n > 3 * est.fit.rms_n  # in receive time the jitter is a misfit
     assert not results["receive"][0].source.stamp_aligned
+    # The roles left on clocks of their own, which the analysis measures against the force's
+    assert aligned.source.own_clock == ["command", "state"]
+    assert results["receive"][0].source.own_clock == ["command", "orientation", "position", "state", "velocity"]
 
 
 @pytest.mark.parametrize("types", [{"force": "Vector3Stamped", "velocity": "Odometry"},
