@@ -614,7 +614,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         rows = np.ones(jac.shape[0], dtype=bool)
         rows[n] = False  # τ_a's prior (resid's first prior row)
         weighted = jac[rows] / np.where(np.arange(rows.sum()) < n, math.sqrt(scale), 1.0)[:, None]
-        bread = np.linalg.pinv(weighted[:, :-1].T @ weighted[:, :-1])
+        bread = normal_inverse(weighted[:, :-1].T @ weighted[:, :-1])
         cov_fit = _widened_for_correlation(bread, jac[rows][:, :-1], res.fun[rows], n)
         sens = -bread @ (weighted[:, :-1].T @ weighted[:, -1])
         var_lag = lag_sigma**2
@@ -692,6 +692,18 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                     params=xc.copy())
 
 
+def normal_inverse(normal: np.ndarray) -> np.ndarray:
+    """(JᵀJ)⁺ with each parameter's scale taken out first. The fits' parameters span
+    twenty decades (the touch time in s against K_t's pull in N/m): on the raw matrix
+    the pseudo-inverse cut directions that were only small, not lost, as if they were,
+    and gave them no variance (one concrete pulse: `e_s` ± 4e-5 for an error of 0.02).
+    A parameter with no effect at all keeps none."""
+    scale = np.sqrt(np.clip(np.diag(normal), 0.0, None))
+    scale = np.where(scale > 0, scale, 1.0)
+    outer = np.outer(scale, scale)
+    return np.linalg.pinv(normal / outer, hermitian=True) / outer
+
+
 def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray, n: int) -> np.ndarray:
     """The fit's covariance, widened where its residuals are correlated in time.
 
@@ -711,7 +723,7 @@ def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray
     if jac.shape[0] > n:  # the priors' rows: independent
         prior = jac[n:] * resid[n:, None]
         meat += prior.T @ prior
-    bread = np.linalg.pinv(jac.T @ jac)
+    bread = normal_inverse(jac.T @ jac)
     hac = bread @ meat @ bread
     naive = np.diag(cov)
     ratio = np.where(naive > 0, np.diag(hac) / np.where(naive > 0, naive, 1.0), 1.0)
@@ -881,7 +893,7 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     resid = y - X @ coef
     dof = max(tv.size - X.shape[1] - 1, 1)
     s2 = float(resid @ resid / dof)
-    cov_p = np.linalg.pinv(X.T @ X) * s2
+    cov_p = normal_inverse(X.T @ X) * s2
     k0 = n_back
     g_in = basis[k0]
     v_in = float(g_in @ coef + w[k0])
@@ -955,7 +967,7 @@ def _line(t: np.ndarray, v: np.ndarray, at: float) -> tuple[np.ndarray, np.ndarr
     coef, *_ = np.linalg.lstsq(A_, v, rcond=None)
     resid = v - A_ @ coef
     s2 = float(resid @ resid / max(t.size - 2, 1))
-    return coef, np.linalg.pinv(A_.T @ A_) * s2
+    return coef, normal_inverse(A_.T @ A_) * s2
 
 
 def _line_at(t: np.ndarray, v: np.ndarray, at: float) -> tuple[float, float] | None:

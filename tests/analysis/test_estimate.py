@@ -552,3 +552,37 @@ def test_a_fit_without_an_uncertainty_gives_no_numbers():
     cov = fit.cov.copy()
     cov[0, :] = cov[:, 0] = 0.0
     assert "uncertainty" in _rejected_fit(replace(fit, cov=cov), None)
+
+
+def test_a_parameter_with_a_small_scale_keeps_its_variance():
+    """The fits' parameters span twenty decades. On the raw normal matrix the
+    pseudo-inverse cut a direction that was only small, not lost, and gave it no
+    variance; with each parameter's scale taken out it is the inverse."""
+    from inspectfly_logs.analysis.estimate import normal_inverse
+
+    rng = np.random.default_rng(4)
+    jac = rng.normal(size=(40, 4)) * np.array([1e-2, 1.0, 3e4, 1e9])
+    jac[:, 1] += 0.999 * jac[:, 0] * 1e2  # two parameters nearly, not wholly, alike
+    normal = jac.T @ jac
+    exact = np.linalg.inv(normal)
+    assert np.allclose(np.diag(normal_inverse(normal)), np.diag(exact), rtol=1e-6)
+    assert np.diag(np.linalg.pinv(normal))[0] < 1e-3 * exact[0, 0]  # what the raw pseudo-inverse gave
+    lost = normal.copy()
+    lost[3, :] = lost[:, 3] = 0.0  # a parameter with no effect at all keeps none
+    assert normal_inverse(lost)[3, 3] == 0.0
+
+
+def test_without_a_command_an_intervals_width_is_the_fits_own():
+    """Without a command or the actuator lag, one contact-mode concrete pulse reported
+    `e_s` 0.8680 in [0.8680, 0.8681] for 0.876: its ζ shared a direction with the touch
+    time, which the raw pseudo-inverse cut. (Sweep flight 55.)"""
+    res = simulated(SWEEP_FLIGHTS["55"])
+    del res.flight.signals["command"]
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    e_s, k_t = res.truth["surface"]["cor_surface"], res.truth["surface"]["contact_stiffness_n_per_m"]
+    assert len(an.pulses) == 4
+    for est in an.pulses:
+        assert est.cor_surface.ci[0] <= e_s <= est.cor_surface.ci[1]
+        assert est.k_contact.ci[0] <= k_t <= est.k_contact.ci[1]
