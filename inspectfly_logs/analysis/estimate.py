@@ -28,7 +28,9 @@ Pure numerics on a Flight and its Segmentation. Per pulse:
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -74,7 +76,7 @@ def _chi2(fit: PulseFit, sigma: float) -> float:
 ZETA_BOUNDS = (1e-3, 8.0)  # the fit's damping ratio is searched inside these
 OVERDAMPED_ZETA = 2.0  # no library surface lies above it (e_s < 0.01): without a command, a damper
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
-PUSH_START = 0.9  # of u_max: the last starting points of a fit's thrust without a command
+PUSH_START = 0.9  # of u_max: the last starting point of a fit's thrust without a command
 ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
 ACTUATOR_LAG_SIGMA_LN_FILE = 0.15  # τ_a from the user's vehicle file: a specification, ±15%
 FORCE_GAIN_SIGMA_FILE = 0.15  # the contact law's gains from the vehicle file, relative (without one: ±100%)
@@ -542,11 +544,15 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     j = i0 + (int(clear[0]) if clear.size else 0)
     best: tuple[float, np.ndarray, OptimizeResult] | None = None
     starts = [(k_back, zeta0, 0.0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
-    if thrust is None:
-        # and, where those fit poorly, a push near u_max: a contact-mode feed-forward
-        # (k_vf ≈ 1) saturates, and from no push the fit stopped at a slack, damped
-        # contact (K_t a sixth of the truth's on our flights)
-        starts += [(k_back, zeta0, PUSH_START * vm.max_force) for k_back, zeta0, _ in starts]
+    best_start: tuple[int, float] | None = None
+
+    def pushed() -> Iterator[tuple[int, float, float]]:
+        """Without a command, where the starts from no push fit poorly: a push near u_max
+        from the best of them. A contact-mode feed-forward (k_vf ≈ 1) saturates, and from
+        no push the fit stopped at a slack, damped contact (K_t a sixth of the truth's)."""
+        if thrust is None and warm is None and best_start is not None:
+            yield (*best_start, PUSH_START * vm.max_force)
+
     k_warm = j - max(int(np.searchsorted(t, warm.t0, side="right")) - 1, 0) if warm is not None else 0
     if warm is not None and 1 <= k_warm <= j and (warm.before_free <= before_free) and (
             (warm.t_exit is not None) <= after_free):
@@ -559,7 +565,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         start.append(float(warm.params[-1]))
     else:
         warm = None
-    for k_back, zeta0, push in starts:
+    for k_back, zeta0, push in itertools.chain(starts, pushed()):
         if j - k_back < 0 or j - k_back + 1 >= t.size:
             continue
         t_lo, t_hi = float(t[j - k_back]), float(t[j - k_back + 1])
@@ -592,7 +598,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         except (ValueError, np.linalg.LinAlgError):
             continue
         if best is None or res.cost < best[0]:
-            best = (res.cost, res.x, res)
+            best, best_start = (res.cost, res.x, res), (k_back, zeta0)
         if 2 * best[0] / max(tt.size - len(x0), 1) < 2.0:
             break  # a fit at the noise: no need for the other starting points
     if best is None:

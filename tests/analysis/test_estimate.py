@@ -586,3 +586,36 @@ def test_without_a_command_an_intervals_width_is_the_fits_own():
     for est in an.pulses:
         assert est.cor_surface.ci[0] <= e_s <= est.cor_surface.ci[1]
         assert est.k_contact.ci[0] <= k_t <= est.k_contact.ci[1]
+
+
+def test_a_push_is_tried_once_from_the_best_start(monkeypatch):
+    """Where no start from no push reaches the noise, one more start, with the push,
+    from the best of them (four, one from each, cost a contact log's analysis half as
+    much again: 16.5 s against 11 s for one validation log). Sweep flight 248's
+    contact-mode feed-forward is still found
+    (`test_without_a_command_the_contact_law_follows_the_window`)."""
+    import inspectfly_logs.analysis.estimate as estimate
+
+    fits: list[list[float]] = []
+    real_fit, real_lsq = estimate.fit_pulse, estimate.least_squares
+
+    def fit_pulse(*args, **kw):
+        fits.append([])
+        return real_fit(*args, **kw)
+
+    def least_squares(fun, x0, **kw):
+        fits[-1].append(float(x0[5]))  # the start's push: the thrust the step tends to
+        return real_lsq(fun, x0, **kw)
+
+    monkeypatch.setattr(estimate, "fit_pulse", fit_pulse)
+    monkeypatch.setattr(estimate, "least_squares", least_squares)
+    res = simulated(SWEEP_FLIGHTS["248"])
+    del res.flight.signals["command"]
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    u_max = vehicle.controller.max_force_n
+    pushed = [starts for starts in fits if len(starts) > 1 and any(x > 0.5 * u_max for x in starts)]
+    assert pushed  # this flight's held pulse needs it
+    for starts in pushed:
+        assert len(starts) == 5 and [x > 0.5 * u_max for x in starts] == [False] * 4 + [True]
