@@ -276,8 +276,9 @@ def scenario_like(flight: Flight, analysis: Analysis, overrides: dict[str, dict[
         sensors["velocity_rate_hz"] = vel.rate_hz
         sensors["velocity_noise_mps"] = noise_sigma(vel.values)
         lags = [lag for p in analysis.pulses if (lag := p.checks.get("velocity_lag_s")) is not None]
-        if lags:
-            sensors["velocity_lag_s"] = float(np.median(lags))
+        if lags:  # a velocity that leads the force's clock (its stamps against the force's
+            # receive times) is flown without a lag: the simulator's sensors only lag
+            sensors["velocity_lag_s"] = max(float(np.median(lags)), 0.0)
     surface = _surface_from(analysis) if "material" not in overrides.get("surface", {}) else {}
     if pos is not None and len(pos) and analysis.pulses:
         sensors["position_rate_hz"] = pos.rate_hz

@@ -60,6 +60,21 @@ def test_what_if_without_overrides_reproduces_the_flight():
     assert val["force_rms_difference_n"] < 0.2 * val["peak_force_log_n"]
 
 
+def test_a_velocity_that_leads_the_force_is_flown_without_a_lag():
+    """A stamped velocity beside a force in receive time leads the force's clock: the
+    log's velocity lag comes out below zero, which the simulator cannot fly (the
+    what-if exited with a usage error on one of our benchmark's flights)."""
+    from inspectfly_logs.replay.replay import scenario_like
+
+    res = simulated({"surface": {"material": "wood"}, "flight": {"seed": 21}})
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    for p in an.pulses:
+        p.checks["velocity_lag_s"] = -0.0004
+    assert scenario_like(res.flight, an, {})["sensors"]["velocity_lag_s"] == 0.0
+    wi = what_if(res.flight, an, {}, load_library()).report
+    assert wi["simulated"]["bounces"] == wi["logged"]["bounces"]
+
+
 def test_what_if_a_higher_impact_gain_holds_the_contact():
     # A soft surface, a long impact window and a low impact gain: the tool bounces off.
     spec = {"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 1},
