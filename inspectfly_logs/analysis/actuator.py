@@ -77,8 +77,10 @@ def command_offset(command: Signal, seg: Segmentation, vm: VehicleModel) -> Comm
     """The command's clock less the force's, from its steps at the impacts (each trails
     its force sample by 0 to one command period): the middle of the offsets all the steps
     allow, 0 where that is one of them; None where no step shows."""
+    if len(command) < 2:
+        return None
     delays = np.sort(np.array(_step_delays(command, seg, vm)))
-    if delays.size == 0 or len(command) < 2:
+    if delays.size == 0:
         return None
     period = float(np.median(np.diff(command.t)))
     sample = float(np.median(np.diff(seg.t))) if seg.t.size > 1 else period
@@ -88,9 +90,8 @@ def command_offset(command: Signal, seg: Segmentation, vm: VehicleModel) -> Comm
     k = int(np.argmax(counts))
     agree = delays[k : k + counts[k]]
     lo, hi = float(agree[-1]) - period, float(agree[0])  # the offset lies in (lo, hi]
-    if lo <= 0.0 <= hi:  # the clocks agree as far as the steps tell: none is measured
-        return CommandOffset(0.0, max(hi - lo, sample) / math.sqrt(12.0), int(agree.size))
-    return CommandOffset(0.5 * (lo + hi), max(hi - lo, sample) / math.sqrt(12.0), int(agree.size))
+    offset = 0.0 if lo <= 0.0 <= hi else 0.5 * (lo + hi)  # 0: the clocks agree as far as the steps tell
+    return CommandOffset(offset, max(hi - lo, sample) / math.sqrt(12.0), int(agree.size))
 
 
 @dataclass(frozen=True)

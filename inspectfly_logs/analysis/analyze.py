@@ -125,18 +125,24 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
 
 
 def on_force_clock(flight: Flight, seg: Segmentation, model: VehicleModel
-                   ) -> tuple[Flight, CommandOffset | None]:
+                   ) -> tuple[Flight, CommandOffset | None, str | None]:
     """The flight with a command whose times are not the force's (io: `own_clock`) moved
     onto the force's clock by its offset measured at the impacts (where one shows); else
-    as it was. The offset, where measured."""
+    as it was. The offset where measured, and the warning that says what was done."""
     command = flight.get("command")
     if command is None or "command" not in flight.source.own_clock:
-        return flight, None
+        return flight, None, None
     offset = command_offset(command, seg, model)
-    if offset is None or offset.offset_s == 0.0:
-        return flight, offset
+    if offset is None:
+        return flight, None, (f"{command.selector}: no stamps on the force's clock, and no step at an impact "
+                              "tells its offset: its receive times were taken as the force's clock")
+    if offset.offset_s == 0.0:
+        return flight, offset, None
     moved = Signal(command.t_ns - round(offset.offset_s * 1e9), command.values, command.unit, command.selector)
-    return replace(flight, signals={**flight.signals, "command": moved}), offset
+    return replace(flight, signals={**flight.signals, "command": moved}), offset, (
+        f"{command.selector}: no stamps on the force's clock; its times were {offset.offset_s * 1e3:+.1f} ± "
+        f"{offset.sigma_s * 1e3:.1f} ms off the force's (its steps at {offset.impacts} impact(s), a controller "
+        "tick after the force passed F_on), and were moved onto it")
 
 
 def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material],
@@ -148,15 +154,9 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
     seg = segment(flight, params, sign=force_sign)
     warnings = list(flight.source.warnings) + list(seg.warnings)
     model = vehicle_model(vehicle, vehicle_from_file)
-    flight, moved = on_force_clock(flight, seg, model)
-    if moved is not None and moved.offset_s != 0.0:
-        warnings.append(f"{flight.signals['command'].selector}: no stamps on the force's clock; its times were "
-                        f"{moved.offset_s * 1e3:+.1f} ± {moved.sigma_s * 1e3:.1f} ms off the force's (its steps "
-                        f"at {moved.impacts} impact(s), a controller tick after the force passed F_on), "
-                        "and were moved onto it")
-    elif moved is None and flight.get("command") is not None and "command" in flight.source.own_clock:
-        warnings.append(f"{flight.signals['command'].selector}: no stamps on the force's clock, and no step at an "
-                        "impact tells its offset: its receive times were taken as the force's clock")
+    flight, moved, note = on_force_clock(flight, seg, model)
+    if note is not None:
+        warnings.append(note)
     pulses, model, measured_lag = estimate_pulses(flight, seg, model)
     for p in pulses:
         warnings += p.notes

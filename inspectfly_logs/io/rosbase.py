@@ -249,18 +249,21 @@ class Collector:
         clocks of their own (`own_clock`), as are all but the stamps' under `--time header`."""
         stamps = {role: self._stamps(role) for role in arrays}
         topic_of = {role: topic for topic, items in self.wanted.items() for role, _, _ in items}
-        stamped = {role: s.size > 0 and s.size == arrays[role][0].size and not np.any(s == NO_STAMP)
-                   for role, s in stamps.items()}
+
+        def stamped(role: str) -> bool:  # every sample has a header stamp
+            s = stamps[role]
+            return s.size > 0 and s.size == arrays[role][0].size and not np.any(s == NO_STAMP)
+
         if not self.align_stamps:  # the stamped topics share the stamps' clock; receive times, none
-            self._own_clocks(topic_of, stamped if self.on_headers else {})
+            self._own_clocks(topic_of, {role: stamped(role) for role in arrays} if self.on_headers else {})
             return
-        self._on_regular_clocks(arrays, stamps, warnings)
+        self._on_regular_clocks(arrays, stamps, topic_of, warnings)
         if "force" not in arrays:
             return
 
         def lag_of(role: str) -> float | None:
             s, t = stamps[role], arrays[role][0]
-            if s.size == 0 or s.size != t.size or np.any(s == NO_STAMP):
+            if not stamped(role):
                 return None
             lag = t - s
             lo, mid, hi = np.percentile(lag, [0.5, 50.0, 99.5])
@@ -290,10 +293,9 @@ class Collector:
                                 and not (on_stamps.get("force") and on_stamps.get(role)))
 
     def _on_regular_clocks(self, arrays: dict[str, tuple[np.ndarray, Any]], stamps: dict[str, np.ndarray],
-                           warnings: list[str]) -> None:
+                           topic_of: dict[str, str], warnings: list[str]) -> None:
         """The signals without header stamps, at their own regular clock's ticks where the
         receive times are those of one (io/clock.py): the jitter off, the lag kept."""
-        topic_of = {role: topic for topic, items in self.wanted.items() for role, _, _ in items}
         for role in ("force", "command", "velocity", "position"):
             if role not in arrays or not np.all(stamps[role] == NO_STAMP):
                 continue
