@@ -208,6 +208,9 @@ def _run_one(args: tuple[int, int, bool]) -> dict:
     rows = []
     detected = list(an.pulses)
     first_onsets = {imp["t_onset"] for imp in truth["impacts"]}
+    # score.py's "estimable": an impact of one clean pulse that separated, with >= 8
+    # force samples and v- > 2 cm/s; a flight with one is the target's "identifiable"
+    clean = {imp["t_onset"] for imp in truth["impacts"] if not imp["bounces"]}
     used = set()
     for tp in truth["pulses"]:
         best = None
@@ -228,7 +231,9 @@ def _run_one(args: tuple[int, int, bool]) -> dict:
                "reversed": spec["sensors"]["force_sign"] < 0,
                "float64_force": kind["receive_lag"] and kind["types"]["force"] == "Float64",
                "outlasts_window": dur > res.scenario.vehicle.controller.impact_window_s,
-               "first_of_impact": tp["t_onset"] in first_onsets}
+               "first_of_impact": tp["t_onset"] in first_onsets,
+               "estimable": (tp["t_onset"] in clean and not tp["held"] and tp["t_separation"] is not None
+                             and dur * rate >= 8 and tp["approach_velocity_mps"] > 0.02)}
         if best is not None:
             used.add(best)
             p = detected[best]
@@ -363,10 +368,14 @@ def summarise(results: list[dict]) -> str:
     conf_p = Counter((r["material_true"], r["material_paper"]) for r in results)
     acc = np.mean([r["material"] == r["material_true"] for r in results])
     acc_p = np.mean([r["material_paper"] == r["material_true"] for r in results])
+    ident = [r for r in results if any(row.get("estimable", True) for row in r["rows"])]
+    acc_i = np.mean([r["material"] == r["material_true"] for r in ident]) if ident else float("nan")
     out += ["### Flights", "",
             f"- flights: {len(results)}; impacts: {ti} true, {di} found; impact recall {mt / max(ti, 1):.4f}, "
             f"precision {md / max(di, 1):.4f}",
-            f"- material accuracy: inspectfly {acc:.4f}; paper's method (nearest CoR range) {acc_p:.4f}", "",
+            f"- material accuracy: inspectfly {acc:.4f}; paper's method (nearest CoR range) {acc_p:.4f}",
+            f"- material accuracy where identifiable (a flight with an estimable impact, as score.py counts: "
+            f"{len(ident)} flights): inspectfly {acc_i:.4f}", "",
             "Confusion matrix, inspectfly (rows: true, columns: reported)", "",
             "| true \\ reported | " + " | ".join(str(x) for x in labels) + " |",
             "|" + " --- |" * (len(labels) + 1)]

@@ -1,10 +1,13 @@
 """Which material a surface is, and how sure: the estimates against the library.
 
-Each material is a box in (`e_s`, log `K_e`). For each, the likelihood is the
-probability that the true surface lies in its box given the estimate and its
-uncertainty (`K_e` as a one-sided constraint when only a lower bound is known);
-with a uniform prior these give a probability per material. A surface further
-than `UNKNOWN_SIGMAS` from every box is `unknown`, rather than forced into a label.
+Each material is a box in (`e_s`, log `K_e`), its surfaces spread evenly over it.
+The likelihood of a material is the chance of the estimate given a surface drawn
+from its box: the estimate's density averaged over the box (`K_e` as a one-sided
+constraint when only a lower bound is known); with a uniform prior over the
+materials these give a probability per material. (The chance that the truth lies
+in the box instead would favour wide boxes: an estimate that tells nothing would be
+named the widest material.) A surface further than `UNKNOWN_SIGMAS` from every box
+is `unknown`, rather than forced into a label.
 """
 
 from __future__ import annotations
@@ -35,12 +38,24 @@ def _sf(x: float) -> float:
 
 
 def _box(value: float, sigma: float, lo: float, hi: float) -> tuple[float, float]:
-    """(probability the truth lies in [lo, hi], distance from the box in sigmas)."""
+    """(the estimate's density averaged over [lo, hi], distance from the box in sigmas)."""
     a, b = (lo - value) / sigma, (hi - value) / sigma
     # from the nearer tail, so that a box far out keeps its small probability
     p = _sf(a) - _sf(b) if a > 0 else _sf(-b) - _sf(-a)
     d = 0.0 if lo <= value <= hi else min(abs(value - lo), abs(value - hi)) / sigma
-    return max(p, 1e-300), d
+    return max(p / max(hi - lo, 1e-12), 1e-300), d
+
+
+def _above(bound: float, sigma: float, lo: float, hi: float) -> tuple[float, float]:
+    """(the chance that a surface drawn evenly from [lo, hi] lies above `bound`, known
+    to ±sigma; distance in sigmas): the mean of Φ((x − bound)/σ) over the box, whose
+    integral is σ·(uΦ(u) + φ(u))."""
+    def g(x: float) -> float:
+        u = (x - bound) / sigma
+        return u * (1.0 - _sf(u)) + math.exp(-0.5 * u * u) / math.sqrt(2.0 * math.pi)
+
+    p = sigma * (g(hi) - g(lo)) / max(hi - lo, 1e-12)
+    return max(p, 1e-300), max((bound - hi) / sigma, 0.0)
 
 
 def classify(surface: SurfaceEstimate, library: dict[str, Material]) -> Classification:
@@ -64,8 +79,8 @@ def classify(surface: SurfaceEstimate, library: dict[str, Material]) -> Classifi
         if lk is not None:
             p_k, d_k = _box(lk, s_k, math.log(mat.stiffness_range[0]), math.log(mat.stiffness_range[1]))
         elif surface.k_surface_lower is not None:
-            gap = (math.log(surface.k_surface_lower) - math.log(mat.stiffness_range[1])) / LOG_K_SIGMA_FLOOR
-            p_k, d_k = (1.0, 0.0) if gap <= 0 else (max(_sf(gap), 1e-300), gap)
+            p_k, d_k = _above(math.log(surface.k_surface_lower), LOG_K_SIGMA_FLOOR,
+                              math.log(mat.stiffness_range[0]), math.log(mat.stiffness_range[1]))
         else:
             p_k, d_k = 1.0, 0.0
         like[name] = p_e * p_k

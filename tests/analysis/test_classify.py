@@ -51,3 +51,19 @@ def test_bad_user_library_is_a_usage_error(tmp_path):
     path.write_text('[materials.x]\nsurface_stiffness_n_per_m = [5, 1]\ncor_surface = [0.1, 0.2]\n')
     with pytest.raises(UsageError, match="low <= high"):
         load_library(path)
+
+
+def test_an_estimate_that_tells_little_is_not_named_the_widest_material():
+    # The likelihood is the estimate's density averaged over each box: the chance that
+    # the truth lies in the box would name wood (the widest e_s range) for anything vague.
+    lib = load_library()
+    assert classify(surface(0.09, None, sigma_e=0.3), lib).material == "foam"
+    assert classify(surface(0.88, None, lower=1.5e5, sigma_e=0.3), lib).material == "concrete"
+
+
+def test_a_lower_bound_inside_a_box_counts_the_part_of_it_above():
+    # K_e ≥ 6e6 leaves a tenth of wood's log range and all of concrete's: at an e_s
+    # between their ranges, nearer wood's, concrete is then the likelier.
+    lib = load_library()
+    assert classify(surface(0.825, None, lower=1e5, sigma_e=0.02), lib).material == "wood"
+    assert classify(surface(0.825, None, lower=6e6, sigma_e=0.02), lib).material == "concrete"
