@@ -32,6 +32,7 @@ from .estimate import (
     estimate_pulse,
     failed_estimate,
     pooled_velocity_lag,
+    surface_relaxing,
 )
 from .segment import Segmentation, SegmentParams, segment
 
@@ -78,12 +79,14 @@ PARALLEL_MIN_SPAN_S = 300.0  # ... except on a flight this long: its pulses are 
 
 def _estimate(shared: tuple[Flight, Segmentation, VehicleModel, VelocityLag | None, list[PulseEstimate] | None],
               index: int) -> PulseEstimate:
-    """One pulse's estimates; a failure anywhere in them fails that pulse alone. Again at
-    the log's velocity and actuator lags, its fit started from the first pass's."""
+    """One pulse's estimates; a failure anywhere in them fails that pulse alone. Again
+    (at the log's velocity and actuator lags, or with the surface still relaxing from
+    the touch before), its fit started from the first pass's."""
     flight, seg, model, lag, first = shared
     try:
         warm = first[index].fit if first is not None else None
-        return estimate_pulse(flight, seg, index, model, lag, warm=warm)
+        relaxing = surface_relaxing(first, index, model.mass, seg.noise_n) if first is not None else None
+        return estimate_pulse(flight, seg, index, model, lag, warm=warm, relaxing=relaxing)
     except NUMERIC_ERRORS as exc:
         return failed_estimate(seg.pulses[index], f"its estimation failed ({type(exc).__name__}: {exc})")
 
@@ -96,10 +99,15 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
 
     Then the log's own lags: the velocity estimator's, pooled over the pulses, and,
     with a command logged, the actuator's from the whole flight (analysis/actuator.py),
-    with which every pulse is fitted again."""
+    with which every pulse is fitted again. A pulse that began while the surface was
+    still coming back from the touch before is fitted again with it, in order (a chain
+    of quick touches on a soft surface each from the one before), and so in that pass."""
     indices = list(range(len(seg.pulses)))
     few = 2 if flight.source.duration_s >= PARALLEL_MIN_SPAN_S else PARALLEL_MIN_PULSES
     done = fork_map(_estimate, indices, (flight, seg, model, None, None), few)
+    for index in indices:  # in order: a touch's relaxation comes from the one before, as fitted again
+        if surface_relaxing(done, index, model.mass, seg.noise_n) is not None:
+            done[index] = _estimate((flight, seg, model, None, done), index)
     lag = pooled_velocity_lag(done)
     measured = None
     if lag is not None:

@@ -48,6 +48,7 @@ from ..core.dynamics import (
     ExactAxis,
     ModalMotion,
     Mode,
+    S,
     Trajectory,
     U,
     V,
@@ -244,9 +245,14 @@ ROOT_TOL_S = 1e-10
 
 
 def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: float,
-         t_switch: float | None = None, t_exit: float | None = None
-         ) -> tuple[Trajectory, float | None, float | None]:
+         t_switch: float | None = None, t_exit: float | None = None,
+         relaxing: tuple[float, float, float] | None = None) -> tuple[Trajectory, float | None, float | None]:
     """The contact model flown from the touch; returns its trajectory and (t_sep, v_sep).
+
+    `relaxing` (t_sep, |v_sep|, its σ): the touch before separated then, at that speed, and
+    the surface is still coming back from it (physics.md §3: its deformation, c_t·|v_sep|/K_t
+    at the separation, relaxes as exp(−K_t·t/c_t)): the touch meets it deformed by s₀,
+    and the force begins at K_t·s₀ + c_t·v⁻.
 
     Until the separation the motion is the contact mode's closed form, evaluated at a
     run of steps at once (ModalMotion): one run while the thrust's command holds (all of
@@ -262,6 +268,8 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     traj = Trajectory(model, matrices)
     z = np.zeros(N_STATE)
     z[ONE], z[V] = 1.0, v_in
+    if relaxing is not None:
+        z[Y] = z[S] = _deformation_left(k, model.c_contact, t0, relaxing)
     exit_ = math.inf
     if thrust is not None:
         z[A], z[U] = float(thrust.at(t0)[0]), float(thrust.command(t0)[0])
@@ -365,6 +373,13 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
 _MODELS: dict[tuple, tuple] = {}  # the last few (K_t, ζ)'s model: a Jacobian's steps in v⁻, t0, β reuse it
 
 
+def _deformation_left(k: float, c: float, t0: float, relaxing: tuple[float, float, float]) -> float:
+    """The surface's deformation at a touch at t0, left from the separation `relaxing`."""
+    t_sep, speed, _ = relaxing
+    relax = c / k
+    return relax * speed * math.exp(-max(t0 - t_sep, 0.0) / relax)
+
+
 def _contact_model(vm: VehicleModel, k: float, zeta: float) -> tuple[AxisModel, tuple, _ContactRun]:
     key = (vm.mass, vm.drag, vm.actuator_lag, k, zeta)
     hit = _MODELS.get(key)
@@ -398,12 +413,12 @@ class _ContactRun:
         step's quarter grid (as `separation` searches it); None where it may not (then
         `separation` finds the root). One product with matrices kept by the step's
         length, where `separation` builds its function afresh."""
-        key = int(round(length * 1e12))
-        kept = self._steps.get(key)
+        key = int(round(length * 1e12))  # to the picosecond, computed from the key: the same step
+        kept = self._steps.get(key)      # gives the same matrices whatever was kept before
         if kept is None:
             if len(self._steps) > 256:
                 self._steps.clear()
-            taus = length * np.arange(SUBSTEPS + 1) / SUBSTEPS
+            taus = (key * 1e-12) * np.arange(SUBSTEPS + 1) / SUBSTEPS
             phis = expm(self.matrix[None] * taus[:, None, None])
             kept = self._steps[key] = (np.einsum("j,qjk->qk", self._sep_row, phis), phis[-1])
         rows, phi = kept
@@ -449,10 +464,10 @@ class _ContactRun:
         return axis
 
     def after(self, z: np.ndarray, tau: float) -> np.ndarray:
-        key = int(round(tau * 1e12))
+        key = int(round(tau * 1e12))  # (as in step_without_separation)
         phi = self._phi.get(key)
         if phi is None:
-            phi = self._phi[key] = expm(self.matrix * tau)
+            phi = self._phi[key] = expm(self.matrix * (key * 1e-12))
         return phi @ z
 
 
@@ -460,10 +475,12 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
               vm: VehicleModel, thrust: Thrust | None, warm: PulseFit | None = None,
               follows: bool = False, window: float | None = None,
               a0_prior: tuple[float, float] | None = None,
-              v_prior: tuple[float, float] | None = None) -> PulseFit | None:
+              v_prior: tuple[float, float] | None = None,
+              relaxing: tuple[float, float, float] | None = None) -> PulseFit | None:
     """Whole-pulse least-squares fit of the contact model (module doc). `warm`: the same
     pulse's fit at another actuator lag, or with fewer thrust levels free, the one start
-    (its touch's sample interval kept). Without a command:
+    (its touch's sample interval kept). `relaxing`: the surface still deformed by the
+    touch before (`_fly`). Without a command:
 
     - `follows`: the thrust before the switch is fitted too (a₀): soon after another
       touch it is the controller's push (that touch's feed-forward, or the approach law
@@ -511,7 +528,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         τ_a is fitted, held to the vehicle's: a pulse tells it a little (the thrust's rise
         against the contact's), and held fixed at a wrong value it biased K_t and ζ by
         more than their intervals on our flights with the defaults' 10 ms."""
-        traj, _, _ = _fly(theta(x), vm, thrust, t_end, t_switch, t_exit)
+        traj, _, _ = _fly(theta(x), vm, thrust, t_end, t_switch, t_exit, relaxing)
         r = (_sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps) - ff) / s
         priors = [(x[n_fit] - lag_prior) / lag_sigma]
         if thrust is not None and not pulse.held:
@@ -572,7 +589,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         # x = (ln K, ln ζ, v⁻, t0, τ/h of the sensor's low-pass [, thrust or disturbance]);
         # τ/h rather than a per-sample factor: the model tends smoothly to no filter at 0
         x0 = [math.log(k0), math.log(zeta0), v0, 0.5 * (t_lo + t_hi), 0.1]
-        lb = [math.log(1.0), math.log(ZETA_BOUNDS[0]), 1e-3, t_lo, 0.0]
+        # v⁻ below zero only where the surface is still coming back: it may catch a tool
+        # that is already leaving (the touch closes the gap, v⁻ − ṡ > 0, not v⁻ > 0)
+        lb = [math.log(1.0), math.log(ZETA_BOUNDS[0]), -relaxing[1] if relaxing is not None else 1e-3, t_lo, 0.0]
         ub = [math.log(1e9), math.log(ZETA_BOUNDS[1]), 10.0, t_hi, MAX_LOWPASS_TAU_SAMPLES]
         if thrust is None:  # the thrust the step tends to, without a command
             lb.append(-vm.max_force)
@@ -631,7 +650,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     except np.linalg.LinAlgError:
         return None
     x = theta(xc)  # _fly's order: ln τ_a at LAG_PARAM, a₀ and a₂ after it
-    traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])), t_switch, t_exit)
+    traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])), t_switch, t_exit,
+                              relaxing)
     impulse = _impulse(traj, x[3], t_sep if t_sep is not None else t_end)
     # Uncertainties of the impulse and of (v_in, Δv) through the fit's covariance.
     grads = np.zeros((3, p))  # rows: J, v_in, Δv; columns: xc's
@@ -641,7 +661,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         xp = xc.copy()
         xp[i] += step
         trp, tsp, vsp = _fly(theta(xp), vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3),
-                             t_switch, t_exit)
+                             t_switch, t_exit, relaxing)
         grads[0, i] = (_impulse(trp, xp[3], tsp if tsp is not None else t_end) - impulse) / step
         if v_sep is not None and vsp is not None:
             grads[2, i] = ((xp[2] - vsp) - (xc[2] - v_sep)) / step
@@ -651,18 +671,24 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     # approach law's held at 0): the contact law's (K_pf, K_if) about the vehicle's, or
     # the approach law's velocity feedback g about 0 (the fit's constant a₂ is that law
     # at g = 0). Each is carried in, g ~ N(0, σ²), linearised like τ_a's (x̂ moving by
-    # dx̂/dg), a secant over 1σ.
-    nuisances: list[tuple[int, float]] = []
+    # dx̂/dg), a secant over 1σ. So is the speed the surface relaxes from (`relaxing`),
+    # the touch before's as its fit told it.
+    far = t_end if t_sep is None else max(t_end, t_sep + 1e-3)  # the samples (to t_end) and the separation
+    nuisances: list[tuple[float, tuple[Trajectory, float | None, float | None]]] = []  # (σ, flown at +1σ)
+    gains: list[tuple[int, float]] = []
     if traj.law == "contact":
-        nuisances = [(q, sd_q) for q, sd_q in zip(FORCE_GAIN_PARAMS, vm.force_gains_sigma) if sd_q > 0]
+        gains = [(q, sd_q) for q, sd_q in zip(FORCE_GAIN_PARAMS, vm.force_gains_sigma) if sd_q > 0]
     elif traj.law == "approach" and vm.velocity_gain > 0:
-        nuisances = [(GAIN_PARAM, vm.velocity_gain)]
-    gain_shifts = []  # (J, v_in, Δv) moved by each of the next law's gains at 1σ
-    for q, g in nuisances:
+        gains = [(GAIN_PARAM, vm.velocity_gain)]
+    for q, g in gains:
         extra = np.zeros(len(FORCE_GAIN_PARAMS) + 1)
         extra[q - GAIN_PARAM] = g
-        trg, tsg, vsg = _fly(np.append(x, extra), vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3),
-                             t_switch, t_exit)  # one flight serves the samples (to t_end) and the separation
+        nuisances.append((g, _fly(np.append(x, extra), vm, thrust, far, t_switch, t_exit, relaxing)))
+    if relaxing is not None and relaxing[2] > 0:
+        faster = (relaxing[0], relaxing[1] + relaxing[2], relaxing[2])
+        nuisances.append((relaxing[2], _fly(x, vm, thrust, far, t_switch, t_exit, faster)))
+    gain_shifts = []  # (J, v_in, Δv) moved by each nuisance at 1σ
+    for g, (trg, tsg, vsg) in nuisances:
         dr = np.zeros(int(rows.sum()))
         dr[:n] = (_sensed(trg, tt, xc[3], xc[4] * h, before, t_before, substeps) - ff) / s / math.sqrt(scale)
         dr[:n] -= res.fun[:n] / math.sqrt(scale)
@@ -1167,13 +1193,40 @@ def _velocity_checks(vel: Signal, vfit: VelocityFit | None, fit: PulseFit | None
     return before if before is not None and before[0] > 0 else None
 
 
+RELAXING_MIN = 0.1  # the force the deformation left adds at the touch, in noise σ, worth a refit
+
+
+def surface_relaxing(estimates: list[PulseEstimate], index: int, mass: float, noise: float
+                     ) -> tuple[float, float, float] | None:
+    """(t_sep, |v_sep|, its σ) of the touch before, where the surface it deformed is still
+    coming back when this one begins (by this pulse's fit, its K_t·s₀ at the touch above
+    RELAXING_MIN of the noise): a soft surface touched again within a few c_t/K_t. The
+    fit that assumed it relaxed put the extra force at the touch into ζ and K_t (a
+    cardboard contact after a bounce 45 ms earlier: ζ 9% high, e_s 0.282 ± 0.004 for
+    0.307; a foam one, v⁻ held above zero where the surface caught a leaving tool: e_s
+    0.41 ± 0.04 for 0.11)."""
+    if index == 0:
+        return None
+    before, fit = estimates[index - 1].fit, estimates[index].fit
+    if before is None or fit is None or before.t_separation is None or before.v_out is None:
+        return None
+    cov = before.dv_cov  # of (v_in, Δv): v_sep = v_in − Δv
+    relaxing = (before.t_separation, abs(before.v_out),
+                math.sqrt(max(float(cov[0, 0] + cov[1, 1] - 2.0 * cov[0, 1]), 0.0)))
+    c = damping(fit.zeta, fit.k_contact, mass)
+    left = fit.k_contact * _deformation_left(fit.k_contact, c, fit.t0, relaxing)
+    return relaxing if left > RELAXING_MIN * noise else None
+
+
 def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleModel,
                    velocity_lag: VelocityLag | None = None, first: PulseEstimate | None = None,
-                   warm: PulseFit | None = None) -> PulseEstimate:
+                   warm: PulseFit | None = None, relaxing: tuple[float, float, float] | None = None
+                   ) -> PulseEstimate:
     """Every estimate of one pulse (module doc); each fit guarded, so that a degenerate
     pulse loses only what that fit gives. Again with the log's `velocity_lag`, `first`
     (the estimate without it) lends its pulse fit; `warm` (its fit at another actuator
-    lag) starts the pulse fit again."""
+    lag, or before the surface's relaxation was known) starts the pulse fit again;
+    `relaxing` (`surface_relaxing`): the surface still coming back from the touch before."""
     pulse = seg.pulses[index]
     t, f = seg.t, seg.force - pulse.baseline_n
     lo = seg.pulses[index - 1].i1 + 1 if index > 0 else 0
@@ -1197,7 +1250,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     elif warm is not None:
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
                        warm, warm.before_free, vm.impact_window if warm.t_exit is not None else None, warm.a0_prior,
-                       warm.v_prior)
+                       warm.v_prior, relaxing)
     else:
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
         follows = index > 0 and pulse.t_onset - seg.pulses[index - 1].t_separation <= AFTER_TOUCH_S
@@ -1380,14 +1433,18 @@ def _apparent_cor(pulse: Pulse, fit: PulseFit | None, vfit: VelocityFit | None, 
         v_out_est = Estimate.normal(float(v_in - dv), math.sqrt(max(var_out, 0.0) + (lag_in - lag_dv) ** 2 * var_lag
                                                             + float(np.sum((law_in - law_dv) ** 2))),
                                     "v⁻ less the fitted change of velocity (force impulse and thrust)")
-        e = dv / v_in - 1.0
-        grad = np.array([-dv / v_in**2, 1.0 / v_in])
-        var_e = (float(grad @ post @ grad) + float(grad @ (lag_in, lag_dv)) ** 2 * var_lag
-                 + float(np.sum((law @ grad) ** 2)))
-        cor_est = Estimate.normal(float(e), math.sqrt(max(var_e, 0.0)),
-                                  "−v⁺/v⁻ at the fitted onset and separation: v⁻ from the velocity "
-                                  "signal and the force fit, Δv from the force impulse and the thrust",
-                                  common=float(grad @ (lag_in, lag_dv)) * fit.lag_sigma)
+        if v_in <= 0:  # the surface, still coming back, caught up with the tool (surface_relaxing)
+            cor_est = Estimate.absent(f"v⁻ is {v_in:.4f} m/s: the surface, still coming back from the touch "
+                                      "before, met a tool that was not approaching it; no CoR")
+        else:
+            e = dv / v_in - 1.0
+            grad = np.array([-dv / v_in**2, 1.0 / v_in])
+            var_e = (float(grad @ post @ grad) + float(grad @ (lag_in, lag_dv)) ** 2 * var_lag
+                     + float(np.sum((law @ grad) ** 2)))
+            cor_est = Estimate.normal(float(e), math.sqrt(max(var_e, 0.0)),
+                                      "−v⁺/v⁻ at the fitted onset and separation: v⁻ from the velocity "
+                                      "signal and the force fit, Δv from the force impulse and the thrust",
+                                      common=float(grad @ (lag_in, lag_dv)) * fit.lag_sigma)
     checks["velocity_lag_s"] = vfit.lag
     if vfit.v_out is not None:
         checks["cor_velocity_level"] = -vfit.v_out / vfit.v_in

@@ -619,3 +619,40 @@ def test_a_push_is_tried_once_from_the_best_start(monkeypatch):
     assert pushed  # this flight's held pulse needs it
     for starts in pushed:
         assert len(starts) == 5 and [x > 0.5 * u_max for x in starts] == [False] * 4 + [True]
+
+
+def test_a_touch_soon_after_a_bounce_meets_the_surface_still_relaxing():
+    """A soft surface comes back from a bounce over a few c_t/K_t (18 ms on this
+    cardboard): a contact 45 ms after one met it still deformed by 47 µm, a third of
+    its first force. Fitted as if relaxed, ζ came out 9% high and `e_s` 0.2815 in
+    [0.2777, 0.2853] for 0.3068. (Sweep flight 48, its command logged.)"""
+    from inspectfly_logs.analysis.estimate import surface_relaxing
+
+    res = simulated(SWEEP_FLIGHTS["48"])
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    e_s = res.truth["surface"]["cor_surface"]
+    index = next(i for i, p in enumerate(an.pulses) if abs(p.t_onset - 7.880) < 0.002)
+    est = an.pulses[index]
+    assert est.pulse.held
+    assert surface_relaxing(an.pulses, index, an.model.mass, an.segmentation.noise_n) is not None
+    assert est.cor_surface.ci[0] <= e_s <= est.cor_surface.ci[1]
+    assert est.cor_surface.value == pytest.approx(e_s, abs=0.005)
+
+
+def test_a_surface_still_coming_back_may_catch_a_leaving_tool():
+    """Foam relaxes over c_t/K_t = 125 ms: 19 ms after a bounce it caught up with the
+    tool, which was already leaving (v⁻ −12 mm/s against a deformation of 1.8 mm).
+    Fitted as relaxed, v⁻ stopped at its bound of 1 mm/s; with the deformation but v⁻
+    held above zero, `e_s` came out 0.41 ± 0.04 for 0.11, K_t twice the truth's.
+    (Sweep flight 289, its command logged.)"""
+    res = simulated(SWEEP_FLIGHTS["289"])
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    surf = res.truth["surface"]
+    est = next(p for p in an.pulses if abs(p.t_onset - 2.606) < 0.003)
+    assert est.pulse.held and est.fit is not None
+    assert est.fit.v_in < 0
+    assert est.cor_surface.ci[0] <= surf["cor_surface"] <= est.cor_surface.ci[1]
+    assert est.k_contact.ci[0] <= surf["contact_stiffness_n_per_m"] <= est.k_contact.ci[1]
+    # the touch before it (v⁻ −3 mm/s, the truth's CoR none) reports none either, and why
+    caught = next(p for p in an.pulses if abs(p.t_onset - 2.548) < 0.003)
+    assert caught.cor.value is None and "not approaching" in caught.cor.reason
