@@ -248,9 +248,13 @@ def _run_one(args: tuple[int, int, bool]) -> dict:
     d_imp = [imp[0].t_onset for imp in an.impacts]
     matched_t = sum(any(abs(a - b) <= MATCH_S for b in d_imp) for a in t_imp)
     matched_d = sum(any(abs(a - b) <= MATCH_S for b in t_imp) for a in d_imp)
+    # score.py's rule: an impact found at a true bounce is neutral (neither right nor false)
+    t_bounce = [b["t_onset"] for imp in truth["impacts"] for b in imp["bounces"]]
+    neutral = sum(not any(abs(a - b) <= MATCH_S for b in t_imp) and any(abs(a - b) <= MATCH_S for b in t_bounce)
+                  for a in d_imp)
     cor_paper_flight = [r.get("cor_paper") for r in rows if r.get("cor_paper") is not None and not r["held"]]
     return {"flight": i, "spec": spec, "kind": kind, "rows": rows, "truth_impacts": len(t_imp), "detected_impacts": len(d_imp),
-            "matched_truth": matched_t, "matched_detected": matched_d,
+            "matched_truth": matched_t, "matched_detected": matched_d, "neutral_detected": neutral,
             "truth_pulses": len(truth["pulses"]), "detected_pulses": len(detected),
             "material_true": truth["surface"]["material"], "material": an.classification.material,
             "material_paper": nearest_material(float(np.median(cor_paper_flight)) if cor_paper_flight else None,
@@ -363,6 +367,7 @@ def summarise(results: list[dict]) -> str:
     di = sum(r["detected_impacts"] for r in results)
     mt = sum(r["matched_truth"] for r in results)
     md = sum(r["matched_detected"] for r in results)
+    nd = sum(r.get("neutral_detected", 0) for r in results)
     labels = list(load_library()) + ["unknown", None]
     conf = Counter((r["material_true"], r["material"]) for r in results)
     conf_p = Counter((r["material_true"], r["material_paper"]) for r in results)
@@ -372,7 +377,7 @@ def summarise(results: list[dict]) -> str:
     acc_i = np.mean([r["material"] == r["material_true"] for r in ident]) if ident else float("nan")
     out += ["### Flights", "",
             f"- flights: {len(results)}; impacts: {ti} true, {di} found; impact recall {mt / max(ti, 1):.4f}, "
-            f"precision {md / max(di, 1):.4f}",
+            f"precision {md / max(di - nd, 1):.4f} ({nd} found at a true bounce: neutral, as score.py counts)",
             f"- material accuracy: inspectfly {acc:.4f}; paper's method (nearest CoR range) {acc_p:.4f}",
             f"- material accuracy where identifiable (a flight with an estimable impact, as score.py counts: "
             f"{len(ident)} flights): inspectfly {acc_i:.4f}", "",

@@ -291,14 +291,22 @@ def find_pulses(t: np.ndarray, f: np.ndarray, p: SegmentParams) -> tuple[list[Pu
     return pulses, base, float(quiet_noise)
 
 
-def group_impacts(pulses: list[Pulse], gap: float, held_by_controller: np.ndarray | None = None) -> list[Impact]:
-    """Pulses no more than `gap` apart form one impact. `held_by_controller` (one flag a
-    pulse): the logged state says `contact` all through the drop before the pulse, so
-    the controller kept pushing and the pulse continues its impact's contact (a loss
-    of contact, not a new impact), however long the drop."""
+def group_impacts(pulses: list[Pulse], t: np.ndarray, gap: float,
+                  held_by_controller: np.ndarray | None = None) -> list[Impact]:
+    """Pulses no more than `gap` apart form one impact: apart by the samples, from the
+    last one in contact to the next one in contact, the longest gap they allow. Where
+    the samples cannot tell (a gap within a sample interval of `gap`), the pulse stands
+    as an impact of its own: its estimates are the same either way, while taken for a
+    bounce it would hide a touch from the impacts and, ending in contact, take the CoR
+    of the impact before (an independent simulator's touch 50.08 ms after a separation,
+    read as 49.97 ms, did both).
+
+    `held_by_controller` (one flag a pulse): the logged state says `contact` all through
+    the drop before the pulse, so the controller kept pushing and the pulse continues its
+    impact's contact (a loss of contact, not a new impact), however long the drop."""
     impacts: list[Impact] = []
     for k, pulse in enumerate(pulses):
-        near = impacts and pulse.t_onset - impacts[-1].pulses[-1].t_separation <= gap
+        near = impacts and float(t[pulse.i0]) - float(t[impacts[-1].pulses[-1].i1]) <= gap
         if impacts and (near or (held_by_controller is not None and held_by_controller[k])):
             impacts[-1].pulses.append(pulse)
         else:
@@ -494,7 +502,7 @@ def segment(flight: Flight, params: SegmentParams, sign: float | None = None) ->
         held = np.array([k > 0 and _state_through(state, pulses[k - 1].t_separation, p.t_onset,
                                                   ControllerState.CONTACT)
                          for k, p in enumerate(pulses)])
-    impacts = group_impacts(pulses, params.bounce_gap_s, held)
+    impacts = group_impacts(pulses, t, params.bounce_gap_s, held)
     contacts = find_contacts(t, corrected, impacts, params)
     t_start, t_end = 0.0, max(flight.source.duration_s, float(t[-1]) if t.size else 0.0)
     if state is not None and len(state):

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from analysis_helpers import sim_and_analyze, simulated
 
-from inspectfly_logs.analysis.segment import SegmentParams, group_impacts, noise_sigma, segment
+from inspectfly_logs.analysis.segment import Pulse, SegmentParams, group_impacts, noise_sigma, segment
 
 
 def _onsets(truth):
@@ -51,8 +51,22 @@ def test_bounce_gap_groups_pulses_into_one_impact():
     res, an = sim_and_analyze({"surface": {"material": "drywall"}, "flight": {"mode": "contact", "seed": 8}})
     seg = an.segmentation
     # A generous gap joins every pulse into one impact; a tiny one splits them all.
-    assert len(group_impacts(seg.pulses, 10.0)) == 1
-    assert len(group_impacts(seg.pulses, 1e-6)) == len(seg.pulses)
+    assert len(group_impacts(seg.pulses, seg.t, 10.0)) == 1
+    assert len(group_impacts(seg.pulses, seg.t, 1e-6)) == len(seg.pulses)
+
+
+def test_a_touch_the_samples_leave_beyond_the_gap_is_an_impact_of_its_own():
+    # 1 kHz: the first pulse's last sample in contact at 48 ms, the next's first at 99 ms.
+    # Their interpolated crossings are 49.9 ms apart, but the touch may have come up to
+    # 51 ms after the separation: not surely a bounce, so not hidden as one.
+    t = np.arange(200) * 1e-3
+    first = Pulse(30, 48, 0.0295, 0.0486, 0.0, 5.0, held=False)
+    later = Pulse(99, 120, 0.0985, 0.1205, 0.0, 5.0, held=False)
+    assert later.t_onset - first.t_separation < 0.05
+    assert len(group_impacts([first, later], t, 0.05)) == 2
+    # The samples show the gap within 50 ms whatever the crossings' errors: one impact.
+    sure = Pulse(97, 120, 0.0965, 0.1205, 0.0, 5.0, held=False)
+    assert [len(imp.pulses) for imp in group_impacts([first, sure], t, 0.05)] == [2]
 
 
 def test_contact_mode_gives_a_held_pulse_and_a_contact():
