@@ -107,6 +107,17 @@ def test_help_is_light():
     assert "HEAVY []" in result.stdout, result.stdout + result.stderr
 
 
+def test_the_package_runs_as_a_module_like_the_command(tmp_path):
+    # `python -m inspectfly_logs` (as ../shared/validation's README runs it): the same app and exit codes.
+    run = [sys.executable, "-m", "inspectfly_logs"]
+    ok = subprocess.run([*run, "info", str(FIXTURES / "wood_bounce.mcap")], capture_output=True, text=True)
+    assert ok.returncode == 0 and "wood_bounce.mcap" in ok.stdout
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    bad = subprocess.run([*run, "analyze", str(empty), "--mass", "2"], capture_output=True, text=True)
+    assert bad.returncode == 3 and len(bad.stderr.strip().splitlines()) == 1
+
+
 def test_time_takes_log_or_header_only(cli):
     bad = cli("info", str(FIXTURES / "wood_bounce.mcap"), "--time", "bogus")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1

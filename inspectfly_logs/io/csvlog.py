@@ -75,7 +75,10 @@ class CsvLog:
         self.path = path
         self.warnings: list[str] = []
         try:
-            frame = pd.read_csv(path, dtype={c: str for c in TEXT_COLUMNS}, skipinitialspace=True)
+            # Only an empty cell is a row without that signal (a table of topics at other
+            # rates); a written `nan`, `NA` or `null` is a damaged sample, dropped with a warning.
+            frame = pd.read_csv(path, dtype={c: str for c in TEXT_COLUMNS}, skipinitialspace=True,
+                                keep_default_na=False, na_values=[""])
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, ValueError) as exc:
             raise UnreadableLog(f"{path}: not a readable CSV log ({str(exc).splitlines()[0]})") from None
         columns = [str(c).strip() for c in frame.columns]

@@ -52,6 +52,19 @@ def test_backwards_time_nan_and_duplicates_are_handled_with_warnings(tmp_path):
     assert "sorted" in text and "non-finite" in text
 
 
+@pytest.mark.parametrize("written", ["nan", "NaN", "NA", "null"])
+def test_a_written_nan_is_a_dropped_sample_not_a_missing_one(tmp_path, written):
+    # An empty cell is a row without that signal; a written nan is a damaged sample.
+    path = tmp_path / "nan.csv"
+    path.write_text(f"t,force_n,velocity_mps\n0.000,1.0,\n0.001,{written},0.1\n0.002,2.0,\n0.003,3.0,0.2\n")
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    assert flight.signals["force"].values.tolist() == [1.0, 2.0, 3.0]
+    assert flight.signals["velocity"].values.tolist() == [0.1, 0.2]
+    assert any(w.startswith("1 non-finite or non-numeric force samples") for w in flight.source.warnings)
+    assert not any("velocity samples" in w for w in flight.source.warnings)
+
+
 @pytest.mark.parametrize("content", [b"", b"\x00\x01\x02garbage" * 50, b"hello world, this is prose\nnot a log\n"])
 def test_not_a_log(tmp_path, content):
     path = tmp_path / "bad.csv"
