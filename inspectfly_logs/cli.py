@@ -72,7 +72,8 @@ TimeOpt = Annotated[TimeBase, typer.Option(
                    "receive (receive times as logged) or header (raw header stamps).")]
 MaterialsOpt = Annotated[Path | None, typer.Option("--materials", help="Material library (TOML).")]
 RerunOpt = Annotated[Path | None, typer.Option("--rerun", help="Write a Rerun recording of the flight (FILE.rrd).")]
-BounceGapOpt = Annotated[float, typer.Option("--bounce-gap", help="Pulses closer than this (s) form one impact.")]
+BounceGapOpt = Annotated[float, typer.Option(
+    "--bounce-gap", help="Pulses no more than this (s) apart, by their samples, form one impact.")]
 
 
 def _check_output(log: Path, path: Path | None, option: str) -> None:
