@@ -95,6 +95,7 @@ def lowpass_substeps(samples: int, peak_n: float, sigma_n: float) -> int:
     need = math.pi / max(samples, 1) * math.sqrt(max(peak_n, 0.0) / (0.8 * max(sigma_n, 1e-3)))
     return int(min(max(math.ceil(need), LOWPASS_SUBSTEPS[0]), LOWPASS_SUBSTEPS[1]))
 DISTURBANCE_PRIOR_N = 0.1  # a small slow force (wind, downwash): the prior on a pulse's disturbance
+MAX_DISTURBANCE_SLOPE = 20.0  # N/s: a held contact's disturbance drifting over its fit window, bounded ...
 
 
 @dataclass
@@ -220,6 +221,7 @@ class PulseFit:
     a0_prior: tuple[float, float] | None  # ... held to this (mean, sigma)
     v_prior: tuple[float, float] | None  # v⁻ held to the velocity's level (mean, sigma): it is in v_in already
     actuator_lag_s: float  # τ_a as the pulse fitted it, held to the vehicle's (its prior)
+    disturbance_slope: float | None  # a held contact with a command: the disturbance's drift over the window, N/s
     cov: np.ndarray  # of `params`, ln τ_a last
     t_separation: float | None
     v_out: float | None
@@ -295,8 +297,10 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             if t0 < at < t_end:
                 breaks = np.sort(np.append(breaks, at))
         breaks = breaks[breaks < t_end]
+    slope = 0.0
     if thrust is not None:
-        z[D] = theta[5]  # the fitted constant disturbance
+        z[D] = theta[5]  # the fitted disturbance at the touch ...
+        slope = float(theta[BEFORE_PARAM]) if len(theta) > BEFORE_PARAM else 0.0  # ... drifting (held, N/s)
     points = np.concatenate([[t0], breaks, [t_end]])
     if thrust is not None:
         commands = thrust.command(points)
@@ -329,9 +333,11 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             z[U] = commands[i] + gain * (float(z[V]) - v_exit)  # its velocity feedback, each tick
             commands[i] = z[U]
         else:
-            while j < n and commands[j] == commands[i] and (points[j] < exit_) == (points[i] < exit_):
+            while not slope and j < n and commands[j] == commands[i] and (points[j] < exit_) == (points[i] < exit_):
                 j += 1
             z[U] = commands[i]
+        if slope:  # held over each command's step at its middle's value
+            z[D] = theta[5] + slope * (0.5 * float(points[i] + points[j]) - t0)
         traj.append(float(points[i]), Mode.CONTACT, z)
         if j == i + 1 and (ahead := contact.step_without_separation(z, float(points[j] - points[i]))) is not None:
             z, i = ahead, j  # a logged command's step: most are, and most stay in contact
@@ -511,15 +517,20 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     t_exit = t_switch + window if thrust is None and t_switch is not None and window is not None else None
     after_free = t_exit is not None
     n_fit = 6 + before_free + after_free
+    # A held contact with a command: its disturbance, a slow random process, drifts over
+    # the 0.15 s window; fitted as a constant there, e_s and K_t came out tight and off
+    # (our sweep's held pulses with a command held the truth 0.90 of the time, 0.98 with
+    # the disturbance switched off). Its slope is fitted too.
+    slope_free = thrust is not None and pulse.held
     # a₂'s start: the contact law's F_d where the force is still on at the window's end
     on_at_exit = t_exit is not None and vm.contact_time > 0 and (
         float(f[min(int(np.searchsorted(t, t_exit)), f.size - 1)]) > vm.force_off)
     a2_start = vm.desired_force if on_at_exit else 0.0
 
     def theta(x: np.ndarray) -> np.ndarray:
-        """_fly's parameters from the fit's x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, a₂], ln τ_a)."""
-        if thrust is not None:
-            return x
+        """_fly's parameters from the fit's x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, a₂][, d's slope], ln τ_a)."""
+        if thrust is not None:  # x's slope (before ln τ_a) goes after it, at _fly's BEFORE_PARAM
+            return np.concatenate([x[:6], x[7:8], x[6:7]]) if slope_free else x
         a0 = x[6] if before_free else vm.drag * x[2]
         return np.concatenate([x[:6], [x[n_fit], a0], x[n_fit - 1 : n_fit] if after_free else []])
 
@@ -530,9 +541,11 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         more than their intervals on our flights with the defaults' 10 ms."""
         traj, _, _ = _fly(theta(x), vm, thrust, t_end, t_switch, t_exit, relaxing)
         r = (_sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps) - ff) / s
-        priors = [(x[n_fit] - lag_prior) / lag_sigma]
+        priors = [(x[-1] - lag_prior) / lag_sigma]  # ln τ_a, x's last
         if thrust is not None and not pulse.held:
             priors.append(x[5] / DISTURBANCE_PRIOR_N)
+        if slope_free:  # ... and held to a change of the disturbance prior's size over the window
+            priors.append(x[6] * HELD_FIT_WINDOW_S / DISTURBANCE_PRIOR_N)
         if before_free and a0_prior is not None:
             priors.append((x[6] - a0_prior[0]) / max(a0_prior[1], 1e-3))
         if v_prior is not None:
@@ -579,6 +592,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             start.append(float(warm.params[6]) if warm.before_free else vm.drag * warm.v_in)
         if after_free:
             start.append(float(warm.params[-2]) if warm.t_exit is not None else a2_start)
+        if slope_free:
+            start.append(warm.disturbance_slope or 0.0)
         start.append(float(warm.params[-1]))
     else:
         warm = None
@@ -605,6 +620,10 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             lb.append(-vm.max_force)
             ub.append(vm.max_force)
             x0.append(level)
+        if slope_free:
+            lb.append(-MAX_DISTURBANCE_SLOPE)
+            ub.append(MAX_DISTURBANCE_SLOPE)
+            x0.append(0.0)
         lb.append(math.log(MIN_ACTUATOR_LAG_S))
         ub.append(math.log(MAX_ACTUATOR_LAG_S))
         x0.append(lag_prior)
@@ -715,7 +734,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     return PulseFit(k_contact=math.exp(x[0]), zeta=math.exp(x[1]), v_in=float(x[2]), t0=float(x[3]),
                     lowpass_tau_s=float(x[4] * h), lowpass_substeps=substeps, preload=preload,
                     t_switch=t_switch, t_exit=t_exit, before_free=before_free, a0_prior=a0_prior, v_prior=v_prior,
-                    actuator_lag_s=math.exp(float(x[LAG_PARAM])), cov=cov,
+                    actuator_lag_s=math.exp(float(x[LAG_PARAM])),
+                    disturbance_slope=float(xc[6]) if slope_free else None, cov=cov,
                     t_separation=t_sep, v_out=v_sep, impulse=impulse,
                     impulse_sigma=float(math.sqrt(max(full[0, 0], 0.0))), dv_cov=full[1:, 1:],
                     dv_noise_cov=noise[1:, 1:], dv_lag=dv_lag, lag_sigma=math.sqrt(var_lag),

@@ -656,3 +656,18 @@ def test_a_surface_still_coming_back_may_catch_a_leaving_tool():
     # the touch before it (v⁻ −3 mm/s, the truth's CoR none) reports none either, and why
     caught = next(p for p in an.pulses if abs(p.t_onset - 2.548) < 0.003)
     assert caught.cor.value is None and "not approaching" in caught.cor.reason
+
+
+def test_a_held_contact_fits_its_disturbance_drifting_over_the_window():
+    """The slow disturbance (σ 0.13 N over 0.9 s here) drifts over a held contact's
+    0.15 s window. Fitted as a constant, this foam contact's `e_s` came out 0.2409 in
+    [0.2397, 0.2421] for 0.2442, with its command and actuator lag known; its drift is
+    fitted too now. (Sweep flight 9.)"""
+    res = simulated(SWEEP_FLIGHTS["9"])
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    surf = res.truth["surface"]
+    est = next(p for p in an.pulses if p.pulse.held)
+    assert est.fit is not None and est.fit.disturbance_slope is not None
+    assert est.cor_surface.ci[0] <= surf["cor_surface"] <= est.cor_surface.ci[1]
+    assert est.k_contact.ci[0] <= surf["contact_stiffness_n_per_m"] <= est.k_contact.ci[1]
+    assert est.cor_surface.value == pytest.approx(surf["cor_surface"], abs=0.01)
