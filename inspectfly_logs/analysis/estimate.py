@@ -55,6 +55,7 @@ from ..core.dynamics import (
     Y,
     contact_force,
     mode_matrix,
+    picoseconds,
 )
 from ..core.sensor import first_order, lowpass_samples
 from ..flight import ControllerState, Flight, Signal
@@ -419,8 +420,8 @@ class _ContactRun:
         step's quarter grid (as `separation` searches it); None where it may not (then
         `separation` finds the root). One product with matrices kept by the step's
         length, where `separation` builds its function afresh."""
-        key = int(round(length * 1e12))  # to the picosecond, computed from the key: the same step
-        kept = self._steps.get(key)      # gives the same matrices whatever was kept before
+        key = picoseconds(length)
+        kept = self._steps.get(key)
         if kept is None:
             if len(self._steps) > 256:
                 self._steps.clear()
@@ -470,7 +471,7 @@ class _ContactRun:
         return axis
 
     def after(self, z: np.ndarray, tau: float) -> np.ndarray:
-        key = int(round(tau * 1e12))  # (as in step_without_separation)
+        key = picoseconds(tau)
         phi = self._phi.get(key)
         if phi is None:
             phi = self._phi[key] = expm(self.matrix * (key * 1e-12))

@@ -135,6 +135,13 @@ class ModalMotion:
         return x[:, :2]
 
 
+def picoseconds(t: float) -> int:
+    """A time to the picosecond: the key a transition matrix is kept by. The matrix is
+    computed from the key (`key * 1e-12`), so that one key gives one matrix whatever
+    length first reached it (a fit's last digits then do not depend on the fits before)."""
+    return int(round(t * 1e12))
+
+
 class Trajectory:
     """The piecewise closed-form motion: evaluate the exact state at any time."""
 
