@@ -633,7 +633,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         x0 = list(np.clip(x0, lb, ub))
 
         try:
-            res = least_squares(resid, x0, bounds=(lb, ub), x_scale="jac", max_nfev=150, xtol=1e-10)
+            res = least_squares(resid, x0, bounds=(lb, ub), x_scale="jac", max_nfev=150, xtol=1e-10, ftol=1e-6)
         except (ValueError, np.linalg.LinAlgError):
             continue
         if best is None or res.cost < best[0]:
@@ -1289,7 +1289,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                     lag_here = own.lag if own is not None else 0.0
                 prior = thrust_before(vel, pulse.t_onset, seg.pulses[index - 1].t_separation, vm, lag_here)
             free = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
-                            vm, thrust, None, True, None, prior)
+                            vm, thrust, fit, True, None, prior)
             fit = (free or fit) if prior is not None else _better(fit, free, seg.noise_n)
         if fit is not None and thrust is None and fit.t_switch is not None and (
                 fit.t_switch + vm.impact_window

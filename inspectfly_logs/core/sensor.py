@@ -33,12 +33,15 @@ def lowpass_samples(times: np.ndarray, t_prev: float, y_prev: float, force_at: I
     edges = np.concatenate([[t_prev], times])
     frac = np.arange(substeps) / substeps
     node_t = np.concatenate([(edges[:-1, None] + np.diff(edges)[:, None] * frac[None, :]).ravel(), times[-1:]])
-    x = force_at(node_t)
     br = np.sort(np.asarray(breaks, dtype=float))
     br = br[(br > t_prev) & (br < times[-1])]
-    if br.size:  # each break twice: its left limit before any node at its time, its right limit after
+    if not br.size:
+        x = force_at(node_t)
+    else:  # each break twice: its left limit before any node at its time, its right limit after
         left_at, right_at = np.searchsorted(node_t, br, side="left"), np.searchsorted(node_t, br, side="right")
-        x_left, x_right = force_at(np.nextafter(br, -np.inf)), force_at(br)
+        k = node_t.size
+        x_all = force_at(np.concatenate([node_t, np.nextafter(br, -np.inf), br]))  # one call: the input's cost
+        x, x_left, x_right = x_all[:k], x_all[k : k + br.size], x_all[k + br.size :]
         shift = np.arange(br.size)  # np.insert's indices are the original array's
         node_t = np.insert(np.insert(node_t, right_at, br), left_at + shift, br)
         x = np.insert(np.insert(x, right_at, x_right), left_at + shift, x_left)
