@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -37,8 +38,24 @@ def _run(batch: list[Any]) -> list[Any]:
         return [func(shared, item) for item in batch]
 
 
-def fork_map(func: Callable[[Any, Any], Any], items: list[Any], shared: Any, min_items: int) -> list[Any]:
-    """`[func(shared, item) for item in items]`, in order, in worker processes when worth it."""
+FORK_WORTH_S = 0.3  # the work forecast for the workers that pays for starting them (0.1–0.15 s, measured)
+
+
+def fork_map(func: Callable[[Any, Any], Any], items: list[Any], shared: Any, min_items: int,
+             probe: bool = False) -> list[Any]:
+    """`[func(shared, item) for item in items]`, in order, in worker processes when worth it.
+
+    `probe` (for items whose cost is not known beforehand: a pulse's fits take 10 ms to
+    3 s): in place of `min_items`, the first runs here, timed, and the rest go to workers
+    where it forecasts FORK_WORTH_S of work for them."""
+    if probe and len(items) >= 2:
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):
+            t0 = time.perf_counter()
+            first = func(shared, items[0])
+            worth = (time.perf_counter() - t0) * (len(items) - 1) >= FORK_WORTH_S
+        return [first, *fork_map(func, items[1:], shared, 2 if worth else len(items))]
     jobs = jobs_for(len(items), min_items)
     if jobs > 1:
         import multiprocessing as mp

@@ -72,11 +72,6 @@ def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
                         actuator_lag_sigma=ACTUATOR_LAG_SIGMA_LN_FILE if from_file else ACTUATOR_LAG_SIGMA_LN)
 
 
-PARALLEL_MIN_PULSES = 16  # below this a process pool costs more than it saves ...
-PARALLEL_MIN_SPAN_S = 300.0  # ... except on a flight this long: its pulses are few and far between, each fit
-# costs 0.5–1 s (its noise keeps the fits from stopping early), and the fork's 0.1–0.2 s is small beside them
-
-
 def _estimate(shared: tuple[Flight, Segmentation, VehicleModel, VelocityLag | None, list[PulseEstimate] | None],
               index: int) -> PulseEstimate:
     """One pulse's estimates; a failure anywhere in them fails that pulse alone. Again
@@ -94,8 +89,8 @@ def _estimate(shared: tuple[Flight, Segmentation, VehicleModel, VelocityLag | No
 def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
                     ) -> tuple[list[PulseEstimate], VehicleModel, LagEstimate | None]:
     """Every pulse's estimates, and the model they were made with. The fits are
-    independent, so a long flight's run in worker processes; the results are the same
-    as one by one.
+    independent, so where they take long (the first pulse's time forecasts it) they run
+    in worker processes; the results are the same as one by one.
 
     Then the log's own lags: the velocity estimator's, pooled over the pulses, and,
     with a command logged, the actuator's from the whole flight (analysis/actuator.py),
@@ -103,8 +98,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
     still coming back from the touch before is fitted again with it, in order (a chain
     of quick touches on a soft surface each from the one before), and so in that pass."""
     indices = list(range(len(seg.pulses)))
-    few = 2 if flight.source.duration_s >= PARALLEL_MIN_SPAN_S else PARALLEL_MIN_PULSES
-    done = fork_map(_estimate, indices, (flight, seg, model, None, None), few)
+    done = fork_map(_estimate, indices, (flight, seg, model, None, None), 2, probe=True)
     for index in indices:  # in order: a touch's relaxation comes from the one before, as fitted again
         if surface_relaxing(done, index, model.mass, seg.noise_n) is not None:
             done[index] = _estimate((flight, seg, model, None, done), index)
@@ -119,7 +113,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
         tau, sigma = combined_lag(model.actuator_lag, model.actuator_lag_sigma, measured,
                                   ACTUATOR_LAG_SIGMA_LN_FILE)
         model = replace(model, actuator_lag=tau, actuator_lag_sigma=sigma)
-        done = fork_map(_estimate, indices, (flight, seg, model, lag, done), few)
+        done = fork_map(_estimate, indices, (flight, seg, model, lag, done), 2, probe=True)
     elif lag is not None:  # again with the log's velocity lag; the pulse fits are kept
         for index, first in enumerate(done):
             if first.velocity_fit is not None:

@@ -32,6 +32,8 @@ import itertools
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
+from functools import partial
+from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
@@ -471,7 +473,13 @@ class _ContactRun:
         return axis
 
     def after(self, z: np.ndarray, tau: float) -> np.ndarray:
+        """The state `tau` on (a separation's root, a run of steps): in closed form where
+        the mode allows it, as an exponential otherwise (0.05–1.5 ms each, a new one
+        for every root)."""
         key = picoseconds(tau)
+        closed = self.modal.state(z, key * 1e-12)
+        if closed is not None:
+            return closed
         phi = self._phi.get(key)
         if phi is None:
             phi = self._phi[key] = expm(self.matrix * (key * 1e-12))
@@ -554,7 +562,32 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         if after_free:  # the contact law's F_d, held to the vehicle's (a row of 0 under the approach law)
             priors.append((x[n_fit - 1] - vm.desired_force) / max(vm.desired_force_sigma, 1e-3)
                           if traj.law == "contact" else 0.0)
-        return np.append(r, priors)
+        out = np.append(r, priors)
+        flown.update(x=x.copy(), traj=traj, r=out)
+        return out
+
+    flown: dict[str, Any] = {}  # resid's last x, its flight and residuals
+
+    def jacobian(x: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
+        """resid's forward-difference Jacobian, with scipy's steps ('2-point'); the
+        filter's column from the flight at x itself (the filter acts on its force
+        alone, and a flight is most of an evaluation's cost)."""
+        if "x" not in flown or not np.array_equal(flown["x"], x):
+            resid(x)
+        r0, traj = flown["r"], flown["traj"]
+        jac = np.empty((r0.size, x.size))
+        for i in range(x.size):
+            step = _forward_step(float(x[i]), float(lb[i]), float(ub[i]))
+            if i == 4:
+                jac[:, i] = 0.0  # no prior holds the filter's constant
+                sensed = _sensed(traj, tt, x[3], (x[4] + step) * h, before, t_before, substeps)
+                jac[: tt.size, i] = ((sensed - ff) / s - r0[: tt.size]) / step
+                continue
+            xp = x.copy()
+            xp[i] += step
+            jac[:, i] = (resid(xp) - r0) / step
+        flown.update(x=x.copy(), traj=traj, r=r0)
+        return jac
 
     t_end = float(tt[-1]) + 1e-6
     # Initial guesses from the pulse's duration and peak.
@@ -633,7 +666,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         x0 = list(np.clip(x0, lb, ub))
 
         try:
-            res = least_squares(resid, x0, bounds=(lb, ub), x_scale="jac", max_nfev=150, xtol=1e-10, ftol=1e-6)
+            res = least_squares(resid, x0, jac=partial(jacobian, lb=np.array(lb), ub=np.array(ub)), bounds=(lb, ub),
+                                x_scale="jac", max_nfev=150, xtol=1e-10, ftol=1e-6)
         except (ValueError, np.linalg.LinAlgError):
             continue
         if best is None or res.cost < best[0]:
@@ -743,6 +777,18 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                     dv_gain=np.array([shift[1:] for shift in gain_shifts]).reshape(-1, 2),
                     rms_n=float(s * math.sqrt(float(res.fun[:n] @ res.fun[:n]) / n)), n=n, trajectory=traj,
                     params=xc.copy())
+
+
+def _forward_step(x: float, lb: float, ub: float) -> float:
+    """scipy's '2-point' step for x: √ε·max(1, |x|) with x's sign, turned back where it
+    would leave the bounds, and made exactly representable."""
+    step = _SQRT_EPS * (1.0 if x >= 0 else -1.0) * max(1.0, abs(x))
+    if not lb <= x + step <= ub and lb <= x - step <= ub:
+        step = -step
+    return (x + step) - x
+
+
+_SQRT_EPS = math.sqrt(np.finfo(float).eps)
 
 
 def normal_inverse(normal: np.ndarray) -> np.ndarray:

@@ -95,29 +95,35 @@ class ModalMotion:
     block is degenerate (a repeated eigenvalue, as at critical damping, leaves V
     ill-conditioned) `ok` is False and the exponential is used instead."""
 
-    _structures: dict[bytes, tuple[list[int], list[int], bool]] = {}  # by the matrix's nonzero pattern
+    _structures: dict[bytes, tuple] = {}  # by the matrix's nonzero pattern
 
     def __init__(self, matrix: np.ndarray) -> None:
         key = (matrix != 0).tobytes()
         if key not in self._structures:
-            dyn = [Y, V, A] if matrix[A, A] != 0 else [Y, V]
+            # The dynamic states: those with a term of their own (v, a; the free mode's s),
+            # and y where the contact's spring feeds it back.
+            dyn = [i for i in (Y, V, A, S) if matrix[i, i] != 0 or (i == Y and matrix[V, Y] != 0)]
             const = [i for i in range(N_STATE) if i not in dyn and not matrix[i].any()]
             outputs = [i for i in range(N_STATE) if i not in dyn and i not in const]
-            self._structures[key] = (dyn, const, not matrix[np.ix_(dyn, outputs)].any())
-        self.dyn, self.const, self.ok = self._structures[key]
-        n = len(self.dyn)
-        a_dd = matrix[:n, :n]  # Y, V (, A) lead the state vector
+            self._structures[key] = (dyn, const, outputs, not matrix[np.ix_(dyn, outputs)].any(),
+                                     not matrix[np.ix_(outputs, outputs)].any(),
+                                     np.ix_(dyn, dyn), np.ix_(dyn, const), np.ix_(outputs, dyn),
+                                     np.ix_(outputs, const))
+        (self.dyn, self.const, self.outputs, self.ok, self.integrable,
+         dd, dc, od, oc) = self._structures[key]
         if self.ok:
+            a_dd = matrix[dd]
             try:
                 lam, vec = np.linalg.eig(a_dd)
                 vec_inv = np.linalg.inv(vec)
-                self.to_eq = -np.linalg.solve(a_dd, matrix[:n, self.const])
+                self.to_eq = -np.linalg.solve(a_dd, matrix[dc])
             except np.linalg.LinAlgError:
                 self.ok = False
             else:
                 cond = float(np.abs(vec).sum(axis=0).max() * np.abs(vec_inv).sum(axis=0).max())  # 1-norm
                 self.ok = bool(np.isfinite(cond) and cond < 1e8 and np.isfinite(self.to_eq).all())
                 self.lam, self.vec, self.vec_inv = lam, vec, vec_inv
+                self.out_dyn, self.out_const = matrix[od], matrix[oc]
 
     def combination(self, z0: np.ndarray, weights: np.ndarray) -> tuple[float, np.ndarray]:
         """`weights · x(τ) = level + Re Σ w_j·e^{λ_j τ}` from one state: (level, w)."""
@@ -125,6 +131,28 @@ class ModalMotion:
         eq = self.to_eq @ z0[self.const]
         w = (weights[: len(self.dyn)] @ self.vec) * (self.vec_inv @ (x0 - eq))
         return float(weights[: len(self.dyn)] @ eq), w
+
+    def states(self, z0: np.ndarray, taus: np.ndarray) -> np.ndarray | None:
+        """The whole state (n, 9) at offsets `taus` (n,) from one state `z0`, where the
+        outputs are integrals of the dynamic and constant states alone (s, J_F, J_O in
+        contact; y, J_O free): `∫x = x_eq·τ + V·diag((e^{λτ} − 1)/λ)·V⁻¹·(x₀ − x_eq)`.
+        None where they are not: then the exponential."""
+        if not (self.ok and self.integrable):
+            return None
+        const = z0[self.const]
+        eq = self.to_eq @ const
+        w = self.vec_inv @ (z0[self.dyn] - eq)
+        lt = np.multiply.outer(np.asarray(taus, dtype=float), self.lam)
+        out = np.repeat(z0[None, :], lt.shape[0], axis=0)
+        out[:, self.dyn] = eq + ((np.exp(lt) * w) @ self.vec.T).real
+        integral = np.multiply.outer(taus, eq) + ((np.expm1(lt) / self.lam * w) @ self.vec.T).real
+        out[:, self.outputs] += integral @ self.out_dyn.T + np.multiply.outer(taus, self.out_const @ const)
+        return out
+
+    def state(self, z0: np.ndarray, tau: float) -> np.ndarray | None:
+        """`states` at one offset."""
+        out = self.states(z0, np.array([tau]))
+        return None if out is None else out[0]
 
     def yv(self, z0: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """`(y, v)` (n, 2) at offsets `tau` (n,) from states `z0` (n, 9)."""
@@ -248,6 +276,7 @@ class ExactAxis:
         self.matrices = tuple(mode_matrix(axis, m) for m in modes)
         self._grid = np.linspace(0.0, dt, substeps + 1)[1:]
         self._phi_grids: dict[int, np.ndarray] = {}  # by mode, when first needed
+        self._modals: dict[int, ModalMotion] = {}  # ... and its closed form
         self._rows = self._event_rows()
         self.mode = Mode.FREE
         self.trajectory = Trajectory(axis, self.matrices)
@@ -273,26 +302,28 @@ class ExactAxis:
                     phis = self._phi_grids[self.mode] = expm(self.matrices[self.mode][None]
                                                              * self._grid[:, None, None])
                 taus = self._grid
-            else:  # equal substeps: one exponential, then repeated products (not one a substep)
+            else:  # equal substeps: in closed form, else one exponential and repeated products
                 n = self.substeps
                 taus = np.linspace(0.0, remaining, n + 1)[1:]
-                phi = expm(self.matrices[self.mode] * (remaining / n))
                 phis = None
             first = False
-            if phis is None:
+            if phis is not None:
+                states = phis @ z
+            elif (closed := self._modal(self.mode).states(z, taus)) is not None:
+                states = closed
+            else:
+                phi = expm(self.matrices[self.mode] * (remaining / n))
                 states = np.empty((n, N_STATE))
                 x = z
                 for j in range(n):
                     x = phi @ x
                     states[j] = x
-            else:
-                states = phis @ z
             if self.axis.wall is None:
                 return states[-1], events
             root = self._first_root(z, states, taus)
             if root is None:
                 return states[-1], events
-            z = expm(self.matrices[self.mode] * root) @ z
+            z = self._after(z, root)
             t += root
             remaining -= root
             if self.mode == Mode.FREE:
@@ -317,5 +348,16 @@ class ExactAxis:
         j = int(hits[0])
         lo = 0.0 if j == 0 else float(taus[j - 1])
         hi = float(taus[j])
-        mat = self.matrices[self.mode]
-        return float(brentq(lambda tau: row @ (expm(mat * tau) @ z), lo, hi, xtol=self.root_tol, rtol=1e-14))
+        return float(brentq(lambda tau: row @ self._after(z, tau), lo, hi, xtol=self.root_tol, rtol=1e-14))
+
+    def _modal(self, mode: int) -> ModalMotion:
+        modal = self._modals.get(mode)
+        if modal is None:
+            modal = self._modals[mode] = ModalMotion(self.matrices[mode])
+        return modal
+
+    def _after(self, z: np.ndarray, tau: float) -> np.ndarray:
+        """The state `tau` on in this mode: closed form where it has one (an exponential
+        costs 0.05–1.5 ms, and every root and odd step needs a new one)."""
+        closed = self._modal(self.mode).state(z, tau)
+        return closed if closed is not None else expm(self.matrices[self.mode] * tau) @ z

@@ -3,7 +3,9 @@ give one by one, tied to the segmentation's own pulses."""
 
 from __future__ import annotations
 
+import os
 import sys
+import time
 
 import pytest
 from conftest import FIXTURES
@@ -23,9 +25,12 @@ def test_parallel_fits_equal_sequential(monkeypatch):
     monkeypatch.setenv("INSPECTFLY_JOBS", "1")
     one = analysis.analyze_flight(flight, vehicle, load_library())
     monkeypatch.setenv("INSPECTFLY_JOBS", "2")
-    monkeypatch.setattr(analysis, "PARALLEL_MIN_PULSES", 2)
-    assert parallel.jobs_for(len(one.pulses), 2) == 2
+    monkeypatch.setattr(parallel, "FORK_WORTH_S", 0.0)
+    jobs: list[int] = []
+    real = parallel.jobs_for
+    monkeypatch.setattr(parallel, "jobs_for", lambda n, m: jobs.append(real(n, m)) or jobs[-1])
     two = analysis.analyze_flight(flight, vehicle, load_library())
+    assert 2 in jobs  # the pulses after the first went to two workers
     assert len(one.pulses) == len(two.pulses) >= 4
     for a, b in zip(one.pulses, two.pulses):
         assert (a.t_onset, a.cor.value, a.k_contact.value, a.cor_surface.value) == \
@@ -36,28 +41,21 @@ def test_parallel_fits_equal_sequential(monkeypatch):
     assert two.surface.cor_surface.value == one.surface.cor_surface.value
 
 
-def test_small_flights_stay_in_process(monkeypatch):
-    monkeypatch.delenv("INSPECTFLY_JOBS", raising=False)
-    assert parallel.jobs_for(analysis.PARALLEL_MIN_PULSES - 1, analysis.PARALLEL_MIN_PULSES) == 1
+def _pid(shared: float, item: int) -> tuple[int, int]:
+    time.sleep(shared)
+    return item, os.getpid()
 
 
-def test_a_long_flights_few_pulses_are_fitted_in_workers(monkeypatch):
-    """A 30-minute outing's ten pulses, about 1 s of fitting each, went one by one below
-    the pool's 16 (analyze 1.7× the bare MCAP iteration; in workers 2.2×)."""
-    reader = open_log(FIXTURES / "wood_multi.csv")
-    flight = read_flight(reader, choose_signals(reader, {}))
-    vehicle = load_vehicle(FIXTURES / "wood_multi.vehicle.toml")
-    asked: list[int] = []
-    real = analysis.fork_map
-
-    def recording(func, items, shared, min_items):
-        asked.append(min_items)
-        return real(func, items, shared, min_items)
-
-    monkeypatch.setattr(analysis, "fork_map", recording)
-    analysis.analyze_flight(flight, vehicle, load_library())
-    assert asked and all(m == analysis.PARALLEL_MIN_PULSES for m in asked)  # a short flight: 16
-    asked.clear()
-    monkeypatch.setattr(analysis, "PARALLEL_MIN_SPAN_S", flight.source.duration_s)
-    analysis.analyze_flight(flight, vehicle, load_library())
-    assert asked and all(m == 2 for m in asked)
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the pool forks (Linux only)")
+def test_pulses_go_to_workers_only_where_the_first_forecasts_the_work(monkeypatch):
+    """The pool's start costs 0.1–0.15 s: cheap pulses stay here, however many; a
+    validation flight's five pulses of 0.3 s each used one core of two (forked only
+    from 16 pulses)."""
+    monkeypatch.setenv("INSPECTFLY_JOBS", "2")
+    cheap = parallel.fork_map(_pid, list(range(40)), 0.0, 2, probe=True)
+    assert [i for i, _ in cheap] == list(range(40))
+    assert {pid for _, pid in cheap} == {os.getpid()}
+    costly = parallel.fork_map(_pid, list(range(4)), parallel.FORK_WORTH_S / 2, 2, probe=True)
+    assert [i for i, _ in costly] == list(range(4))
+    assert costly[0][1] == os.getpid()  # the probe, here
+    assert {pid for _, pid in costly[1:]} - {os.getpid()}  # the rest in workers
