@@ -1,0 +1,49 @@
+"""The closed-form motion equals the matrix exponential it stands in for."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from inspectfly_logs.core.contact import damping
+from inspectfly_logs.core.dynamics import N_STATE, ONE, AxisModel, ExactAxis, ModalMotion, Mode, S, V, Y, mode_matrix
+
+
+@pytest.mark.parametrize("mode", [Mode.CONTACT, Mode.FREE])
+@pytest.mark.parametrize("k", [1e3, 1e5, 1e7])
+@pytest.mark.parametrize("lag", [0.01, 0.0])
+def test_the_closed_form_state_is_the_exponentials(mode, k, lag):
+    axis = AxisModel(2.5, 0.4, lag, k, damping(0.3, k, 2.5), wall=0.0)
+    matrix = mode_matrix(axis, mode)
+    z = np.random.default_rng(7).normal(size=N_STATE)
+    z[ONE] = 1.0
+    taus = np.array([1e-6, 3e-4, 2e-3, 2e-2])
+    closed = ModalMotion(matrix).states(z, taus)
+    assert closed is not None
+    exact = np.array([expm(matrix * tau) @ z for tau in taus])
+    np.testing.assert_allclose(closed, exact, rtol=1e-11, atol=1e-11 * np.abs(exact).max())
+
+
+def test_a_mode_without_a_closed_form_says_so():
+    """Free and without drag, v integrates the thrust: y is an integral of an integral."""
+    matrix = mode_matrix(AxisModel(2.5, 0.0, 0.01, 1e5, damping(0.3, 1e5, 2.5), wall=0.0), Mode.FREE)
+    assert ModalMotion(matrix).states(np.ones(N_STATE), np.array([1e-3])) is None
+
+
+def test_an_odd_step_through_a_touch_is_the_same_either_way():
+    """ExactAxis's odd-length steps (closed form where it has one) find the touch and the
+    state the exponential gives."""
+    axis = AxisModel(2.5, 0.4, 0.01, 2e4, damping(0.3, 2e4, 2.5), wall=0.0)
+    z = np.zeros(N_STATE)
+    z[ONE], z[Y], z[V], z[S] = 1.0, -2e-4, 0.2, 0.0
+    stepper = ExactAxis(axis, dt=2e-3, substeps=4, root_tol=1e-13)
+    end, events = stepper.advance(0.0, z.copy(), step=1.7e-3)
+    touch = 2e-4 / 0.2  # nearly: the drag barely slows it over 1 ms
+    assert [e.kind for e in events] == ["touch"]
+    assert events[0].t == pytest.approx(touch, rel=1e-3)
+    free, contact = mode_matrix(axis, Mode.FREE), mode_matrix(axis, Mode.CONTACT)
+    at_touch = expm(free * events[0].t) @ z
+    at_touch[S] = at_touch[Y]
+    np.testing.assert_allclose(events[0].z, at_touch, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(end, expm(contact * (1.7e-3 - events[0].t)) @ at_touch, rtol=1e-9, atol=1e-12)
