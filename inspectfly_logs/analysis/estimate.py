@@ -249,15 +249,25 @@ SUBSTEPS = 4  # separation searched on a grid of a quarter step, then refined to
 ROOT_TOL_S = 1e-10
 
 
+LINEAR_PARAMS = (2, 5, BEFORE_PARAM, AFTER_PARAM)  # _fly's parameters the motion is linear in (v⁻, the levels)
+
+
 def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: float,
          t_switch: float | None = None, t_exit: float | None = None,
-         relaxing: tuple[float, float, float] | None = None) -> tuple[Trajectory, float | None, float | None]:
+         relaxing: tuple[float, float, float] | None = None,
+         tangents: tuple[int, ...] = ()) -> tuple[Trajectory, float | None, float | None]:
     """The contact model flown from the touch; returns its trajectory and (t_sep, v_sep).
 
     `relaxing` (t_sep, |v_sep|, its σ): the touch before separated then, at that speed, and
     the surface is still coming back from it (physics.md §3: its deformation, c_t·|v_sep|/K_t
     at the separation, relaxes as exp(−K_t·t/c_t)): the touch meets it deformed by s₀,
     and the force begins at K_t·s₀ + c_t·v⁻.
+
+    `tangents` (of LINEAR_PARAMS): the motion's derivatives by them are carried along
+    (`Trajectory.carry_tangents`): the states are linear in them, so their derivatives
+    move with the same transition matrices, and the contact force is continuous at the
+    separation, so moving it adds nothing (after it the force and its derivatives are
+    0). Where the flight touches again after it, `traj.tangents_ok` is False.
 
     Until the separation the motion is the contact mode's closed form, evaluated at a
     run of steps at once (ModalMotion): one run while the thrust's command holds (all of
@@ -271,8 +281,14 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     step = thrust.period if thrust is not None else 1e-3
     model, matrices, contact = _contact_model(vm, k, zeta)
     traj = Trajectory(model, matrices)
+    col = {q: c for c, q in enumerate(tangents)}
+    dz = np.zeros((N_STATE, len(tangents)))  # d z / d theta[tangents]
+    if tangents:
+        traj.carry_tangents(len(tangents))
     z = np.zeros(N_STATE)
     z[ONE], z[V] = 1.0, v_in
+    if 2 in col:
+        dz[V, col[2]] = 1.0
     if relaxing is not None:
         z[Y] = z[S] = _deformation_left(k, model.c_contact, t0, relaxing)
     exit_ = math.inf
@@ -290,6 +306,10 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         # AFTER_PARAM); otherwise the approach or retreat law, a constant a₂ there
         # (AFTER_PARAM) with its velocity feedback g (GAIN_PARAM).
         z[A] = z[U] = vm.drag * v_in if len(theta) <= BEFORE_PARAM else theta[BEFORE_PARAM]
+        if len(theta) <= BEFORE_PARAM and 2 in col:
+            dz[A, col[2]] = dz[U, col[2]] = vm.drag
+        elif BEFORE_PARAM in col:
+            dz[A, col[BEFORE_PARAM]] = dz[U, col[BEFORE_PARAM]] = 1.0
         switch = t0 if t_switch is None else max(t_switch, t0)
         exit_ = t_exit if t_exit is not None and len(theta) > AFTER_PARAM else math.inf
         tick = 1.0 / vm.controller_rate
@@ -303,21 +323,33 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     slope = 0.0
     if thrust is not None:
         z[D] = theta[5]  # the fitted disturbance at the touch ...
+        if 5 in col:
+            dz[D, col[5]] = 1.0
         slope = float(theta[BEFORE_PARAM]) if len(theta) > BEFORE_PARAM else 0.0  # ... drifting (held, N/s)
     points = np.concatenate([[t0], breaks, [t_end]])
+    dcommands = np.zeros((points.size, len(tangents)))  # the commands' derivatives
     if thrust is not None:
         commands = thrust.command(points)
     else:
         commands = np.where(points < switch, z[U], theta[5])
+        dcommands[:] = np.where((points < switch)[:, None], dz[U], _unit(col, 5))
         if exit_ < t_end:
             commands = np.where(points < exit_, commands, theta[AFTER_PARAM])
+            dcommands = np.where((points < exit_)[:, None], dcommands, _unit(col, AFTER_PARAM))
     traj._modal = contact.modal  # the force at the samples comes from the same closed form
     extra = theta[GAIN_PARAM:] if thrust is None else ()
     gain, d_kp, d_ki = (float(extra[q]) if len(extra) > q else 0.0 for q in range(3))
     k_pf, k_if = vm.force_gains[0] + d_kp, vm.force_gains[1] + d_ki
     traj.law = None  # after the window: "contact" or "approach" (physics.md §4)
+    dsteps = np.zeros(points.size, dtype=bool)  # where the commands' derivatives change (a run ends there too)
+    if tangents:
+        dsteps[1:] = np.any(dcommands[1:] != dcommands[:-1], axis=1)
+    d_after = _unit(col, AFTER_PARAM)
     v_exit = 0.0
     integral = 0.0
+    dintegral = np.zeros(len(tangents))
+    if gain or d_kp or d_ki:
+        traj.tangents_ok = False  # a law's gains (their sensitivities): derivatives not carried
     i, n = 0, points.size - 1
     while i < n:  # contact: runs of steps under one command
         j = i + 1
@@ -328,29 +360,41 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         if traj.law == "contact":
             # Each tick's command from the state at its start: I ← I + e·Δt, then
             # u = F_d + K_pf·e + K_if·I with e = F_d − F.
-            error = theta[AFTER_PARAM] - float(contact_force(model, z))
+            force = float(model.k_contact * (z[Y] - (model.wall or 0.0)) + model.c_contact * z[V])
+            error = theta[AFTER_PARAM] - max(force, 0.0)
             integral += error * float(points[j] - points[i])
-            z[U] = min(max(theta[AFTER_PARAM] + k_pf * error + k_if * integral, -vm.max_force), vm.max_force)
+            raw = theta[AFTER_PARAM] + k_pf * error + k_if * integral
+            z[U] = min(max(raw, -vm.max_force), vm.max_force)
             commands[i] = z[U]
+            if tangents:
+                derror = d_after - ((model.k_contact * dz[Y] + model.c_contact * dz[V]) if force > 0 else 0.0)
+                dintegral = dintegral + derror * float(points[j] - points[i])
+                dz[U] = d_after + k_pf * derror + k_if * dintegral if abs(raw) < vm.max_force else 0.0
+                dcommands[i] = dz[U]
         elif traj.law == "approach" and gain:
             z[U] = commands[i] + gain * (float(z[V]) - v_exit)  # its velocity feedback, each tick
             commands[i] = z[U]
         else:
-            while not slope and j < n and commands[j] == commands[i] and (points[j] < exit_) == (points[i] < exit_):
+            while not slope and j < n and commands[j] == commands[i] and (points[j] < exit_) == (points[i] < exit_) \
+                    and not dsteps[j]:
                 j += 1
             z[U] = commands[i]
+            dz[U] = dcommands[i]
         if slope:  # held over each command's step at its middle's value
             z[D] = theta[5] + slope * (0.5 * float(points[i] + points[j]) - t0)
-        traj.append(float(points[i]), Mode.CONTACT, z)
-        if j == i + 1 and (ahead := contact.step_without_separation(z, float(points[j] - points[i]))) is not None:
-            z, i = ahead, j  # a logged command's step: most are, and most stay in contact
+            if BEFORE_PARAM in col:
+                dz[D, col[BEFORE_PARAM]] = 0.5 * float(points[i] + points[j]) - t0
+        traj.append(float(points[i]), Mode.CONTACT, z, dz)
+        if j == i + 1 and (phi := contact.step_without_separation(z, float(points[j] - points[i]))) is not None:
+            z, dz, i = phi @ z, phi @ dz, j  # a logged command's step: most are, and most stay in contact
             continue
         root = contact.separation(z, points[i : j + 1] - points[i])
         if root is None:
-            z = contact.after(z, float(points[j] - points[i]))
-            i = j
+            phi = contact.transition(float(points[j] - points[i]))
+            z, dz, i = phi @ z, phi @ dz, j
             continue
-        z = contact.after(z, root)
+        phi = contact.transition(root)
+        z = phi @ z
         t_sep = float(points[i]) + root
         v_sep = float(z[V])
         traj.append(t_sep, Mode.FREE, z)
@@ -371,12 +415,22 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             z[U] = held[k]
             if b - a > 1e-15:
                 axis.substeps = max(SUBSTEPS, math.ceil(SUBSTEPS * (b - a) / step - 1e-9))
-                z, _ = axis.advance(a, z, step=b - a)
+                z, events = axis.advance(a, z, step=b - a)
+                if events:
+                    traj.tangents_ok = False  # it touched again: that touch's time moves with the parameters
             k = m
         traj.append(float(points[n]), axis.mode, z)
         return traj, t_sep, v_sep
-    traj.append(float(points[n]), Mode.CONTACT, z)
+    traj.append(float(points[n]), Mode.CONTACT, z, dz)
     return traj, None, None
+
+
+def _unit(col: dict[int, int], q: int) -> np.ndarray:
+    """The derivatives of parameter q itself, by the tangent parameters `col`."""
+    out = np.zeros(len(col))
+    if q in col:
+        out[col[q]] = 1.0
+    return out
 
 
 _MODELS: dict[tuple, tuple] = {}  # the last few (K_t, ζ)'s model: a Jacobian's steps in v⁻, t0, β reuse it
@@ -418,23 +472,24 @@ class _ContactRun:
         self._sep_row[ONE] = -m.k_contact * (m.wall or 0.0)
 
     def step_without_separation(self, z: np.ndarray, length: float) -> np.ndarray | None:
-        """The state one step on, where the separation function keeps its sign on the
-        step's quarter grid (as `separation` searches it); None where it may not (then
-        `separation` finds the root). One product with matrices kept by the step's
-        length, where `separation` builds its function afresh."""
+        """The transition matrix one step on, where the separation function keeps its
+        sign on the step's quarter grid from z (as `separation` searches it); None where
+        it may not (then `separation` finds the root). Kept by the step's length, where
+        `separation` builds its function afresh."""
         key = picoseconds(length)
         kept = self._steps.get(key)
         if kept is None:
             if len(self._steps) > 256:
                 self._steps.clear()
             taus = (key * 1e-12) * np.arange(SUBSTEPS + 1) / SUBSTEPS
-            phis = expm(self.matrix[None] * taus[:, None, None])
+            closed = [self.modal.transition(float(tau)) for tau in taus]
+            phis = np.array(closed) if closed[0] is not None else expm(self.matrix[None] * taus[:, None, None])
             kept = self._steps[key] = (np.einsum("j,qjk->qk", self._sep_row, phis), phis[-1])
         rows, phi = kept
         values = rows @ z
         if np.any((values[:-1] > 0.0) & (values[1:] <= 0.0)):
             return None
-        return phi @ z
+        return phi
 
     def _separation_function(self, z: np.ndarray):
         """`τ ↦ K_t·(y − y_w) + c_t·v` from `z`, for arrays of τ."""
@@ -472,18 +527,18 @@ class _ContactRun:
             axis = self._free[step] = ExactAxis(self.model, dt=step, substeps=SUBSTEPS, root_tol=ROOT_TOL_S)
         return axis
 
-    def after(self, z: np.ndarray, tau: float) -> np.ndarray:
-        """The state `tau` on (a separation's root, a run of steps): in closed form where
-        the mode allows it, as an exponential otherwise (0.05–1.5 ms each, a new one
-        for every root)."""
+    def transition(self, tau: float) -> np.ndarray:
+        """The transition matrix over `tau` (a separation's root, a run of steps): in
+        closed form where the mode allows it, as an exponential otherwise (0.05–1.5 ms
+        each, a new one for every root)."""
         key = picoseconds(tau)
-        closed = self.modal.state(z, key * 1e-12)
+        closed = self.modal.transition(key * 1e-12)
         if closed is not None:
             return closed
         phi = self._phi.get(key)
         if phi is None:
             phi = self._phi[key] = expm(self.matrix * (key * 1e-12))
-        return phi @ z
+        return phi
 
 
 def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int,
@@ -543,13 +598,23 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         a0 = x[6] if before_free else vm.drag * x[2]
         return np.concatenate([x[:6], [x[n_fit], a0], x[n_fit - 1 : n_fit] if after_free else []])
 
-    def resid(x: np.ndarray) -> np.ndarray:
-        """Residuals of x (theta's), then the priors': the disturbance's or a₀'s, and τ_a's.
-        τ_a is fitted, held to the vehicle's: a pulse tells it a little (the thrust's rise
-        against the contact's), and held fixed at a wrong value it biased K_t and ζ by
-        more than their intervals on our flights with the defaults' 10 ms."""
-        traj, _, _ = _fly(theta(x), vm, thrust, t_end, t_switch, t_exit, relaxing)
-        r = (_sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps) - ff) / s
+    def resid(x: np.ndarray, tangents: bool = True) -> np.ndarray:
+        """Residuals of x (theta's), then the priors' (`priors`). With `tangents`, the
+        samples' derivatives by x's linear parameters are kept for `jacobian`."""
+        th = theta(x)
+        linear = tuple(q for q in LINEAR_PARAMS if q < th.size) if tangents else ()
+        traj, _, _ = _fly(th, vm, thrust, t_end, t_switch, t_exit, relaxing, linear)
+        sensed = _sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps, tangents=True)
+        out = np.append((sensed[:, 0] - ff) / s, priors(x, traj.law))
+        flown.update(x=x.copy(), traj=traj, r=out, linear=linear,
+                     dsensed=sensed[:, 1:] / s if linear and traj.tangents_ok else None)
+        return out
+
+    def priors(x: np.ndarray, law: str | None) -> np.ndarray:
+        """The priors' rows: the disturbance's or a₀'s, and τ_a's. τ_a is fitted, held to
+        the vehicle's: a pulse tells it a little (the thrust's rise against the
+        contact's), and held fixed at a wrong value it biased K_t and ζ by more than
+        their intervals on our flights with the defaults' 10 ms."""
         priors = [(x[-1] - lag_prior) / lag_sigma]  # ln τ_a, x's last
         if thrust is not None and not pulse.held:
             priors.append(x[5] / DISTURBANCE_PRIOR_N)
@@ -561,22 +626,30 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             priors.append((x[2] - v_prior[0]) / max(v_prior[1], 1e-6))
         if after_free:  # the contact law's F_d, held to the vehicle's (a row of 0 under the approach law)
             priors.append((x[n_fit - 1] - vm.desired_force) / max(vm.desired_force_sigma, 1e-3)
-                          if traj.law == "contact" else 0.0)
-        out = np.append(r, priors)
-        flown.update(x=x.copy(), traj=traj, r=out)
-        return out
+                          if law == "contact" else 0.0)
+        return np.array(priors)
 
     flown: dict[str, Any] = {}  # resid's last x, its flight and residuals
 
     def jacobian(x: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
-        """resid's forward-difference Jacobian, with scipy's steps ('2-point'); the
-        filter's column from the flight at x itself (the filter acts on its force
-        alone, and a flight is most of an evaluation's cost)."""
-        if "x" not in flown or not np.array_equal(flown["x"], x):
+        """resid's Jacobian. The linear parameters' columns (v⁻ and the thrust's or the
+        disturbance's levels) from the derivatives the flight at x carried; the filter's
+        from that flight too (the filter acts on its force alone, and a flight is most
+        of an evaluation's cost); the others by forward differences with scipy's steps
+        ('2-point')."""
+        if "x" not in flown or not np.array_equal(flown["x"], x) or not flown["linear"]:
             resid(x)
-        r0, traj = flown["r"], flown["traj"]
+        r0, traj, dsensed, linear = flown["r"], flown["traj"], flown["dsensed"], flown["linear"]
         jac = np.empty((r0.size, x.size))
+        dtheta = theta_map(x.size)
         for i in range(x.size):
+            moves = np.flatnonzero(dtheta[i])
+            if dsensed is not None and set(moves) <= set(linear):
+                unit = np.zeros(x.size)
+                unit[i] = 1.0
+                jac[: tt.size, i] = dsensed @ dtheta[i, list(linear)]
+                jac[tt.size :, i] = priors(x + unit, traj.law) - priors(x, traj.law)  # linear: exact
+                continue
             step = _forward_step(float(x[i]), float(lb[i]), float(ub[i]))
             if i == 4:
                 jac[:, i] = 0.0  # no prior holds the filter's constant
@@ -585,9 +658,15 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                 continue
             xp = x.copy()
             xp[i] += step
-            jac[:, i] = (resid(xp) - r0) / step
-        flown.update(x=x.copy(), traj=traj, r=r0)
+            jac[:, i] = (resid(xp, tangents=False) - r0) / step
+        flown.update(x=x.copy(), traj=traj, r=r0, linear=linear, dsensed=dsensed)
         return jac
+
+    def theta_map(size: int) -> np.ndarray:
+        """d theta / d x: theta(x) is linear in x (a reordering, and a₀ = drag·v⁻ held)."""
+        if "dtheta" not in flown:
+            flown["dtheta"] = np.array([theta(np.eye(size)[i]) for i in range(size)])
+        return flown["dtheta"]
 
     t_end = float(tt[-1]) + 1e-6
     # Initial guesses from the pulse's duration and peak.
@@ -880,19 +959,28 @@ def _impact_switch(t: np.ndarray, f: np.ndarray, pulse: Pulse, vm: VehicleModel)
 
 
 def _sensed(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: float,
-            t_before: float, substeps: int) -> np.ndarray:
+            t_before: float, substeps: int, tangents: bool = False) -> np.ndarray:
     """The model force as the sensor reports it: zero before the touch, then through
     the sensor's first-order low-pass (time constant `tau`, 0: none), in continuous
     time (core/sensor.py; the touch's force step is a break). The filter starts from
     the measured force `before`, at the sample `t_before` just before the window (a
-    previous pulse's filtered tail may still be decaying there)."""
-    if not tau > 0.0:
-        return np.where(times >= t0, traj.force_at(np.maximum(times, t0)), 0.0)
+    previous pulse's filtered tail may still be decaying there). `tangents`: (n, 1 + k),
+    with the derivatives the trajectory carries (`_fly`'s) after the force."""
+    if not tangents:
+        if not tau > 0.0:
+            return np.where(times >= t0, traj.force_at(np.maximum(times, t0)), 0.0)
+        return lowpass_samples(times, t_before, before, lambda s: np.where(s >= t0, traj.force_at(np.maximum(s, t0)),
+                                                                           0.0),
+                               tau, substeps=substeps, breaks=(t0,))
 
     def force(s: np.ndarray) -> np.ndarray:
-        return np.where(s >= t0, traj.force_at(np.maximum(s, t0)), 0.0)
+        return np.where((s >= t0)[:, None], traj.force_at(np.maximum(s, t0), tangents=True), 0.0)
 
-    return lowpass_samples(times, t_before, before, force, tau, substeps=substeps, breaks=(t0,))
+    if not tau > 0.0:
+        return force(times)
+    start = np.zeros(1 + traj.n_tangents)
+    start[0] = before  # the derivatives start from 0: the measured force does not move
+    return lowpass_samples(times, t_before, start, force, tau, substeps=substeps, breaks=(t0,))
 
 
 def fitted_force(seg: Segmentation, est: PulseEstimate) -> tuple[np.ndarray, np.ndarray] | None:

@@ -111,6 +111,7 @@ class ModalMotion:
                                      np.ix_(outputs, const))
         (self.dyn, self.const, self.outputs, self.ok, self.integrable,
          dd, dc, od, oc) = self._structures[key]
+        self._blocks = (dd, dc, od, oc)
         if self.ok:
             a_dd = matrix[dd]
             try:
@@ -154,6 +155,23 @@ class ModalMotion:
         out = self.states(z0, np.array([tau]))
         return None if out is None else out[0]
 
+    def transition(self, tau: float) -> np.ndarray | None:
+        """The transition matrix over `tau` in closed form (`states` of each unit state),
+        where `states` has one: it carries a state's derivatives as well as the state."""
+        if not (self.ok and self.integrable):
+            return None
+        lt = self.lam * tau
+        # x(τ) = along·x₀ + (1 − along)·x_eq, ∫x = integral·x₀ + (τ − integral)·x_eq
+        along = ((self.vec * np.exp(lt)) @ self.vec_inv).real
+        integral = ((self.vec * (np.expm1(lt) / self.lam)) @ self.vec_inv).real
+        phi = np.eye(N_STATE)
+        dd, dc, od, oc = self._blocks
+        phi[dd] = along
+        phi[dc] = self.to_eq - along @ self.to_eq
+        phi[od] = self.out_dyn @ integral
+        phi[oc] = self.out_dyn @ (tau * self.to_eq - integral @ self.to_eq) + self.out_const * tau
+        return phi
+
     def yv(self, z0: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """`(y, v)` (n, 2) at offsets `tau` (n,) from states `z0` (n, 9)."""
         x0 = z0[:, self.dyn]
@@ -182,6 +200,8 @@ class Trajectory:
         self._n = 0
         self._phi_cache: dict[tuple[int, int], np.ndarray] = {}
         self._modal: ModalMotion | None = None
+        self._dz0: np.ndarray | None = None  # a fit's: each piece's state derivatives (n, 9, k), `carry_tangents`
+        self.tangents_ok = True  # ... and whether they hold (a fit's flight that touched again: not)
         self.law: str | None = None  # a fit's: the controller's law after its impact window
 
     def _phi(self, mode: int, tau: np.ndarray) -> np.ndarray:
@@ -201,7 +221,16 @@ class Trajectory:
             out[i] = phi
         return out
 
-    def append(self, t: float, mode: int, z: np.ndarray) -> None:
+    @property
+    def n_tangents(self) -> int:
+        return 0 if self._dz0 is None else self._dz0.shape[2]
+
+    def carry_tangents(self, k: int) -> None:
+        """Keep, beside each piece's state, its derivatives by k parameters (`append`'s
+        `dz`; none given: zero), for `force_at`'s."""
+        self._dz0 = np.zeros((self._t0.shape[0], N_STATE, k))
+
+    def append(self, t: float, mode: int, z: np.ndarray, dz: np.ndarray | None = None) -> None:
         n = self._n
         if n and t <= self._t0[n - 1]:
             n -= 1  # an event at the very end of the previous step
@@ -209,7 +238,11 @@ class Trajectory:
             self._t0 = np.concatenate([self._t0, np.empty(n)])
             self._modes = np.concatenate([self._modes, np.empty(n, dtype=np.int8)])
             self._z0 = np.concatenate([self._z0, np.empty((n, N_STATE))])
+            if self._dz0 is not None:
+                self._dz0 = np.concatenate([self._dz0, np.zeros_like(self._dz0)])
         self._t0[n], self._modes[n], self._z0[n] = t, mode, z
+        if self._dz0 is not None:
+            self._dz0[n] = 0.0 if dz is None else dz
         self._n = n + 1
 
     def __getstate__(self) -> dict:
@@ -217,7 +250,7 @@ class Trajectory:
         state = self.__dict__.copy()
         n = self._n
         state.update(_t0=self._t0[:n].copy(), _modes=self._modes[:n].copy(), _z0=self._z0[:n].copy(), _phi_cache={},
-                     _modal=None)
+                     _modal=None, _dz0=None)
         return state
 
     @property
@@ -240,27 +273,44 @@ class Trajectory:
                 out[sel] = np.einsum("nij,nj->ni", self._phi(mode, tau[sel]), z0[sel])
         return out, modes
 
-    def force_at(self, t: np.ndarray | float) -> np.ndarray:
-        """The contact force at times `t`: only the contact pieces' (y, v) are needed."""
+    def force_at(self, t: np.ndarray | float, tangents: bool = False) -> np.ndarray:
+        """The contact force at times `t`: only the contact pieces' (y, v) are needed.
+        `tangents`: (n, 1 + k), its derivatives by the `carry_tangents` parameters after it."""
         times = np.atleast_1d(np.asarray(t, dtype=float))
+        k_t = self._dz0.shape[2] if tangents and self._dz0 is not None else 0
+        out = np.zeros((times.size, 1 + k_t)) if tangents else np.zeros(times.size)
         if self.axis.wall is None:
-            return np.zeros(times.size)
+            return out
         t0 = self._t0[: self._n]
         idx = np.clip(np.searchsorted(t0, times, side="right") - 1, 0, self._n - 1)
         inside = self._modes[idx] == Mode.CONTACT
-        out = np.zeros(times.size)
         if not inside.any():
             return out
         if self._modal is None:
             self._modal = ModalMotion(self.matrices[Mode.CONTACT])
         k, tau = idx[inside], times[inside] - t0[idx[inside]]
+        kc, cc = self.axis.k_contact, self.axis.c_contact
+        if k_t:  # the derivatives' states (their 1 is 0) ride along the same motion
+            assert self._dz0 is not None
+            states = np.concatenate([self._z0[k], self._dz0[k].transpose(0, 2, 1).reshape(-1, N_STATE)])
+            tau = np.concatenate([tau, np.repeat(tau, k_t)])
+        else:
+            states = self._z0[k]
         if self._modal.ok:
-            yv = self._modal.yv(self._z0[k], tau)
+            yv = self._modal.yv(states, tau)
             y, v = yv[:, 0], yv[:, 1]
         else:
-            z = np.einsum("nij,nj->ni", self._phi(Mode.CONTACT, tau), self._z0[k])
+            z = np.einsum("nij,nj->ni", self._phi(Mode.CONTACT, tau), states)
             y, v = z[:, Y], z[:, V]
-        out[inside] = np.maximum(0.0, self.axis.k_contact * (y - self.axis.wall) + self.axis.c_contact * v)
+        n_in = k.size
+        force = kc * (y[:n_in] - self.axis.wall) + cc * v[:n_in]
+        if not tangents:
+            out[inside] = np.maximum(0.0, force)
+            return out
+        out[inside, 0] = np.maximum(0.0, force)
+        if k_t:  # no tension: where the force is clamped at zero, so are its derivatives
+            slope = (kc * y[n_in:] + cc * v[n_in:]).reshape(n_in, k_t)
+            out[inside, 1:] = np.where((force > 0.0)[:, None], slope, 0.0)
         return out
 
 

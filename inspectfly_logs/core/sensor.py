@@ -19,12 +19,14 @@ import numpy as np
 Input = Callable[[np.ndarray], np.ndarray]
 
 
-def lowpass_samples(times: np.ndarray, t_prev: float, y_prev: float, force_at: Input, tau: float,
+def lowpass_samples(times: np.ndarray, t_prev: float, y_prev: float | np.ndarray, force_at: Input, tau: float,
                     substeps: int = 2, breaks: Sequence[float] | np.ndarray = ()) -> np.ndarray:
     """The filter's output at `times` (increasing, after `t_prev`), from `y(t_prev) = y_prev`.
 
     `force_at(t)` is the input; at a break `b` its left limit is taken as
-    `force_at(b⁻)` (just before) and its right limit as `force_at(b)`."""
+    `force_at(b⁻)` (just before) and its right limit as `force_at(b)`. It may give
+    several inputs at once, (n, k) (a force and its derivatives): each is filtered, from
+    `y_prev`'s (k,)."""
     times = np.asarray(times, dtype=float)
     if times.size == 0:
         return times.copy()
@@ -44,7 +46,7 @@ def lowpass_samples(times: np.ndarray, t_prev: float, y_prev: float, force_at: I
         x, x_left, x_right = x_all[:k], x_all[k : k + br.size], x_all[k + br.size :]
         shift = np.arange(br.size)  # np.insert's indices are the original array's
         node_t = np.insert(np.insert(node_t, right_at, br), left_at + shift, br)
-        x = np.insert(np.insert(x, right_at, x_right), left_at + shift, x_left)
+        x = np.insert(np.insert(x, right_at, x_right, axis=0), left_at + shift, x_left, axis=0)
     a, b = node_t[:-1], node_t[1:]
     xa, xb = x[:-1], x[1:]
     r = (b - a) / tau
@@ -53,6 +55,8 @@ def lowpass_samples(times: np.ndarray, t_prev: float, y_prev: float, force_at: I
     g = 0.5 * r
     big = r >= 1e-6
     g[big] = 1.0 - one_minus_e[big] / r[big]
+    if x.ndim > 1:
+        one_minus_e, g = one_minus_e[:, None], g[:, None]
     contribution = one_minus_e * xa + (xb - xa) * g  # at the segment's end b
     y = _decayed_sums(node_t, contribution, y_prev, tau)
     return y[np.searchsorted(node_t, times, side="right") - 1]
@@ -62,13 +66,14 @@ _BLOCK = 400.0  # time constants a block of the running sum spans (e^400 is far 
 _FORGETS = 40.0  # e^-40 ≈ 4e-18: below a double's precision
 
 
-def _decayed_sums(node_t: np.ndarray, contribution: np.ndarray, y0: float, tau: float) -> np.ndarray:
+def _decayed_sums(node_t: np.ndarray, contribution: np.ndarray, y0: float | np.ndarray, tau: float) -> np.ndarray:
     """y at every node: `y[i+1] = e^{−Δᵢ/τ}·y[i] + contribution[i]`, in O(n) by running sums
     scaled to blocks of the time axis (an unrolled linear recurrence). Steps of more than
     _FORGETS time constants forget the past to double precision (a filter much faster
-    than the samples): there y is the contribution alone."""
+    than the samples): there y is the contribution alone. Columns of `contribution`
+    (n − 1, k) are filtered apart."""
     u = (node_t - node_t[0]) / tau
-    y = np.empty(node_t.size)
+    y = np.empty((node_t.size, *contribution.shape[1:]))
     y[0] = y0
     slow = np.flatnonzero(np.diff(u) <= _FORGETS)  # the steps that remember
     start, last = 0, node_t.size - 1
@@ -81,7 +86,9 @@ def _decayed_sums(node_t: np.ndarray, contribution: np.ndarray, y0: float, tau: 
             continue
         end = max(int(np.searchsorted(u, u[start] + _BLOCK, side="right")) - 1, start + 1)
         rel = u[start + 1 : end + 1] - u[start]
-        y[start + 1 : end + 1] = np.exp(-rel) * (y[start] + np.cumsum(contribution[start:end] * np.exp(rel)))
+        if contribution.ndim > 1:
+            rel = rel[:, None]
+        y[start + 1 : end + 1] = np.exp(-rel) * (y[start] + np.cumsum(contribution[start:end] * np.exp(rel), axis=0))
         start = end
     return y
 

@@ -671,3 +671,34 @@ def test_a_held_contact_fits_its_disturbance_drifting_over_the_window():
     assert est.cor_surface.ci[0] <= surf["cor_surface"] <= est.cor_surface.ci[1]
     assert est.k_contact.ci[0] <= surf["contact_stiffness_n_per_m"] <= est.k_contact.ci[1]
     assert est.cor_surface.value == pytest.approx(surf["cor_surface"], abs=0.01)
+
+
+@pytest.mark.parametrize("flight, command", [("248", False), ("48", True), ("9", True), ("37", False)])
+def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, command):
+    """The fit's Jacobian takes its linear parameters' columns (v⁻, the thrust's or the
+    disturbance's levels, the disturbance's drift) from the derivatives the flight
+    carries, the filter's from the same flight: each equals the forward difference of
+    the residuals (scipy's '2-point'), under the contact law without a command (248),
+    with a surface still relaxing (48), a held contact's drift (9) and a push before
+    the touch (37)."""
+    from scipy.optimize._numdiff import approx_derivative
+
+    from inspectfly_logs.analysis import estimate
+
+    real = estimate.least_squares
+    checked: list[float] = []
+
+    def comparing(fun, x0, jac=None, bounds=None, **kwargs):
+        res = real(fun, x0, jac=jac, bounds=bounds, **kwargs)
+        given = jac(res.x)
+        numeric = approx_derivative(lambda x: fun(x, tangents=False), res.x, method="2-point", bounds=bounds)
+        scale = np.abs(numeric).max(axis=0) + 1e-12
+        checked.append(float((np.abs(given - numeric).max(axis=0) / scale).max()))
+        return res
+
+    monkeypatch.setattr(estimate, "least_squares", comparing)
+    res = simulated(SWEEP_FLIGHTS[flight])
+    if not command:
+        res.flight.signals.pop("command")
+    analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
+    assert checked and max(checked) < 1e-4
