@@ -250,6 +250,7 @@ ROOT_TOL_S = 1e-10
 
 
 LINEAR_PARAMS = (2, 5, BEFORE_PARAM, AFTER_PARAM)  # _fly's parameters the motion is linear in (v⁻, the levels)
+FILTER_X = 4  # the sensor's low-pass constant's place in fit_pulse's x (τ/h), which _fly does not see
 
 
 def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: float,
@@ -651,7 +652,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                 jac[tt.size :, i] = priors(x + unit, traj.law) - priors(x, traj.law)  # linear: exact
                 continue
             step = _forward_step(float(x[i]), float(lb[i]), float(ub[i]))
-            if i == 4:
+            if i == FILTER_X:
                 jac[:, i] = 0.0  # no prior holds the filter's constant
                 sensed = _sensed(traj, tt, x[3], (x[4] + step) * h, before, t_before, substeps)
                 jac[: tt.size, i] = ((sensed - ff) / s - r0[: tt.size]) / step
@@ -966,21 +967,18 @@ def _sensed(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: 
     the measured force `before`, at the sample `t_before` just before the window (a
     previous pulse's filtered tail may still be decaying there). `tangents`: (n, 1 + k),
     with the derivatives the trajectory carries (`_fly`'s) after the force."""
-    if not tangents:
-        if not tau > 0.0:
-            return np.where(times >= t0, traj.force_at(np.maximum(times, t0)), 0.0)
-        return lowpass_samples(times, t_before, before, lambda s: np.where(s >= t0, traj.force_at(np.maximum(s, t0)),
-                                                                           0.0),
-                               tau, substeps=substeps, breaks=(t0,))
 
     def force(s: np.ndarray) -> np.ndarray:
-        return np.where((s >= t0)[:, None], traj.force_at(np.maximum(s, t0), tangents=True), 0.0)
+        if tangents:
+            return np.where((s >= t0)[:, None], traj.force_at(np.maximum(s, t0), tangents=True), 0.0)
+        return np.where(s >= t0, traj.force_at(np.maximum(s, t0)), 0.0)
 
     if not tau > 0.0:
         return force(times)
-    start = np.zeros(1 + traj.n_tangents)
-    start[0] = before  # the derivatives start from 0: the measured force does not move
-    return lowpass_samples(times, t_before, start, force, tau, substeps=substeps, breaks=(t0,))
+    start = np.zeros(1 + traj.n_tangents)  # the derivatives start from 0: the measured force does not move
+    start[0] = before
+    return lowpass_samples(times, t_before, start if tangents else before, force, tau, substeps=substeps,
+                           breaks=(t0,))
 
 
 def fitted_force(seg: Segmentation, est: PulseEstimate) -> tuple[np.ndarray, np.ndarray] | None:
