@@ -173,12 +173,16 @@ class ModalMotion:
         return phi
 
     def yv(self, z0: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        """`(y, v)` (n, 2) at offsets `tau` (n,) from states `z0` (n, 9)."""
-        x0 = z0[:, self.dyn]
-        eq = z0[:, self.const] @ self.to_eq.T
-        coeff = (x0 - eq) @ self.vec_inv.T
-        x = eq + ((coeff * np.exp(tau[:, None] * self.lam[None, :])) @ self.vec.T).real
-        return x[:, :2]
+        """`(y, v)` (n, 2) at offsets `tau` (n,) from states `z0` (n, 9); or (n, k, 2) from
+        (n, k, 9), a row's k states (a state and its derivatives) at its one offset."""
+        flat = z0.reshape(-1, N_STATE)  # 2-D products: one call each, not one a row
+        eq = flat[:, self.const] @ self.to_eq.T
+        coeff = ((flat[:, self.dyn] - eq) @ self.vec_inv.T).reshape(*z0.shape[:-1], -1)
+        growth = np.exp(tau[:, None] * self.lam[None, :])
+        if z0.ndim == 3:
+            growth = growth[:, None, :]
+        moved = ((coeff * growth).reshape(flat.shape[0], -1) @ self.vec[:2].T).real
+        return (eq[:, :2] + moved).reshape(*z0.shape[:-1], 2)
 
 
 def picoseconds(t: float) -> int:
@@ -292,24 +296,20 @@ class Trajectory:
         kc, cc = self.axis.k_contact, self.axis.c_contact
         if k_t:  # the derivatives' states (their 1 is 0) ride along the same motion
             assert self._dz0 is not None
-            states = np.concatenate([self._z0[k], self._dz0[k].transpose(0, 2, 1).reshape(-1, N_STATE)])
-            tau = np.concatenate([tau, np.repeat(tau, k_t)])
+            states = np.concatenate([self._z0[k][:, None, :], self._dz0[k].transpose(0, 2, 1)], axis=1)
         else:
-            states = self._z0[k]
+            states = self._z0[k][:, None, :]
         if self._modal.ok:
             yv = self._modal.yv(states, tau)
-            y, v = yv[:, 0], yv[:, 1]
         else:
-            z = np.einsum("nij,nj->ni", self._phi(Mode.CONTACT, tau), states)
-            y, v = z[:, Y], z[:, V]
-        n_in = k.size
-        force = kc * (y[:n_in] - self.axis.wall) + cc * v[:n_in]
+            yv = np.einsum("nij,nkj->nki", self._phi(Mode.CONTACT, tau), states)[..., [Y, V]]
+        force = kc * (yv[:, 0, 0] - self.axis.wall) + cc * yv[:, 0, 1]
         if not tangents:
             out[inside] = np.maximum(0.0, force)
             return out
         out[inside, 0] = np.maximum(0.0, force)
         if k_t:  # no tension: where the force is clamped at zero, so are its derivatives
-            slope = (kc * y[n_in:] + cc * v[n_in:]).reshape(n_in, k_t)
+            slope = kc * yv[:, 1:, 0] + cc * yv[:, 1:, 1]
             out[inside, 1:] = np.where((force > 0.0)[:, None], slope, 0.0)
         return out
 
