@@ -397,6 +397,12 @@ def summarise(results: list[dict]) -> str:
     return "\n".join(out)
 
 
+def _one_process_a_flight() -> None:
+    """The sweep spreads flights over the cores; a flight's pulses then stay in its
+    worker (the analysis would fork workers of its own where a pulse is slow)."""
+    os.environ["INSPECTFLY_JOBS"] = "1"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", type=int, default=300)
@@ -421,7 +427,7 @@ def main() -> None:
         return
     work = [(i, args.seed, args.drawn_impact_window) for i in range(args.flights)]
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(args.jobs) as pool:
+    with ProcessPoolExecutor(args.jobs, initializer=_one_process_a_flight) as pool:
         results = list(pool.map(run_one, work, chunksize=1))
     print(f"## Accuracy over {args.flights} simulated flights (seed {args.seed}, {time.perf_counter() - t0:.0f} s)\n")
     print(summarise(results))
