@@ -1420,8 +1420,11 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                                    VELOCITY_LAGS)
                     lag_here = own.lag if own is not None else 0.0
                 prior = thrust_before(vel, pulse.t_onset, seg.pulses[index - 1].t_separation, vm, lag_here)
+            # From every start, not from the fit without the push (its nested optimum):
+            # from there held contacts after a bounce stopped in another minimum (sweep
+            # flight 37: `K_t` 23% high, outside its interval).
             free = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
-                            vm, thrust, fit, True, None, prior)
+                            vm, thrust, None, True, None, prior)
             fit = (free or fit) if prior is not None else _better(fit, free, seg.noise_n)
         if fit is not None and thrust is None and fit.t_switch is not None and (
                 fit.t_switch + vm.impact_window

@@ -702,3 +702,21 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
         res.flight.signals.pop("command")
     analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
     assert checked and max(checked) < 1e-4
+
+
+def test_a_held_contact_after_a_bounce_fits_its_push_before_from_every_start():
+    """Without a command, a contact that follows a bounce is fitted again with the push
+    before its touch free. Started from the fit without it (its nested optimum), the
+    held drywall contacts of this flight stopped in another minimum: `e_s` 0.45 for
+    0.52 outside its interval, `K_t` 23% high outside its own; the four starts find
+    the truth's: 0.51 and 0.55 (each ± 0.06). (Sweep flight 37.)"""
+    res = simulated(SWEEP_FLIGHTS["37"])
+    del res.flight.signals["command"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=False)
+    surf = res.truth["surface"]
+    held = [p for p in an.pulses if p.pulse.held and p.fit is not None and p.fit.before_free]
+    assert held
+    for est in held:
+        assert est.cor_surface.ci[0] <= surf["cor_surface"] <= est.cor_surface.ci[1]
+        assert est.k_contact.ci[0] <= surf["contact_stiffness_n_per_m"] <= est.k_contact.ci[1]
+        assert est.cor_surface.value == pytest.approx(surf["cor_surface"], abs=0.04)
