@@ -1,9 +1,11 @@
 """Independent pieces of work (the pulses' fits, the impacts' figures) spread over
-forked worker processes on a long flight.
+forked worker processes where they are worth it.
 
 The workers inherit what they need by fork (nothing large is pickled on the way in);
-only the results travel back. Where fork is not available, inside a daemon worker (a
-benchmark's pool), or with little to do, the work runs in this process. Either way the
+only the results travel back. Where fork is not available, inside a daemon worker
+(`inspectfly batch`'s), with `INSPECTFLY_JOBS=1` (a benchmark's pool sets it: a
+`ProcessPoolExecutor`'s workers are not daemonic), or with little to do, the work runs
+in this process. Either way the
 BLAS runs single-threaded: the work is many small matrices, and a threaded BLAS in
 two processes on two cores made the fits four times slower (measured).
 """

@@ -602,9 +602,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     def resid(x: np.ndarray, tangents: bool = True) -> np.ndarray:
         """Residuals of x (theta's), then the priors' (`priors`). With `tangents`, the
         samples' derivatives by x's linear parameters are kept for `jacobian`."""
-        th = theta(x)
-        linear = tuple(q for q in LINEAR_PARAMS if q < th.size) if tangents else ()
-        traj, _, _ = _fly(th, vm, thrust, t_end, t_switch, t_exit, relaxing, linear)
+        linear = theta_map(x.size)[1] if tangents else ()
+        traj, _, _ = _fly(theta(x), vm, thrust, t_end, t_switch, t_exit, relaxing, linear)
         sensed = _sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps, tangents=True)
         out = np.append((sensed[:, 0] - ff) / s, priors(x, traj.law))
         flown.update(x=x.copy(), traj=traj, r=out, linear=linear,
@@ -642,10 +641,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             resid(x)
         r0, traj, dsensed, linear = flown["r"], flown["traj"], flown["dsensed"], flown["linear"]
         jac = np.empty((r0.size, x.size))
-        dtheta = theta_map(x.size)
+        dtheta, _, analytic = theta_map(x.size)
         for i in range(x.size):
-            moves = np.flatnonzero(dtheta[i])
-            if dsensed is not None and set(moves) <= set(linear):
+            if dsensed is not None and i in analytic:
                 unit = np.zeros(x.size)
                 unit[i] = 1.0
                 jac[: tt.size, i] = dsensed @ dtheta[i, list(linear)]
@@ -654,7 +652,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             step = _forward_step(float(x[i]), float(lb[i]), float(ub[i]))
             if i == FILTER_X:
                 jac[:, i] = 0.0  # no prior holds the filter's constant
-                sensed = _sensed(traj, tt, x[3], (x[4] + step) * h, before, t_before, substeps)
+                sensed = _sensed(traj, tt, x[3], (x[FILTER_X] + step) * h, before, t_before, substeps)
                 jac[: tt.size, i] = ((sensed - ff) / s - r0[: tt.size]) / step
                 continue
             xp = x.copy()
@@ -663,10 +661,15 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         flown.update(x=x.copy(), traj=traj, r=r0, linear=linear, dsensed=dsensed)
         return jac
 
-    def theta_map(size: int) -> np.ndarray:
-        """d theta / d x: theta(x) is linear in x (a reordering, and a₀ = drag·v⁻ held)."""
+    def theta_map(size: int) -> tuple[np.ndarray, tuple[int, ...], frozenset[int]]:
+        """d theta / d x (theta(x) is linear in x: a reordering, and a₀ = drag·v⁻ held),
+        theta's linear parameters (LINEAR_PARAMS it has), and the x whose columns they
+        give (those that move only them), once a fit."""
         if "dtheta" not in flown:
-            flown["dtheta"] = np.array([theta(np.eye(size)[i]) for i in range(size)])
+            dtheta = np.array([theta(np.eye(size)[i]) for i in range(size)])
+            linear = tuple(q for q in LINEAR_PARAMS if q < dtheta.shape[1])
+            analytic = frozenset(i for i in range(size) if set(np.flatnonzero(dtheta[i])) <= set(linear))
+            flown["dtheta"] = (dtheta, linear, analytic)
         return flown["dtheta"]
 
     t_end = float(tt[-1]) + 1e-6

@@ -47,3 +47,14 @@ def test_an_odd_step_through_a_touch_is_the_same_either_way():
     at_touch[S] = at_touch[Y]
     np.testing.assert_allclose(events[0].z, at_touch, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(end, expm(contact * (1.7e-3 - events[0].t)) @ at_touch, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("mode", [Mode.CONTACT, Mode.FREE])
+@pytest.mark.parametrize("k", [1e3, 1e7])
+def test_the_closed_form_transition_matrix_is_the_exponential(mode, k):
+    """The matrix the fits carry a state's derivatives with (ModalMotion.transition)."""
+    matrix = mode_matrix(AxisModel(2.5, 0.4, 0.01, k, damping(0.3, k, 2.5), wall=0.0), mode)
+    for tau in (1e-6, 2e-3, 2e-2):
+        exact = expm(matrix * tau)
+        np.testing.assert_allclose(ModalMotion(matrix).transition(tau), exact, rtol=1e-11,
+                                   atol=1e-11 * np.abs(exact).max())
