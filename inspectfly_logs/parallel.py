@@ -4,10 +4,12 @@ forked worker processes where they are worth it.
 The workers inherit what they need by fork (nothing large is pickled on the way in);
 only the results travel back. Where fork is not available, inside a daemon worker
 (`inspectfly batch`'s), with `INSPECTFLY_JOBS=1` (a benchmark's pool sets it: a
-`ProcessPoolExecutor`'s workers are not daemonic), or with little to do, the work runs
-in this process. Either way the
-BLAS runs single-threaded: the work is many small matrices, and a threaded BLAS in
-two processes on two cores made the fits four times slower (measured).
+`ProcessPoolExecutor`'s workers are not daemonic), with little to do, or where the
+other cores were busy while the first item ran (two logs analysed at once on two
+cores: forking there made each log 10% slower, measured), the work runs in this
+process. Either way the BLAS runs single-threaded: the work is many small matrices,
+and a threaded BLAS in two processes on two cores made the fits four times slower
+(measured).
 """
 
 from __future__ import annotations
@@ -21,15 +23,42 @@ from typing import Any
 _SHARED: dict[str, Any] = {}
 
 
-def jobs_for(n_items: int, min_items: int) -> int:
-    """`INSPECTFLY_JOBS` if set, else one a core; one below `min_items` items."""
+CORE_IDLE_SHARE = 0.7  # a core counts as free where it was idle this share of the time
+
+
+def jobs_for(n_items: int, min_items: int, cores: float | None = None) -> int:
+    """`INSPECTFLY_JOBS` if set, else one a core (`cores` of them where known: this
+    process's and the idle ones); one below `min_items` items."""
     import multiprocessing as mp
 
     env = os.environ.get("INSPECTFLY_JOBS", "").strip()
     want = int(env) if env.isdigit() else (os.cpu_count() or 1)
+    if cores is not None:
+        want = min(want, int(cores + 1.0 - CORE_IDLE_SHARE))
     if n_items < min_items or not sys.platform.startswith("linux") or mp.current_process().daemon:
         return 1
     return max(1, min(want, n_items))
+
+
+def cpu_ticks() -> tuple[int, int, int] | None:
+    """The machine's (idle, all) clock ticks so far and its number of cores, from
+    Linux's /proc/stat; None elsewhere."""
+    try:
+        with open("/proc/stat") as stat:
+            lines = stat.read().splitlines()
+        ticks = [int(x) for x in lines[0].split()[1:9]]  # user nice system idle iowait irq softirq steal
+    except (OSError, ValueError, IndexError):
+        return None
+    cores = sum(1 for line in lines if line.startswith("cpu") and line[3:4].isdigit())
+    return ticks[3] + ticks[4], sum(ticks), cores
+
+
+def cores_free(before: tuple[int, int, int] | None, after: tuple[int, int, int] | None) -> float | None:
+    """The cores that were idle between two `cpu_ticks`, plus the one this process ran
+    on: the cores a pool could have had. None where the ticks do not say."""
+    if before is None or after is None or after[1] - before[1] < 2:
+        return None
+    return 1.0 + after[2] * (after[0] - before[0]) / (after[1] - before[1])
 
 
 def _run(batch: list[Any]) -> list[Any]:
@@ -49,16 +78,21 @@ def fork_map(func: Callable[[Any, Any], Any], items: list[Any], shared: Any, min
 
     `probe` (for items whose cost is not known beforehand: a pulse's fits take 10 ms to
     3 s): in place of `min_items`, the first runs here, timed, and the rest go to workers
-    where it forecasts FORK_WORTH_S of work for them."""
+    where it forecasts FORK_WORTH_S of work for them, as many as there were cores free
+    while it ran."""
+    cores = None
     if probe and len(items) >= 2:
         from threadpoolctl import threadpool_limits
 
         with threadpool_limits(1):
-            t0 = time.perf_counter()
+            t0, ticks = time.perf_counter(), cpu_ticks()
             first = func(shared, items[0])
             worth = (time.perf_counter() - t0) * (len(items) - 1) >= FORK_WORTH_S
-        return [first, *fork_map(func, items[1:], shared, 2 if worth else len(items))]
-    jobs = jobs_for(len(items), min_items)
+            cores = cores_free(ticks, cpu_ticks())
+        items, done, min_items = items[1:], [first], 2 if worth else len(items)
+    else:
+        done = []
+    jobs = jobs_for(len(items), min_items, cores)
     if jobs > 1:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
@@ -77,8 +111,8 @@ def fork_map(func: Callable[[Any, Any], Any], items: list[Any], shared: Any, min
             out: list[Any] = [None] * len(items)
             for k, batch_results in enumerate(results):
                 out[k::n_batches] = batch_results
-            return out
+            return done + out
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):
-        return [func(shared, item) for item in items]
+        return done + [func(shared, item) for item in items]

@@ -26,9 +26,10 @@ def test_parallel_fits_equal_sequential(monkeypatch):
     one = analysis.analyze_flight(flight, vehicle, load_library())
     monkeypatch.setenv("INSPECTFLY_JOBS", "2")
     monkeypatch.setattr(parallel, "FORK_WORTH_S", 0.0)
+    monkeypatch.setattr(parallel, "cpu_ticks", _machine(idle=0.5))  # the other core free
     jobs: list[int] = []
     real = parallel.jobs_for
-    monkeypatch.setattr(parallel, "jobs_for", lambda n, m: jobs.append(real(n, m)) or jobs[-1])
+    monkeypatch.setattr(parallel, "jobs_for", lambda n, m, c: jobs.append(real(n, m, c)) or jobs[-1])
     two = analysis.analyze_flight(flight, vehicle, load_library())
     assert 2 in jobs  # the pulses after the first went to two workers
     assert len(one.pulses) == len(two.pulses) >= 4
@@ -39,6 +40,17 @@ def test_parallel_fits_equal_sequential(monkeypatch):
     assert all(id(p.pulse) in pulses for p in two.pulses)
     assert [[p.t_onset for p in imp] for imp in one.impacts] == [[p.t_onset for p in imp] for imp in two.impacts]
     assert two.surface.cor_surface.value == one.surface.cor_surface.value
+
+
+def _machine(idle: float):
+    """`parallel.cpu_ticks` of a two-core machine idle this share of the time."""
+    calls = iter(range(1_000_000))
+
+    def ticks() -> tuple[int, int, int]:
+        k = next(calls)
+        return int(100 * idle * k), 100 * k, 2
+
+    return ticks
 
 
 def _pid(shared: float, item: int) -> tuple[int, int]:
@@ -52,6 +64,7 @@ def test_pulses_go_to_workers_only_where_the_first_forecasts_the_work(monkeypatc
     validation flight's five pulses of 0.3 s each used one core of two (forked only
     from 16 pulses)."""
     monkeypatch.setenv("INSPECTFLY_JOBS", "2")
+    monkeypatch.setattr(parallel, "cpu_ticks", _machine(idle=0.5))
     cheap = parallel.fork_map(_pid, list(range(40)), 0.0, 2, probe=True)
     assert [i for i, _ in cheap] == list(range(40))
     assert {pid for _, pid in cheap} == {os.getpid()}
@@ -59,3 +72,26 @@ def test_pulses_go_to_workers_only_where_the_first_forecasts_the_work(monkeypatc
     assert [i for i, _ in costly] == list(range(4))
     assert costly[0][1] == os.getpid()  # the probe, here
     assert {pid for _, pid in costly[1:]} - {os.getpid()}  # the rest in workers
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the pool forks (Linux only)")
+def test_pulses_stay_here_where_the_other_cores_were_busy_during_the_first(monkeypatch):
+    """Two logs analysed at once on two cores: a pool there only adds its start-up."""
+    monkeypatch.setenv("INSPECTFLY_JOBS", "2")
+    work = parallel.FORK_WORTH_S / 2
+    monkeypatch.setattr(parallel, "cpu_ticks", _machine(idle=0.1))  # this process's core aside, 0.2 free
+    busy = parallel.fork_map(_pid, list(range(4)), work, 2, probe=True)
+    assert [i for i, _ in busy] == list(range(4))
+    assert {pid for _, pid in busy} == {os.getpid()}
+    monkeypatch.setattr(parallel, "cpu_ticks", _machine(idle=0.4))  # 0.8 of the other core free
+    assert {pid for _, pid in parallel.fork_map(_pid, list(range(4)), work, 2, probe=True)[1:]} - {os.getpid()}
+
+
+def test_the_free_cores_are_the_idle_ticks_share_plus_this_process():
+    assert parallel.cores_free((100, 400, 2), (150, 600, 2)) == pytest.approx(1.5)
+    assert parallel.cores_free((100, 400, 4), (100, 800, 4)) == pytest.approx(1.0)
+    assert parallel.cores_free(None, (100, 800, 4)) is None
+    assert parallel.cores_free((100, 400, 2), (100, 401, 2)) is None  # too few ticks to tell
+    real = parallel.cpu_ticks()
+    if sys.platform.startswith("linux"):
+        assert real is not None and real[0] <= real[1] and real[2] >= 1
