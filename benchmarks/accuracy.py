@@ -29,8 +29,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 import sys  # noqa: E402
-import time
+import time  # noqa: E402
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -259,6 +260,9 @@ def _run_one(args: tuple[int, int, bool]) -> dict:
             "material_true": truth["surface"]["material"], "material": an.classification.material,
             "material_paper": nearest_material(float(np.median(cor_paper_flight)) if cor_paper_flight else None,
                                                library),
+            "lag_true": spec["vehicle"]["actuator_lag_s"],
+            "lag_measured": None if an.actuator_lag is None else [an.actuator_lag.lag_s, an.actuator_lag.sigma_ln],
+            "lag_used": [an.model.actuator_lag, an.model.actuator_lag_sigma],
             "t_sim": t_sim, "t_analysis": t_an}
 
 
@@ -391,6 +395,18 @@ def summarise(results: list[dict]) -> str:
             "|" + " --- |" * (len(labels) + 1)]
     for t in labels[:-2]:
         out.append(f"| {t} | " + " | ".join(str(conf_p.get((t, x), 0)) for x in labels) + " |")
+    out += ["", "### The actuator lag τ_a as the fits took it (the vehicle's or defaults', with the log's where it "
+            "tells one: a command logged)", "",
+            "| τ_a | flights | ln error median / p95 | truth inside 95% interval |", "| --- | --- | --- | --- |"]
+    for label, sel in (("measured from the log (its own σ)", lambda r: r.get("lag_measured") is not None),
+                       ("used, with the log's", lambda r: r.get("lag_measured") is not None),
+                       ("used, no log's", lambda r: r.get("lag_measured") is None and "lag_used" in r)):
+        sub = [r for r in results if sel(r)]
+        key = "lag_measured" if label.startswith("measured") else "lag_used"
+        err = [math.log(r[key][0] / r["lag_true"]) for r in sub]
+        inside = [abs(e) <= 1.96 * r[key][1] for e, r in zip(err, sub)]
+        out.append(f"| {label} | {len(sub)} | {_stats([abs(e) for e in err])} | "
+                   f"{np.mean(inside) if inside else float('nan'):.3f} |")
     ts = sum(r["t_sim"] for r in results)
     ta = sum(r["t_analysis"] for r in results)
     out += ["", f"time: simulation {ts:.0f} s, analysis {ta:.0f} s (CPU, summed over flights)"]

@@ -239,10 +239,28 @@ class PulseFit:
     n: int
     trajectory: Trajectory
     params: np.ndarray  # the fitted x (fit_pulse's theta), ln τ_a last: a warm start for another fit
+    alternative: Alternative | None = None  # the fit not chosen, where the samples hardly chose (_better)
 
     @property
     def separated(self) -> bool:
         return self.t_separation is not None
+
+
+@dataclass(frozen=True)
+class Alternative:
+    """A fit with one thrust level more or less than the one chosen, by its Akaike
+    weight: what its (ln K, ln ζ) and (v⁻, Δv) were, and how sure."""
+    weight: float
+    params: np.ndarray  # (ln K, ln ζ)
+    cov: np.ndarray
+    dv: np.ndarray  # (v⁻, Δv); Δv NaN where it did not separate
+    dv_cov: np.ndarray
+    dv_noise_cov: np.ndarray
+
+    @classmethod
+    def of(cls, fit: PulseFit, weight: float) -> Alternative:
+        dv = np.array([fit.v_in, fit.v_in - fit.v_out if fit.v_out is not None else math.nan])
+        return cls(weight, fit.params[:2].copy(), fit.cov[:2, :2].copy(), dv, fit.dv_cov, fit.dv_noise_cov)
 
 
 SUBSTEPS = 4  # separation searched on a grid of a quarter step, then refined to ROOT_TOL_S
@@ -1297,11 +1315,40 @@ def _held_to_velocity(fit: PulseFit, vel: Signal, velocity_lag: VelocityLag | No
 
 def _better(fit: PulseFit, free: PulseFit | None, sigma: float) -> PulseFit:
     """`free` (one more thrust level fitted) where the samples ask for it (a
-    likelihood-ratio test at 95%, scaled by the fit's own χ² per degree of freedom)."""
+    likelihood-ratio test at 95%, scaled by the fit's own χ² per degree of freedom),
+    its uncertainty widened by the other's where the samples hardly choose.
+
+    The choice is not knowledge: the controller does change its law (physics.md §4),
+    and a held push fitted without the change kept K_t 13% off at a 2% interval (sweep
+    flight 108) where the fit with it, as good by χ² (1.0 apart), had K_t 5% off at
+    11%. So each fit weighs by its Akaike weight (`Alternative`)."""
     if free is None:
         return fit
-    gain = _chi2(fit, sigma) - _chi2(free, sigma)
-    return free if gain > CHI2_95_ONE * max(_chi2(free, sigma) / max(free.n - free.params.size, 1), 1.0) else fit
+    scale = max(_chi2(free, sigma) / max(free.n - free.params.size, 1), 1.0)
+    gain = (_chi2(fit, sigma) - _chi2(free, sigma)) / scale
+    chosen, other = (free, fit) if gain > CHI2_95_ONE else (fit, free)
+    aic = (-gain if chosen is fit else gain) + 2.0 * (other.params.size - chosen.params.size)  # other's less chosen's
+    weight = 1.0 / (1.0 + math.exp(min(aic / 2.0, 700.0)))
+    if weight < 1e-6:
+        return chosen
+    return with_alternative(replace(chosen, alternative=None), Alternative.of(other, weight))
+
+
+def with_alternative(fit: PulseFit, alt: Alternative | None) -> PulseFit:
+    """`fit` with the variance of the model choice: the weighted sum of each fit's own
+    and its shift from `fit` (Burnham & Anderson's unconditional variance, about the
+    chosen value), for (ln K, ln ζ) and (v⁻, Δv). Kept on the fit, so that a fit again
+    from it (another actuator or velocity lag) is widened alike."""
+    if alt is None:
+        return fit
+    w = alt.weight
+    d = alt.params - fit.params[:2]
+    cov = fit.cov.copy()
+    cov[:2, :2] += w * np.outer(d, d)
+    d_dv = alt.dv - np.array([fit.v_in, fit.v_in - fit.v_out if fit.v_out is not None else math.nan])
+    d_dv[~np.isfinite(d_dv)] = 0.0
+    return replace(fit, cov=cov, alternative=alt, dv_cov=fit.dv_cov + w * np.outer(d_dv, d_dv),
+                   dv_noise_cov=fit.dv_noise_cov + w * np.outer(d_dv, d_dv))
 
 
 def _physical_cor(est: Estimate) -> Estimate:
@@ -1407,6 +1454,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
                        warm, warm.before_free, vm.impact_window if warm.t_exit is not None else None, warm.a0_prior,
                        warm.v_prior, relaxing)
+        fit = with_alternative(fit, warm.alternative) if fit is not None else None
     else:
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
         follows = index > 0 and pulse.t_onset - seg.pulses[index - 1].t_separation <= AFTER_TOUCH_S
