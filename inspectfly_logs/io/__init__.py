@@ -128,7 +128,9 @@ def read_flight(reader: LogReader, reports: dict[str, RoleReport]) -> Flight:
         if force.candidates:
             names = ", ".join(str(c.selector) for c in force.candidates)
             raise MissingSignal(f"{reader.path}: several force candidates ({names}); choose one with --force")
-        topics = ", ".join(t.name for t in reader.topics()) or "nothing"
+        topics = ", ".join(t.name for t in reader.topics())
+        if not topics:  # what reading got past says why: a file cut short before its first message
+            topics = "; ".join(["nothing", *reader.warnings[:1]])
         raise MissingSignal(f"{reader.path}: no force signal (found: {topics}); name one with --force")
     flight = reader.read({r: rep.choice for r, rep in reports.items() if rep.choice is not None})
     if len(flight.signals["force"]) == 0:

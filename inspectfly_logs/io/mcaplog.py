@@ -129,7 +129,8 @@ class McapLog:
                 self.last[cid] = message.log_time
                 n += 1
         except mcap_errors() as exc:
-            stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+            said = str(exc).splitlines()[0][:200] if str(exc).strip() else "the file ends mid-record"
+            stop = f"{type(exc).__name__}: {said}"
         times = list(self.first.values()) + list(self.last.values())
         self._span = (min(times), max(times)) if times else (0, 0)
         if stop is not None or n == 0:
@@ -257,7 +258,8 @@ class McapLog:
             if not indexed:  # the same in-order walk as the scan: past bad chunks, up to the damage
                 take(self._in_order())
         except mcap_errors() as exc:
-            stop = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+            said = str(exc).splitlines()[0][:200] if str(exc).strip() else "the file ends mid-record"
+            stop = f"{type(exc).__name__}: {said}"
             self.warnings.append(f"reading stopped at damage in the file ({stop})")
             got = [times[-1] for times, _, _ in collector.acc.values() if times]
             self.recovered = {**(self.recovered or {}),

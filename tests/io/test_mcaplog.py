@@ -142,7 +142,9 @@ def test_damaged_files(mcap_path, tmp_path, cli):
     path = tmp_path / "head.mcap"
     path.write_bytes(data[: header_end + 3])
     assert cli("info", str(path)).returncode == 0
-    assert cli("analyze", str(path), "--mass", "2.5").returncode == 4
+    cut = cli("analyze", str(path), "--mass", "2.5")
+    assert cut.returncode == 4 and len(cut.stderr.strip().splitlines()) == 1
+    assert "no force signal" in cut.stderr and "damaged" in cut.stderr  # why nothing was found
     # Nothing of a log: exit 3, one line.
     nothing = (("empty.mcap", b""), ("random.mcap", np.random.default_rng(0).bytes(5000)),
                ("text.mcap", b"this is not an mcap file\n" * 20), ("magic.mcap", b"\x89MCAP0\r\n" + b"\xff" * 9))
