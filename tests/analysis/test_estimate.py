@@ -722,18 +722,25 @@ def test_a_held_contact_after_a_bounce_fits_its_push_before_from_every_start():
         assert est.cor_surface.value == pytest.approx(surf["cor_surface"], abs=0.04)
 
 
-def test_a_held_push_widens_by_the_fit_with_the_law_change_it_hardly_told_from():
+@pytest.fixture(scope="module")
+def flight_108():
+    """Sweep flight 108 (cardboard, contact mode) as most logs come: no command, no
+    vehicle file (the defaults' actuator lag)."""
+    res = simulated(SWEEP_FLIGHTS["108"])
+    del res.flight.signals["command"]
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    return res, analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+
+
+def test_a_held_push_widens_by_the_fit_with_the_law_change_it_hardly_told_from(flight_108):
     """Without a command or the vehicle's file, a held push past the impact window fits
     about as well (χ² 1.0 apart) with and without the thrust changing at the window's
     end. Chosen without it, `e_s` was 0.392 at ±0.015 for the truth's 0.366, and `K_t`
     13% high at ±3%; the other fit's Akaike weight (0.37) and its shift widen both:
     `e_s` holds the truth, and `K_t` the other fit's value (the truth, 5% beyond it,
-    not: its lower bound is 3% above). (Sweep flight 108, cardboard.)"""
-    res = simulated(SWEEP_FLIGHTS["108"])
-    del res.flight.signals["command"]
-    vehicle = res.scenario.vehicle
-    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))  # the defaults'
-    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    not: its lower bound is 3% above)."""
+    res, an = flight_108
     surf = res.truth["surface"]
     held = [p for p in an.pulses if p.pulse.held]
     assert len(held) == 2
@@ -745,17 +752,13 @@ def test_a_held_push_widens_by_the_fit_with_the_law_change_it_hardly_told_from()
         assert est.k_contact.ci[1] / est.k_contact.ci[0] > 1.15
 
 
-def test_a_clear_choice_of_thrust_levels_keeps_its_interval():
-    """Where the samples choose (χ² thousands apart: a bounce past the window), the
-    other fit's weight is nil and the chosen interval is its own."""
+def test_a_clear_choice_of_thrust_levels_keeps_its_interval(flight_108):
+    """Where the samples choose (χ² thousands apart, as for this flight's bounces past
+    the window), the other fit's weight is nil and the chosen interval is its own."""
     from inspectfly_logs.analysis.estimate import _better, _chi2
 
-    res = simulated(SWEEP_FLIGHTS["108"])
-    del res.flight.signals["command"]
-    an = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=False)
-    bounce = next(p for p in an.pulses if not p.pulse.held and p.fit is not None)
-    fit = bounce.fit
+    _, an = flight_108
+    fit = next(p for p in an.pulses if not p.pulse.held and p.fit is not None).fit
     worse = replace(fit, rms_n=fit.rms_n * 10.0, params=fit.params[:-1], cov=fit.cov * 4.0, alternative=None)
     assert _chi2(worse, 0.03) > _chi2(fit, 0.03) + 1000
-    chosen = _better(worse, fit, 0.03)
-    assert chosen is fit
+    assert _better(worse, fit, 0.03) is fit
