@@ -32,7 +32,7 @@ def jobs_for(n_items: int, min_items: int, cores: float | None = None) -> int:
     import multiprocessing as mp
 
     env = os.environ.get("INSPECTFLY_JOBS", "").strip()
-    want = int(env) if env.isdigit() else (os.cpu_count() or 1)
+    want = int(env) if env.isdigit() else len(_usable_cores())
     if cores is not None:
         want = min(want, int(cores + 1.0 - CORE_IDLE_SHARE))
     if n_items < min_items or not sys.platform.startswith("linux") or mp.current_process().daemon:
@@ -40,17 +40,29 @@ def jobs_for(n_items: int, min_items: int, cores: float | None = None) -> int:
     return max(1, min(want, n_items))
 
 
+def _usable_cores() -> set[int]:
+    """The cores this process may run on (a container's or `taskset`'s, not the host's)."""
+    if hasattr(os, "sched_getaffinity"):
+        return set(os.sched_getaffinity(0))
+    return set(range(os.cpu_count() or 1))
+
+
 def cpu_ticks() -> tuple[int, int, int] | None:
-    """The machine's (idle, all) clock ticks so far and its number of cores, from
-    Linux's /proc/stat; None elsewhere."""
+    """The (idle, all) clock ticks so far of the cores this process may use, and their
+    number, from Linux's /proc/stat; None elsewhere."""
+    usable = _usable_cores()
+    idle = total = cores = 0
     try:
         with open("/proc/stat") as stat:
-            lines = stat.read().splitlines()
-        ticks = [int(x) for x in lines[0].split()[1:9]]  # user nice system idle iowait irq softirq steal
+            for line in stat:
+                name, _, rest = line.partition(" ")
+                if not (name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in usable):
+                    continue
+                ticks = [int(x) for x in rest.split()[:8]]  # user nice system idle iowait irq softirq steal
+                idle, total, cores = idle + ticks[3] + ticks[4], total + sum(ticks), cores + 1
     except (OSError, ValueError, IndexError):
         return None
-    cores = sum(1 for line in lines if line.startswith("cpu") and line[3:4].isdigit())
-    return ticks[3] + ticks[4], sum(ticks), cores
+    return (idle, total, cores) if cores else None
 
 
 def cores_free(before: tuple[int, int, int] | None, after: tuple[int, int, int] | None) -> float | None:

@@ -95,3 +95,14 @@ def test_the_free_cores_are_the_idle_ticks_share_plus_this_process():
     real = parallel.cpu_ticks()
     if sys.platform.startswith("linux"):
         assert real is not None and real[0] <= real[1] and real[2] >= 1
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc/stat is Linux's")
+def test_the_cores_counted_are_the_ones_this_process_may_use(monkeypatch):
+    """In a container or under `taskset`, the host's other cores are neither free for a
+    pool nor its jobs."""
+    monkeypatch.delenv("INSPECTFLY_JOBS", raising=False)
+    monkeypatch.setattr(parallel, "_usable_cores", lambda: {0})
+    ticks = parallel.cpu_ticks()
+    assert ticks is not None and ticks[2] == 1
+    assert parallel.jobs_for(10, 2) == 1
