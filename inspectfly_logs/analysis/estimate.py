@@ -248,19 +248,16 @@ class PulseFit:
 
 @dataclass(frozen=True)
 class Alternative:
-    """A fit with one thrust level more or less than the one chosen, by its Akaike
-    weight: what its (ln K, ln ζ) and (v⁻, Δv) were, and how sure."""
+    """A fit with one thrust level more or less than the one chosen: its Akaike weight
+    and where it put (ln K, ln ζ) and (v⁻, Δv)."""
     weight: float
     params: np.ndarray  # (ln K, ln ζ)
-    cov: np.ndarray
     dv: np.ndarray  # (v⁻, Δv); Δv NaN where it did not separate
-    dv_cov: np.ndarray
-    dv_noise_cov: np.ndarray
 
     @classmethod
     def of(cls, fit: PulseFit, weight: float) -> Alternative:
         dv = np.array([fit.v_in, fit.v_in - fit.v_out if fit.v_out is not None else math.nan])
-        return cls(weight, fit.params[:2].copy(), fit.cov[:2, :2].copy(), dv, fit.dv_cov, fit.dv_noise_cov)
+        return cls(weight, fit.params[:2].copy(), dv)
 
 
 SUBSTEPS = 4  # separation searched on a grid of a quarter step, then refined to ROOT_TOL_S
@@ -1335,10 +1332,12 @@ def _better(fit: PulseFit, free: PulseFit | None, sigma: float) -> PulseFit:
 
 
 def with_alternative(fit: PulseFit, alt: Alternative | None) -> PulseFit:
-    """`fit` with the variance of the model choice: the weighted sum of each fit's own
-    and its shift from `fit` (Burnham & Anderson's unconditional variance, about the
-    chosen value), for (ln K, ln ζ) and (v⁻, Δv). Kept on the fit, so that a fit again
-    from it (another actuator or velocity lag) is widened alike."""
+    """`fit` with the variance of the model choice: the other fit's weight times its
+    squared shift from `fit`, in (ln K, ln ζ) and (v⁻, Δv), added to `fit`'s own.
+    Burnham & Anderson's unconditional variance also weighs in the other fit's own
+    variance; where one more level leaves K_t undetermined that made intervals 40×
+    wide (validation log_008, log_022), so only the shift is taken. Kept on the fit,
+    so that a fit again from it (another actuator or velocity lag) is widened alike."""
     if alt is None:
         return fit
     w = alt.weight
