@@ -9,6 +9,7 @@ drops shorter than `loss_time_s` counted as losses of contact.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -301,9 +302,10 @@ def group_impacts(pulses: list[Pulse], t: np.ndarray, gap: float,
     of the impact before (an independent simulator's touch 50.08 ms after a separation,
     read as 49.97 ms, did both).
 
-    `held_by_controller` (one flag a pulse): the logged state says `contact` all through
-    the drop before the pulse, so the controller kept pushing and the pulse continues its
-    impact's contact (a loss of contact, not a new impact), however long the drop."""
+    `held_by_controller` (one flag a pulse): the force stayed above its baseline through
+    the drop before the pulse and the logged state says `contact` all through it, so
+    the controller kept pushing and the pulse continues its impact's contact (a loss of
+    contact, not a new impact), however long the drop."""
     impacts: list[Impact] = []
     for k, pulse in enumerate(pulses):
         near = impacts and float(t[pulse.i0]) - float(t[impacts[-1].pulses[-1].i1]) <= gap
@@ -454,6 +456,7 @@ def _state_disagreements(state: Signal, impacts: list[Impact], contacts: list[Co
 
 HOVER_MARGIN_S = (0.05, 0.25)  # a pulse's hover: the state before its onset and after its end
 HOVER_FACTOR = 2.0  # in a hover the controller never reacted to, a pulse needs this × the onset threshold
+STILL_TOUCHING_Z = 3.0  # a drop's mean force this many standard errors above the baseline: still touching
 MAX_RISE_S = 0.05  # ... and to pass the threshold this soon after its onset (a touch rises in ms)
 
 
@@ -464,6 +467,18 @@ def _state_through(state: Signal, t0: float, t1: float, code: ControllerState) -
     hi = int(np.searchsorted(t, t1, side="right"))
     codes = state.values[lo:hi]
     return codes.size > 0 and bool(np.all(codes == code))
+
+
+def _still_touching(corrected: np.ndarray, before: Pulse, after: Pulse, noise: float) -> bool:
+    """Whether the force between two pulses sat above its baseline (its mean more than
+    STILL_TOUCHING_Z standard errors up): the tool never left, the force only dipped
+    under the detector's threshold. After a bounce the state may read `contact` (the
+    force was still above F_off at the window's end) through a free flight the
+    contract makes a new impact: the sweep's drawn windows had 7 touches 50–53 ms
+    after a bounce joined to it, their drops' force at −2.6 to +1.2 standard errors;
+    a held foam contact's dip, truly touching, sat at +7.4."""
+    drop = corrected[before.i1 + 1 : after.i0]
+    return drop.size > 0 and float(np.mean(drop)) > STILL_TOUCHING_Z * max(noise, 1e-9) / math.sqrt(drop.size)
 
 
 def _touch_in_hover(t: np.ndarray, corrected: np.ndarray, pulse: Pulse) -> bool:
@@ -499,8 +514,8 @@ def segment(flight: Flight, params: SegmentParams, sign: float | None = None) ->
                             f"{max(p.peak_force_n for p in weak):.2f} N)")
     held = None
     if state is not None and len(state) and pulses:
-        held = np.array([k > 0 and _state_through(state, pulses[k - 1].t_separation, p.t_onset,
-                                                  ControllerState.CONTACT)
+        held = np.array([k > 0 and _still_touching(corrected, pulses[k - 1], p, noise)
+                         and _state_through(state, pulses[k - 1].t_separation, p.t_onset, ControllerState.CONTACT)
                          for k, p in enumerate(pulses)])
     impacts = group_impacts(pulses, t, params.bounce_gap_s, held)
     contacts = find_contacts(t, corrected, impacts, params)

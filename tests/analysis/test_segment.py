@@ -197,3 +197,53 @@ def test_a_force_of_a_few_samples_is_segmented(n):
     flight = Flight(SourceInfo("(tiny)", LogFormat.SIM, None, n * 1e-3), {"force": Signal(t, values, "N", "f")})
     seg = segment(flight, SegmentParams())
     assert seg.baseline.shape == values.shape
+
+
+def test_a_touch_after_a_bounce_the_state_calls_contact_is_an_impact_when_the_tool_left():
+    """The sweep's flight 115 with its impact window drawn: a bounce on concrete ends
+    just as the window does, the controller reads `contact` and pushes through the free
+    flight for its loss time, and the tool touches again 51 ms after leaving: a new
+    impact (the contract's 50 ms gap), though the state says `contact` all through. The
+    force in that drop sits at its baseline (−2.6 standard errors); in a held contact's
+    dip (flight 29's, above) it stays up."""
+    res = simulated(SPEC_115)
+    c = res.scenario.vehicle.controller
+    seg = segment(res.flight, SegmentParams(impact_window_s=c.impact_window_s, force_off_n=c.force_off_n,
+                                            loss_time_s=c.loss_time_s))
+    truth = [[imp["t_onset"]] + [b["t_onset"] for b in imp["bounces"]] for imp in res.truth["impacts"]]
+    found = [[p.t_onset for p in imp.pulses] for imp in seg.impacts]
+    assert [len(x) for x in found] == [len(x) for x in truth] == [1, 2, 1]
+    assert all(abs(a - b) < 2e-3 for f, t in zip(found, truth) for a, b in zip(f, t))
+
+
+SPEC_115 = {'surface': {'material': 'concrete',
+             'surface_stiffness_n_per_m': 151932047.70666194,
+             'cor_surface': 0.8572625606019936},
+ 'flight': {'mode': 'contact', 'seed': 865880963},
+ 'vehicle': {'mass_kg': 3.0280602253508357,
+             'tool_stiffness_n_per_m': 34679.62690286338,
+             'actuator_lag_s': 0.010308451791867186},
+ 'controller': {'approach_velocity_mps': 0.31742997153022146,
+                'force_on_n': 0.8526985348786204,
+                'force_off_n': 0.364078662627136,
+                'desired_force_n': 3.9806228257140748,
+                'hover_time_s': 0.9824027715759658,
+                'hover_between_s': 1.6053957076746086,
+                'approaches': 1,
+                'contact_time_s': 1.5,
+                'impact_window_s': 0.033527490529958195},
+ 'sensors': {'force_rate_hz': 1202.1077195663877,
+             'force_noise_n': 0.07924819382532947,
+             'force_bias_n': -0.4045476132125625,
+             'force_drift_n_per_s': -0.0077219741580195535,
+             'force_lowpass_hz': 0.0,
+             'velocity_rate_hz': 60.59360502850964,
+             'velocity_noise_mps': 0.0061746572375360066,
+             'velocity_lag_s': 0.009229646365316743,
+             'position_rate_hz': 68.88671321142078,
+             'position_noise_m': 0.001700867320992949,
+             'force_sign': 1.0,
+             'force_quantum_n': 0.03523748329157359,
+             'force_drop_fraction': 0.0020881054058869315,
+             'force_bias_walk_n': 0.014753766728085618},
+ 'disturbance': {'sigma_n': 0.04381393045672041, 'tau_s': 1.0535122157196914}}
