@@ -256,8 +256,12 @@ class Alternative:
 
     @classmethod
     def of(cls, fit: PulseFit, weight: float) -> Alternative:
-        dv = np.array([fit.v_in, fit.v_in - fit.v_out if fit.v_out is not None else math.nan])
-        return cls(weight, fit.params[:2].copy(), dv)
+        return cls(weight, fit.params[:2].copy(), _velocities(fit))
+
+
+def _velocities(fit: PulseFit) -> np.ndarray:
+    """(v⁻, Δv) of a fit; Δv NaN where it did not separate."""
+    return np.array([fit.v_in, fit.v_in - fit.v_out if fit.v_out is not None else math.nan])
 
 
 SUBSTEPS = 4  # separation searched on a grid of a quarter step, then refined to ROOT_TOL_S
@@ -1344,7 +1348,7 @@ def with_alternative(fit: PulseFit, alt: Alternative | None) -> PulseFit:
     d = alt.params - fit.params[:2]
     cov = fit.cov.copy()
     cov[:2, :2] += w * np.outer(d, d)
-    d_dv = alt.dv - np.array([fit.v_in, fit.v_in - fit.v_out if fit.v_out is not None else math.nan])
+    d_dv = alt.dv - _velocities(fit)
     d_dv[~np.isfinite(d_dv)] = 0.0
     return replace(fit, cov=cov, alternative=alt, dv_cov=fit.dv_cov + w * np.outer(d_dv, d_dv),
                    dv_noise_cov=fit.dv_noise_cov + w * np.outer(d_dv, d_dv))

@@ -456,8 +456,8 @@ def _state_disagreements(state: Signal, impacts: list[Impact], contacts: list[Co
 
 HOVER_MARGIN_S = (0.05, 0.25)  # a pulse's hover: the state before its onset and after its end
 HOVER_FACTOR = 2.0  # in a hover the controller never reacted to, a pulse needs this × the onset threshold
-STILL_TOUCHING_Z = 3.0  # a drop's mean force this many standard errors above the baseline: still touching
 MAX_RISE_S = 0.05  # ... and to pass the threshold this soon after its onset (a touch rises in ms)
+STILL_TOUCHING_Z = 3.0  # a drop's mean force this many standard errors above the baseline: still touching
 
 
 def _state_through(state: Signal, t0: float, t1: float, code: ControllerState) -> bool:
@@ -474,7 +474,7 @@ def _still_touching(corrected: np.ndarray, before: Pulse, after: Pulse, noise: f
     STILL_TOUCHING_Z standard errors up): the tool never left, the force only dipped
     under the detector's threshold. After a bounce the state may read `contact` (the
     force was still above F_off at the window's end) through a free flight the
-    contract makes a new impact: the sweep's drawn windows had 7 touches 50–53 ms
+    contract makes a new impact: the sweep's drawn windows had 5 touches 50–53 ms
     after a bounce joined to it, their drops' force at −2.6 to +1.2 standard errors;
     a held foam contact's dip, truly touching, sat at +7.4."""
     drop = corrected[before.i1 + 1 : after.i0]

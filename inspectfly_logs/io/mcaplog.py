@@ -129,8 +129,7 @@ class McapLog:
                 self.last[cid] = message.log_time
                 n += 1
         except mcap_errors() as exc:
-            said = str(exc).splitlines()[0][:200] if str(exc).strip() else "the file ends mid-record"
-            stop = f"{type(exc).__name__}: {said}"
+            stop = _stopped_at(exc)
         times = list(self.first.values()) + list(self.last.values())
         self._span = (min(times), max(times)) if times else (0, 0)
         if stop is not None or n == 0:
@@ -258,8 +257,7 @@ class McapLog:
             if not indexed:  # the same in-order walk as the scan: past bad chunks, up to the damage
                 take(self._in_order())
         except mcap_errors() as exc:
-            said = str(exc).splitlines()[0][:200] if str(exc).strip() else "the file ends mid-record"
-            stop = f"{type(exc).__name__}: {said}"
+            stop = _stopped_at(exc)
             self.warnings.append(f"reading stopped at damage in the file ({stop})")
             got = [times[-1] for times, _, _ in collector.acc.values() if times]
             self.recovered = {**(self.recovered or {}),
@@ -436,3 +434,9 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
         writer.finish()
 
     atomic_write(path, write, binary=True)
+
+
+def _stopped_at(exc: Exception) -> str:
+    """Where reading stopped, in one line (an error without a message: a record cut short)."""
+    said = str(exc).splitlines()[0][:200] if str(exc).strip() else "the file ends mid-record"
+    return f"{type(exc).__name__}: {said}"
