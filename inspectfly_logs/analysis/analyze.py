@@ -94,9 +94,11 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
 
     Then the log's own lags: the velocity estimator's, pooled over the pulses, and,
     with a command logged, the actuator's from the whole flight (analysis/actuator.py),
-    with which every pulse is fitted again. A pulse that began while the surface was
-    still coming back from the touch before is fitted again with it, in order (a chain
-    of quick touches on a soft surface each from the one before), and so in that pass."""
+    with which every pulse is fitted again; without one, the pulses whose push before
+    the touch was read off the velocity are fitted again at the velocity's pooled lag.
+    A pulse that began while the surface was still coming back from the touch before is
+    fitted again with it, in order (a chain of quick touches on a soft surface each from
+    the one before), and so in that pass."""
     indices = list(range(len(seg.pulses)))
     done = fork_map(_estimate, indices, (flight, seg, model, None, None), 2, probe=True)
     for index in indices:  # in order: a touch's relaxation comes from the one before, as fitted again
@@ -114,13 +116,20 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
                                   ACTUATOR_LAG_SIGMA_LN_FILE)
         model = replace(model, actuator_lag=tau, actuator_lag_sigma=sigma)
         done = fork_map(_estimate, indices, (flight, seg, model, lag, done), 2, probe=True)
-    elif lag is not None:  # again with the log's velocity lag; the pulse fits are kept
+    elif lag is not None:  # again with the log's velocity lag; the pulse fits are kept ...
         for index, first in enumerate(done):
-            if first.velocity_fit is not None:
-                try:
+            try:
+                if first.fit is not None and first.fit.a0_prior is not None:
+                    # ... but where the push before the touch was held to the velocity's
+                    # slope, read at the pulse's own lag: a touch soon after another has
+                    # too few velocity samples to place it (sweep flight 235: 0 ms for
+                    # 17, and the bounce before read as a push of 8 N for 3)
+                    done[index] = estimate_pulse(flight, seg, index, model, lag, warm=first.fit,
+                                                 relaxing=surface_relaxing(done, index, model.mass, seg.noise_n))
+                elif first.velocity_fit is not None:
                     done[index] = estimate_pulse(flight, seg, index, model, lag, first)
-                except NUMERIC_ERRORS:
-                    pass  # the first estimate stands
+            except NUMERIC_ERRORS:
+                pass  # the first estimate stands
     for pulse, est in zip(seg.pulses, done):
         est.pulse = pulse  # the segmentation's own object, not a worker's copy
     return done, model, measured

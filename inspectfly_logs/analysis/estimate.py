@@ -1168,12 +1168,13 @@ def pooled_velocity_lag(estimates: list[PulseEstimate]) -> VelocityLag | None:
     return VelocityLag(best_lag(VELOCITY_LAGS, total), max(sigma, VELOCITY_LAG_SIGMA_FLOOR_S))
 
 
-def _line(t: np.ndarray, v: np.ndarray, at: float) -> tuple[np.ndarray, np.ndarray]:
-    """A line through (t, v): its (level at `at`, slope) and their covariance."""
-    A_ = np.column_stack([np.ones_like(t), t - at])
+def _line(t: np.ndarray, v: np.ndarray, at: float, *more: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A line through (t, v): its (level at `at`, slope), and the coefficients of `more`
+    columns, with their covariance."""
+    A_ = np.column_stack([np.ones_like(t), t - at, *more])
     coef, *_ = np.linalg.lstsq(A_, v, rcond=None)
     resid = v - A_ @ coef
-    s2 = float(resid @ resid / max(t.size - 2, 1))
+    s2 = float(resid @ resid / max(t.size - A_.shape[1], 1))
     return coef, normal_inverse(A_.T @ A_) * s2
 
 
@@ -1187,27 +1188,60 @@ def _line_at(t: np.ndarray, v: np.ndarray, at: float) -> tuple[float, float] | N
 THRUST_BEFORE_S = 0.06  # the velocity this long before a touch tells the thrust then
 THRUST_BEFORE_MIN_SAMPLES = 6
 THRUST_BEFORE_MARGIN_S = 0.002  # ... ending this long before it
+THRUST_SETTLED_LAGS = 3.0  # a law change's thrust transient, e^-3 = 5% left this many τ_a after it
 
 
 def thrust_before(vel: Signal | None, t_onset: float, t_free: float, vm: VehicleModel,
-                  lag: float) -> tuple[float, float] | None:
+                  lag: float, t_law: float | None = None) -> tuple[float, float] | None:
     """The thrust at the touch, from the momentum equation before it: `a₀ = m·v̇ + b·v`
     from a line through the velocity over the last THRUST_BEFORE_S (not before
     `t_free`, the previous pulse's end; the velocity taken `lag` back), with its sigma;
     None where too few samples. Soon after another touch the approach law is still
     catching up (on our flights 1.2 N against drag·v⁻ = 0.02 N), and the pulse's own
     samples barely tell it; the law eases as the speed comes up, so the line ends at
-    the touch."""
-    if vel is None:
+    the touch.
+
+    `t_law`: when the previous touch's impact feed-forward ended. The thrust then falls
+    to the next law's through the actuator lag: `u = a + w·e^{-(t - t_law)/τ_a}`. Where
+    that tail reaches into the span, it is fitted with the line (its `w`, a third
+    column): a line alone gives the mean push over the span, and the tail lifts that far
+    above the push at the touch (sweep flight 235's sixth pulse: 6.6 N for 3.0 N, and
+    `e_s` 0.81 for 0.89 outside its interval; with the tail, 3.1 ± 1.3 N)."""
+    if vel is None or len(vel) < 2:
         return None
-    lo = max(t_onset - THRUST_BEFORE_S, t_free + 0.01)
+    # A slow estimator (50 Hz) has too few samples in THRUST_BEFORE_S: its line spans
+    # THRUST_BEFORE_MIN_SAMPLES of them (sweep flight 45: no line, and a push of 8.8 N
+    # fitted for 0.7 N)
+    span = max(THRUST_BEFORE_S, (THRUST_BEFORE_MIN_SAMPLES + 0.5) * float(np.median(np.diff(vel.t))))
+    lo = max(t_onset - span, t_free + 0.01)
     tv = vel.t - lag
     sel = (tv >= lo) & (tv <= t_onset - THRUST_BEFORE_MARGIN_S)
     if int(sel.sum()) < THRUST_BEFORE_MIN_SAMPLES:
         return None
-    coef, cov = _line(tv[sel], vel.values[sel], t_onset)
-    grad = np.array([vm.drag, vm.mass])
-    return float(grad @ coef), math.sqrt(max(float(grad @ cov @ grad), 0.0))
+    ts, vs = tv[sel], vel.values[sel]
+    if t_law is None or not (ts[0] - THRUST_SETTLED_LAGS * vm.actuator_lag < t_law < t_onset):
+        coef, cov = _line(ts, vs, t_onset)
+        grad = np.array([vm.drag, vm.mass])
+        return float(grad @ coef), math.sqrt(max(float(grad @ cov @ grad), 0.0))
+    # The tail's shape is τ_a's: the push at the touch at τ_a, and its spread over τ_a's
+    # own uncertainty (its sigma in ln) added.
+    (mean, var), low, high = (
+        _push_after_tail(ts, vs, t_onset, t_law, vm, vm.actuator_lag * math.exp(k * vm.actuator_lag_sigma))
+        for k in (0.0, -1.0, 1.0))
+    return mean, math.sqrt(var + (0.5 * (high[0] - low[0])) ** 2)
+
+
+def _push_after_tail(ts: np.ndarray, vs: np.ndarray, t_onset: float, t_law: float, vm: VehicleModel,
+                     tau: float) -> tuple[float, float]:
+    """`thrust_before`'s push at the touch, and its variance, where the feed-forward's
+    tail `w·e^{-(t - t_law)/τ}` is in the span: `v = v(t_onset) + slope·(t - t_onset)
+    + w/m·(H(t) - H(t_onset))`, H' the tail's shape (1 before `t_law`)."""
+    def tail_integral(x: np.ndarray) -> np.ndarray:
+        return np.where(x < t_law, x, t_law + tau * (1.0 - np.exp(-np.maximum(x - t_law, 0.0) / tau)))
+
+    coef, cov = _line(ts, vs, t_onset, tail_integral(ts) - tail_integral(np.array(t_onset)))
+    grad = np.array([vm.drag, vm.mass, vm.mass * math.exp(-(t_onset - t_law) / tau)])
+    return float(grad @ coef), max(float(grad @ cov @ grad), 0.0)
 
 
 @dataclass(kw_only=True)
@@ -1438,7 +1472,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     lo = seg.pulses[index - 1].i1 + 1 if index > 0 else 0
     hi = seg.pulses[index + 1].i0 - 1 if index + 1 < len(seg.pulses) else f.size - 1
     command, vel = flight.thrust_command(), flight.get("velocity")
-    thrust = None
+    thrust, t_imp = None, vm.impact_window
     if command is None:
         vm = replace(vm, impact_window=impact_window(flight.get("state"), pulse.t_onset, vm.impact_window))
     t_win_lo = seg.t[lo] if index > 0 else max(pulse.t_onset - 0.3, 0.0)
@@ -1447,6 +1481,19 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     t_win_hi = min(t_win_hi, pulse.t_separation + 0.3)
     if command is not None and len(command) > 2:
         thrust = Thrust(command, vm.actuator_lag, t_win_lo - 0.5, t_win_hi + 0.5)
+    t_law, t_vel_lo = None, t_win_lo
+    if index > 0 and thrust is None:
+        # The touch before's impact feed-forward ended at t_law; from there the thrust went
+        # through the actuator lag to the next law's. The fit's push before this touch is
+        # that law's, so the velocity is fitted from when that push has set in (sweep
+        # flight 198: the push 0.15 N until 28 ms before the touch, 3 N from there; fitted
+        # back to the touch before, v⁻ came out 0.060 for 0.026 and the CoR 0.14 for 0.41)
+        before = seg.pulses[index - 1]
+        switch = _impact_switch(t, seg.force - before.baseline_n, before, vm)
+        t_law = (switch if switch is not None else before.t_onset) + impact_window(
+            flight.get("state"), before.t_onset, t_imp)
+        if t_law < pulse.t_onset:
+            t_vel_lo = min(max(t_win_lo, t_law + THRUST_SETTLED_LAGS * vm.actuator_lag), pulse.t_onset)
     notes: list[str] = []
     if pulse.samples < MIN_SAMPLES:
         notes.append(f"pulse at {pulse.t_onset:.3f} s has {pulse.samples} force samples "
@@ -1454,8 +1501,12 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     if first is not None:
         fit = first.fit
     elif warm is not None:
+        a0_prior = warm.a0_prior
+        if a0_prior is not None and velocity_lag is not None and vel is not None:  # at the log's lag now
+            a0_prior = thrust_before(vel, pulse.t_onset, seg.pulses[index - 1].t_separation, vm, velocity_lag.lag,
+                                     t_law) or a0_prior
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
-                       warm, warm.before_free, vm.impact_window if warm.t_exit is not None else None, warm.a0_prior,
+                       warm, warm.before_free, vm.impact_window if warm.t_exit is not None else None, a0_prior,
                        warm.v_prior, relaxing)
         fit = with_alternative(fit, warm.alternative) if fit is not None else None
     else:
@@ -1470,10 +1521,10 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             if vel is not None and len(vel) >= 4:  # the velocity's lag: the log's, or this pulse's own
                 lag_here = velocity_lag.lag if velocity_lag is not None else None
                 if lag_here is None:
-                    own = _guarded("velocity fit", pulse, [], fit_velocity, vel, fit, vm, thrust, t_win_lo, t_win_hi,
+                    own = _guarded("velocity fit", pulse, [], fit_velocity, vel, fit, vm, thrust, t_vel_lo, t_win_hi,
                                    VELOCITY_LAGS)
                     lag_here = own.lag if own is not None else 0.0
-                prior = thrust_before(vel, pulse.t_onset, seg.pulses[index - 1].t_separation, vm, lag_here)
+                prior = thrust_before(vel, pulse.t_onset, seg.pulses[index - 1].t_separation, vm, lag_here, t_law)
             # From every start, not from the fit without the push (its nested optimum):
             # from there held contacts after a bounce stopped in another minimum (sweep
             # flight 37: `K_t` 23% high, outside its interval).
@@ -1496,7 +1547,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     vfit = None
     if fit is not None and vel is not None and len(vel) >= 4:
         lags = VELOCITY_LAGS if velocity_lag is None else np.array([velocity_lag.lag])
-        vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_win_lo, t_win_hi, lags,
+        vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_vel_lo, t_win_hi, lags,
                         velocity_lag.sigma if velocity_lag is not None else 0.0)
     unfit = "the contact model could not be fitted to this pulse"
     rejected = _rejected_fit(fit, thrust) if fit is not None else None

@@ -11,6 +11,7 @@ from analysis_helpers import sim_and_analyze, simulated
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.core.dynamics import U
+from inspectfly_logs.core.sensor import first_order
 
 # Flights of the accuracy sweep (benchmarks/accuracy.py, seed 2026), by number, as drawn
 # before it drew the impact window (the controller's default 30 ms).
@@ -373,6 +374,96 @@ def test_a_second_hit_without_a_command_takes_its_push_from_the_velocity_before(
     assert second.fit.preload[0] == pytest.approx(pushed, abs=0.25)
     assert second.cor.ci[0] <= truth["cor"] <= second.cor.ci[1]
     assert second.cor.value == pytest.approx(truth["cor"], abs=0.008)
+
+
+def _velocity(t: np.ndarray, push, mass: float):
+    """A velocity signal from rest at t[0], the push integrated finely (no drag)."""
+    from inspectfly_logs.flight import Signal
+
+    fine = np.linspace(t[0], t[-1], 200001)
+    v = np.concatenate([[0.0], np.cumsum(0.5 * (push(fine[1:]) + push(fine[:-1])) * np.diff(fine))]) / mass
+    return Signal(np.round(t * 1e9).astype(np.int64), np.interp(t, fine, v), "", "velocity")
+
+
+def test_the_push_before_a_touch_is_read_past_the_feed_forwards_tail():
+    """As on sweep flight 235's third bounces: the touch before held 15 N of feed-forward
+    until its impact window's end, 31 ms before this touch, and the thrust fell from
+    there through the actuator lag to the approach law's 2 N. A line through the
+    velocity gives the mean push over its span (here 9.0 N for 2.6 N); with the tail's
+    own column, the push at the touch."""
+    from inspectfly_logs.analysis.estimate import VehicleModel, thrust_before
+
+    vm = VehicleModel(mass=2.88, tool_stiffness=9.5e4, drag=0.0, actuator_lag=0.01)
+    t_law, t_onset = 0.0, 0.031
+
+    def push(x):
+        return np.where(x < t_law, 15.0, 2.0 + 13.0 * np.exp(-(x - t_law) / vm.actuator_lag))
+
+    vel = _velocity(np.arange(-0.1, 0.05, 1 / 186.0), push, vm.mass)
+    at_touch = float(push(np.array(t_onset)))
+    mean, sigma = thrust_before(vel, t_onset, t_law - 0.02, vm, 0.0, t_law)
+    assert mean == pytest.approx(at_touch, abs=0.15) and sigma < 2.0  # the defaults' τ_a: ±40%
+    _, known = thrust_before(vel, t_onset, t_law - 0.02, replace(vm, actuator_lag_sigma=0.15), 0.0, t_law)
+    assert known < 0.6 * sigma
+    line, _ = thrust_before(vel, t_onset, t_law - 0.02, vm, 0.0)
+    assert line > at_touch + 3.0  # the mean over the span, the tail's in it
+    steady, _ = thrust_before(vel, t_onset, t_law - 0.02, vm, 0.0, t_onset + 0.01)  # still in the window
+    assert steady == pytest.approx(line)
+
+
+def test_a_slow_velocity_estimator_still_tells_the_push_before_a_touch():
+    """At 50 Hz there are three samples in the 60 ms before a touch, too few for a line:
+    the line spans six of the estimator's intervals instead (sweep flight 45: no line,
+    and a push of 8.8 N fitted for 0.7 N)."""
+    from inspectfly_logs.analysis.estimate import VehicleModel, thrust_before
+
+    vm = VehicleModel(mass=2.0, tool_stiffness=2e4, drag=0.0, actuator_lag=0.01)
+    vel = _velocity(np.arange(0.0, 1.0, 0.02), lambda x: np.full_like(x, 0.7), vm.mass)
+    mean, sigma = thrust_before(vel, 0.9, 0.5, vm, 0.0)
+    assert mean == pytest.approx(0.7, abs=0.01) and sigma < 0.05
+
+
+def test_a_third_bounce_takes_its_push_at_the_logs_velocity_lag():
+    """Sweep flight 235 (concrete, contact mode, the impact window drawn), no command or
+    vehicle file: each approach bounces three times, the third 33 ms after the second's
+    separation. That pulse's own velocity fit has too few samples, and at a lag of 0
+    for the log's 17 ms the line before it read the second bounce's rebound as a push
+    (7.8 N for 3.0 N; `e_s` 0.81 for 0.89, outside its interval). The second pass
+    fits it again at the log's lag, and past the feed-forward's tail."""
+    res = simulated(SWEEP_FLIGHTS["235"])
+    command = res.flight.signals.pop("command")
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    third = an.pulses[5]
+    assert third.t_onset == pytest.approx(7.1196, abs=0.002) and third.fit.a0_prior is not None
+    tau = res.scenario.vehicle.vehicle.actuator_lag_s
+    rho = float(np.exp(-np.median(np.diff(command.t)) / tau))  # the command held a tick, through the lag
+    applied = first_order(np.concatenate([[0.0], command.values[:-1]]), rho, 1.0 - rho)
+    at_touch = float(np.interp(third.t_onset, command.t, applied))
+    assert third.fit.preload[0] == pytest.approx(at_touch, abs=1.0)
+    es = res.truth["surface"]["cor_surface"]
+    assert third.cor_surface.ci[0] <= es <= third.cor_surface.ci[1]
+
+
+def test_a_touch_soon_after_another_fits_the_velocity_from_when_its_push_set_in():
+    """Sweep flight 198 (cardboard, contact mode, a 212 ms impact window), no command or
+    vehicle file: the third touch of an approach came 28 ms after the second's window
+    ended, the thrust 0.15 N (its feed-forward) until then and 3 N (the approach law)
+    from there. The velocity was fitted back to the touch before under the fit's one
+    push before the touch: v⁻ came out 0.060 for 0.026, and the CoR 0.14 for 0.41."""
+    res = simulated(SWEEP_FLIGHTS["198"])
+    del res.flight.signals["command"]
+    # The second approach alone (from 7.5 s): the first ends in a held contact, slow to fit
+    later = {role: replace(s, t_ns=s.t_ns[s.t_ns >= 7.5e9], values=s.values[s.t_ns >= 7.5e9])
+             for role, s in res.flight.signals.items()}
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(replace(res.flight, signals=later), vehicle, load_library(), vehicle_from_file=False)
+    third = next(p for p in an.pulses if abs(p.t_onset - 8.414) < 0.003)
+    truth = next(p for p in res.truth["pulses"] if abs(p["t_onset"] - 8.414) < 0.003)
+    assert third.velocity_fit.v_in == pytest.approx(truth["approach_velocity_mps"], rel=0.25)
+    assert third.cor.value == pytest.approx(truth["cor"], abs=0.15)
 
 
 def test_the_impact_window_is_read_off_the_logged_state():
