@@ -1465,8 +1465,10 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     """Every estimate of one pulse (module doc); each fit guarded, so that a degenerate
     pulse loses only what that fit gives. Again with the log's `velocity_lag`, `first`
     (the estimate without it) lends its pulse fit; `warm` (its fit at another actuator
-    lag, or before the surface's relaxation was known) starts the pulse fit again;
-    `relaxing` (`surface_relaxing`): the surface still coming back from the touch before."""
+    lag, before the surface's relaxation was known, or with its push before the touch
+    read at the pulse's own velocity lag, read again at `velocity_lag`) starts the pulse
+    fit again; `relaxing` (`surface_relaxing`): the surface still coming back from the
+    touch before."""
     pulse = seg.pulses[index]
     t, f = seg.t, seg.force - pulse.baseline_n
     lo = seg.pulses[index - 1].i1 + 1 if index > 0 else 0
