@@ -80,6 +80,7 @@ def _chi2(fit: PulseFit, sigma: float) -> float:
 ZETA_BOUNDS = (1e-3, 8.0)  # the fit's damping ratio is searched inside these
 OVERDAMPED_ZETA = 2.0  # no library surface lies above it (e_s < 0.01): without a command, a damper
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
+STRAINED_LAG_SIGMAS = 3.0  # a fit's τ_a this many of its prior's sigmas off: the model misfits (fit_pulse)
 PUSH_START = 0.9  # of u_max: the last starting point of a fit's thrust without a command
 ACTUATOR_LAG_SIGMA_LN = math.log(20.0 / 5.0) / math.sqrt(12.0)  # τ_a from defaults: log-uniform on 5–20 ms (physics.md)
 ACTUATOR_LAG_SIGMA_LN_FILE = 0.15  # τ_a from the user's vehicle file: a specification, ±15%
@@ -240,6 +241,7 @@ class PulseFit:
     trajectory: Trajectory
     params: np.ndarray  # the fitted x (fit_pulse's theta), ln τ_a last: a warm start for another fit
     alternative: Alternative | None = None  # the fit not chosen, where the samples hardly chose (_better)
+    strain_scale: float = 1.0  # the factor `cov` was scaled by, its τ_a strained past its prior (fit_pulse)
 
     @property
     def separated(self) -> bool:
@@ -709,20 +711,32 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     clear = np.nonzero(f[i0 : pulse.i1 + 1] > max(4.0 * sigma, 0.1))[0]
     j = i0 + (int(clear[0]) if clear.size else 0)
     best: tuple[float, np.ndarray, OptimizeResult] | None = None
-    starts = [(k_back, zeta0, 0.0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
-    best_start: tuple[int, float] | None = None
+    starts = [(k_back, zeta0, 0.0, k0, v0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
+    best_start: tuple[int, float, float, float] | None = None
 
-    def pushed() -> Iterator[tuple[int, float, float]]:
+    def softer() -> Iterator[tuple[int, float, float, float, float]]:
+        """A held contact whose force peaks at the touch (a damped surface: foam) tells
+        no period by its peak, and from that 2 ms stiffness the fit stopped at a stiff
+        damper (ζ ≈ 5, K_t 20–145 times the truth's on our sweeps' held foam contacts,
+        at intervals under 1%). Where the best start went there: a contact whose
+        half-period is the fitted window, the softest the window can tell."""
+        if pulse.held and warm is None and best is not None and math.exp(best[1][1]) > OVERDAMPED_ZETA:
+            k_soft = vm.mass * (math.pi / max(float(tt[-1]) - pulse.t_onset, 2e-3)) ** 2
+            v_soft = v0 if v_prior is not None else max(float(ff[peak_i]) / math.sqrt(k_soft * vm.mass), 0.02)
+            yield from ((1, zeta0, 0.0, k_soft, v_soft) for zeta0 in (0.25, 0.6))
+
+    def pushed() -> Iterator[tuple[int, float, float, float, float]]:
         """Without a command, where the starts from no push fit poorly: a push near u_max
         from the best of them. A contact-mode feed-forward (k_vf ≈ 1) saturates, and from
         no push the fit stopped at a slack, damped contact (K_t a sixth of the truth's)."""
         if thrust is None and warm is None and best_start is not None:
-            yield (*best_start, PUSH_START * vm.max_force)
+            k_back, zeta0, k_start, v_start = best_start
+            yield (k_back, zeta0, PUSH_START * vm.max_force, k_start, v_start)
 
     k_warm = j - max(int(np.searchsorted(t, warm.t0, side="right")) - 1, 0) if warm is not None else 0
     if warm is not None and 1 <= k_warm <= j and (warm.before_free <= before_free) and (
             (warm.t_exit is not None) <= after_free):
-        starts = [(k_warm, warm.zeta, 0.0)]
+        starts = [(k_warm, warm.zeta, 0.0, k0, v0)]
         start = list(warm.params[:6])  # the levels it did not fit start where it held them
         if before_free:
             start.append(float(warm.params[6]) if warm.before_free else vm.drag * warm.v_in)
@@ -733,13 +747,13 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         start.append(float(warm.params[-1]))
     else:
         warm = None
-    for k_back, zeta0, push in itertools.chain(starts, pushed()):
+    for k_back, zeta0, push, k_start, v_start in itertools.chain(starts, pushed(), softer()):
         if j - k_back < 0 or j - k_back + 1 >= t.size:
             continue
         t_lo, t_hi = float(t[j - k_back]), float(t[j - k_back + 1])
         # x = (ln K, ln ζ, v⁻, t0, τ/h of the sensor's low-pass [, thrust or disturbance]);
         # τ/h rather than a per-sample factor: the model tends smoothly to no filter at 0
-        x0 = [math.log(k0), math.log(zeta0), v0, 0.5 * (t_lo + t_hi), 0.1]
+        x0 = [math.log(k_start), math.log(zeta0), v_start, 0.5 * (t_lo + t_hi), 0.1]
         # v⁻ below zero only where the surface is still coming back: it may catch a tool
         # that is already leaving (the touch closes the gap, v⁻ − ṡ > 0, not v⁻ > 0)
         lb = [math.log(1.0), math.log(ZETA_BOUNDS[0]), -relaxing[1] if relaxing is not None else 1e-3, t_lo, 0.0]
@@ -751,7 +765,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             lb.append(-5.0)
             ub.append(5.0)
         x0.append(push)
-        for level in ([vm.drag * v0 if a0_prior is None else a0_prior[0]] if before_free else []) + (
+        for level in ([vm.drag * v_start if a0_prior is None else a0_prior[0]] if before_free else []) + (
                 [a2_start] if after_free else []):  # a₀, a₂ (or F_d)
             lb.append(-vm.max_force)
             ub.append(vm.max_force)
@@ -773,7 +787,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         except (ValueError, np.linalg.LinAlgError):
             continue
         if best is None or res.cost < best[0]:
-            best, best_start = (res.cost, res.x, res), (k_back, zeta0)
+            best, best_start = (res.cost, res.x, res), (k_back, zeta0, k_start, v_start)
         if 2 * best[0] / max(tt.size - len(x0), 1) < 2.0:
             break  # a fit at the noise: no need for the other starting points
     if best is None:
@@ -803,6 +817,14 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         cov[:-1, :-1] = cov_fit + np.outer(sens, sens) * var_lag
         cov[:-1, -1] = cov[-1, :-1] = sens * var_lag
         cov[-1, -1] = var_lag
+        # A pulse that asks for an actuator lag its prior excludes (beyond 3σ) is one the
+        # model misfits: the lag's freedom took up what the thrust model cannot say, so the
+        # samples' χ² does not show it. The parameters' covariance is scaled by that
+        # row's own χ² (Birge's factor, on the prior against the samples). On our sweep 2%
+        # of pulses; most are held contacts after bounces (e_s 10σ off at 1.2 ms for 5.5).
+        strain = (float(xc[-1]) - lag_prior) / lag_sigma
+        strain_scale = strain**2 if abs(strain) > STRAINED_LAG_SIGMAS else 1.0
+        cov[:-1, :-1] *= strain_scale
     except np.linalg.LinAlgError:
         return None
     x = theta(xc)  # _fly's order: ln τ_a at LAG_PARAM, a₀ and a₂ after it
@@ -878,7 +900,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                     dv_noise_cov=noise[1:, 1:], dv_lag=dv_lag, lag_sigma=math.sqrt(var_lag),
                     dv_gain=np.array([shift[1:] for shift in gain_shifts]).reshape(-1, 2),
                     rms_n=float(s * math.sqrt(float(res.fun[:n] @ res.fun[:n]) / n)), n=n, trajectory=traj,
-                    params=xc.copy())
+                    params=xc.copy(), strain_scale=strain_scale)
 
 
 def _forward_step(x: float, lb: float, ub: float) -> float:
@@ -1337,7 +1359,9 @@ def _held_to_velocity(fit: PulseFit, vel: Signal, velocity_lag: VelocityLag | No
     if level is None or not level[0] > 0:
         return fit
     prior = (level[0], math.hypot(level[1], V_LEVEL_FLOOR * level[0]))
-    if abs(fit.v_in - prior[0]) <= V_HELD_SIGMAS * math.hypot(prior[1], math.sqrt(max(fit.dv_cov[0, 0], 0.0))):
+    # (by the fit's v⁻ sigma before a strained τ_a widened it: that misfit is one to try this for)
+    own = math.sqrt(max(fit.dv_cov[0, 0], 0.0) / fit.strain_scale)
+    if abs(fit.v_in - prior[0]) <= V_HELD_SIGMAS * math.hypot(prior[1], own):
         return fit
     held = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, sigma, pulse, lo, hi, vm, None, None,
                     fit.before_free, vm.impact_window if fit.t_exit is not None else None, fit.a0_prior, prior)

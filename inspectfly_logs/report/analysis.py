@@ -55,7 +55,8 @@ def pulse_dict(p: PulseEstimate) -> dict[str, Any]:
     d["checks"] = {k: _num(float(v)) for k, v in p.checks.items() if v is not None}
     if p.fit is not None:
         d["fit"] = {"damping_ratio": _num(p.fit.zeta), "rms_residual_n": _num(p.fit.rms_n),
-                    "samples": p.fit.n, "impulse_n_s": _num(p.fit.impulse)}
+                    "samples": p.fit.n, "impulse_n_s": _num(p.fit.impulse),
+                    "actuator_lag_s": _num(p.fit.actuator_lag_s)}
     return d
 
 
@@ -156,6 +157,7 @@ def build_report(an: Analysis, signals: dict[str, dict[str, Any]], vehicle_from:
                     "tool_stiffness_n_per_m": an.vehicle.vehicle.tool_stiffness_n_per_m,
                     "from": vehicle_from, "operational_inertia_kg": _num(an.model.mass),
                     "actuator_lag_s": _num(an.model.actuator_lag),
+                    "actuator_lag_sigma_ln": _num(an.model.actuator_lag_sigma),
                     "actuator_lag_from": ("the log's command and velocity, with the vehicle's as prior"
                                           if an.actuator_lag is not None else "the vehicle"),
                     "actuator_lag_from_log_s": _num(an.actuator_lag.lag_s) if an.actuator_lag else None},

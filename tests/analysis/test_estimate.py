@@ -749,6 +749,64 @@ def test_a_surface_still_coming_back_may_catch_a_leaving_tool():
     assert caught.cor.value is None and "not approaching" in caught.cor.reason
 
 
+def test_a_held_damped_contact_is_fitted_from_a_soft_start_too():
+    """Sweep flight 99 (foam, contact mode, a 391 ms impact window drawn), its command
+    logged, τ_a the defaults': the held contact's force peaks at the touch (c_t·v⁻) and
+    decays, so its peak tells no period; the fit started at the 2 ms floor's stiffness
+    and stopped at a stiff damper (ζ 5.2, `K_t` 1.8e5 N/m for 1224, `e_s` 0.009 for
+    0.15, each interval under 1%)."""
+    res = simulated(SWEEP_FLIGHTS["99"])
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    surf = res.truth["surface"]
+    est = next(p for p in an.pulses if p.pulse.held)
+    assert est.fit is not None and est.fit.zeta < 2.0
+    assert est.cor_surface.ci[0] <= surf["cor_surface"] <= est.cor_surface.ci[1]
+    assert est.k_contact.ci[0] <= surf["contact_stiffness_n_per_m"] <= est.k_contact.ci[1]
+    assert est.k_contact.value == pytest.approx(surf["contact_stiffness_n_per_m"], rel=0.15)
+
+
+def test_a_fit_that_strains_its_actuator_lag_widens_its_interval():
+    """Sweep flight 77 (drywall, contact mode), no command, the vehicle's τ_a (5.5 ms
+    ± 15%): after two bounces the tool comes back under the contact law and stays. The
+    model's thrust (a step at F_on, the window, then the law) misfits that touch, and
+    its fit took τ_a to its 1 ms bound, 11σ off its prior; the samples' χ² did not show
+    it, and `e_s` came out 0.550 in [0.545, 0.555] for 0.523. Scaled by that prior's
+    χ², its interval holds the truth; the bounces' fits, unstrained, are as they were."""
+    res = simulated(SWEEP_FLIGHTS["77"])
+    del res.flight.signals["command"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    e_s = res.truth["surface"]["cor_surface"]
+    held = [p for p in an.pulses if p.pulse.held]
+    assert len(held) == 2
+    for est in held:
+        strain = np.log(est.fit.actuator_lag_s / an.model.actuator_lag) / an.model.actuator_lag_sigma
+        assert abs(strain) > 3.0
+        assert est.cor_surface.ci[0] <= e_s <= est.cor_surface.ci[1]
+    for est in an.pulses:
+        if not est.pulse.held:
+            assert est.cor_surface.ci[1] - est.cor_surface.ci[0] < 0.025
+
+
+def test_a_strained_fit_is_still_held_to_the_velocitys_approach_speed():
+    """Sweep flight 248 (cardboard, contact mode), no command, τ_a the defaults': the
+    held contact's first fits miss it (residuals 30 times the noise), τ_a at its 1 ms
+    bound (5.8σ from the defaults' 10 ms). That strain widens their interval, and at
+    the widened v⁻ sigma the fit no longer seemed far from the velocity's level, so it
+    was not refitted with v⁻ held to it: `K_t` came out 16% of the truth's."""
+    res = simulated(SWEEP_FLIGHTS["248"])
+    del res.flight.signals["command"]
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
+    est = next(p for p in an.pulses if p.pulse.held)
+    assert est.fit.v_prior is not None
+    k_t = res.truth["surface"]["contact_stiffness_n_per_m"]
+    assert est.k_contact.value == pytest.approx(k_t, rel=0.1)
+    assert est.k_contact.ci[0] <= k_t <= est.k_contact.ci[1]
+
+
 def test_a_held_contact_fits_its_disturbance_drifting_over_the_window():
     """The slow disturbance (σ 0.13 N over 0.9 s here) drifts over a held contact's
     0.15 s window. Fitted as a constant, this foam contact's `e_s` came out 0.2409 in
