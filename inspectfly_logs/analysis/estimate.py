@@ -702,7 +702,12 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         period = max(pulse.duration_s, 2e-3)
     k0 = vm.mass * (math.pi / period) ** 2
     substeps = lowpass_substeps(int(round(period / h)), float(ff[peak_i]), s)
-    v0 = max(float(ff[peak_i]) / math.sqrt(k0 * vm.mass), 0.02)
+
+    def peak_speed(k: float) -> float:
+        """The v⁻ a collision at stiffness k needs for the pulse's peak (F_pk ≈ v⁻·√(K·m))."""
+        return max(float(ff[peak_i]) / math.sqrt(k * vm.mass), 0.02)
+
+    v0 = peak_speed(k0)
     if v_prior is not None:  # the peak of a collision at v⁻ is about v⁻·√(K·m): K from the velocity's v⁻
         v0 = max(v_prior[0], 1e-3)
         k0 = min(max(float(ff[peak_i]) ** 2 / (vm.mass * v0**2), 10.0), 1e8)
@@ -722,7 +727,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         half-period is the fitted window, the softest the window can tell."""
         if pulse.held and warm is None and best is not None and math.exp(best[1][1]) > OVERDAMPED_ZETA:
             k_soft = vm.mass * (math.pi / max(float(tt[-1]) - pulse.t_onset, 2e-3)) ** 2
-            v_soft = v0 if v_prior is not None else max(float(ff[peak_i]) / math.sqrt(k_soft * vm.mass), 0.02)
+            v_soft = v0 if v_prior is not None else peak_speed(k_soft)
             yield from ((1, zeta0, 0.0, k_soft, v_soft) for zeta0 in (0.25, 0.6))
 
     def pushed() -> Iterator[tuple[int, float, float, float, float]]:
