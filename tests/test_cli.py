@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -105,6 +106,20 @@ def test_help_is_light():
             "print('HEAVY', sorted(heavy))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert "HEAVY []" in result.stdout, result.stdout + result.stderr
+
+
+def test_the_command_runs_one_blas_thread_unless_told_otherwise():
+    # numpy's and scipy's thread pools cost a short log a sixth of its CPU (cli._single_threaded_blas).
+    code = ("import os, sys; sys.argv=['inspectfly','--help']\n"
+            "from inspectfly_logs import cli\n"
+            "try:\n    cli.main()\nexcept SystemExit:\n    pass\n"
+            "print('BLAS', os.environ['OPENBLAS_NUM_THREADS'], os.environ['OMP_NUM_THREADS'])")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert "BLAS 1 1" in result.stdout, result.stdout + result.stderr
+    told = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=dict(env, OPENBLAS_NUM_THREADS="2"))
+    assert "BLAS 2 1" in told.stdout, told.stdout + told.stderr
 
 
 def test_the_package_runs_as_a_module_like_the_command(tmp_path):
