@@ -152,9 +152,12 @@ class VehicleModel:
 
 
 class Thrust:
-    """The applied thrust `a(t)`: the logged command (held) through the actuator lag."""
+    """The applied thrust `a(t)`: the command (held) through the actuator lag. `logged`:
+    the log's own command on the force's clock (else the vehicle file's controller
+    replayed, or a command whose offset from the force was measured: fit_pulse)."""
 
-    def __init__(self, command: Signal, lag: float, t_lo: float, t_hi: float) -> None:
+    def __init__(self, command: Signal, lag: float, t_lo: float, t_hi: float, logged: bool = True) -> None:
+        self.logged = logged
         t, u = command.t, command.values.astype(np.float64)
         lo = max(int(np.searchsorted(t, t_lo - 10 * lag - 0.05)) - 1, 0)  # the lag's sensitivity moves it by 0.1%
         hi = min(int(np.searchsorted(t, t_hi)) + 1, t.size)
@@ -170,7 +173,7 @@ class Thrust:
             if len(self._lagged) > 64:
                 self._lagged.clear()
             other = self._lagged[lag] = Thrust.__new__(Thrust)
-            other._lagged = {}
+            other._lagged, other.logged = {}, self.logged
             other._set(self.tk, self.uk, lag)
         return other
 
@@ -803,12 +806,17 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     jac = res.jac
     try:
         # The samples' rows scaled by their reduced χ² where the fit is worse than the
-        # noise (Birge); the other priors' rows as they are. The interval treats τ_a as the
-        # pulse not telling it: the covariance at τ_a held, and τ_a's prior carried in
-        # (linearised, x̂ moving by sens = dx̂/d ln τ_a). Its value is the fit's, but the
-        # little a pulse tells of it is mostly the model's misfit: with the fit's own
-        # posterior on τ_a, our sweep's intervals held the truth 0.82–0.87 of the time;
-        # so, 0.87–0.91.
+        # noise (Birge); the other priors' rows as they are. The covariance at τ_a held,
+        # and τ_a's uncertainty carried in (linearised, x̂ moving by sens = dx̂/d ln τ_a).
+        # Under a logged command on the force's clock the thrust's steps are known, and
+        # the force's answer to them tells τ_a: its uncertainty is the fit's own
+        # posterior. Otherwise what a pulse tells of τ_a is mostly misfit, and it is its
+        # prior: without a command the thrust's levels are free (with the posterior our
+        # sweep's foam held `K_t` 0.85 of the time); a replayed controller has its own
+        # misfit; a command on a clock of its own is moved by an offset measured to a
+        # fraction of a ms, which τ_a then takes up (the drawn sweep's `Float64` force:
+        # `e_s` 0.885 → 0.865). With the prior under a logged command the intervals were
+        # wide: validation `e_s` RMS z 0.93, the sweep's 0.65–0.79 in the bulk.
         n_prior = jac.shape[0] - n
         scale = max(float(res.fun[:n] @ res.fun[:n]) / max(n - p + n_prior, 1), 1.0)
         rows = np.ones(jac.shape[0], dtype=bool)
@@ -818,6 +826,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         cov_fit = _widened_for_correlation(bread, jac[rows][:, :-1], res.fun[rows], n)
         sens = -bread @ (weighted[:, :-1].T @ weighted[:, -1])
         var_lag = lag_sigma**2
+        if thrust is not None and thrust.logged:
+            told = jac / np.where(np.arange(jac.shape[0]) < n, math.sqrt(scale), 1.0)[:, None]
+            var_lag = min(float(normal_inverse(told.T @ told)[-1, -1]), var_lag)
         cov = np.zeros((p, p))
         cov[:-1, :-1] = cov_fit + np.outer(sens, sens) * var_lag
         cov[:-1, -1] = cov[-1, :-1] = sens * var_lag
@@ -1511,7 +1522,8 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     t_win_lo = max(t_win_lo, pulse.t_onset - 0.3)
     t_win_hi = min(t_win_hi, pulse.t_separation + 0.3)
     if command is not None and len(command) > 2:
-        thrust = Thrust(command, vm.actuator_lag, t_win_lo - 0.5, t_win_hi + 0.5)
+        thrust = Thrust(command, vm.actuator_lag, t_win_lo - 0.5, t_win_hi + 0.5,
+                        logged=flight.get("command") is not None and "command" not in flight.source.own_clock)
     t_law, t_vel_lo = None, t_win_lo
     if index > 0 and thrust is None:
         # The touch before's impact feed-forward ended at t_law; from there the thrust went

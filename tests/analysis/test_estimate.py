@@ -789,6 +789,27 @@ def test_a_fit_that_strains_its_actuator_lag_widens_its_interval():
             assert est.cor_surface.ci[1] - est.cor_surface.ci[0] < 0.025
 
 
+def test_a_logged_commands_pulse_carries_what_it_tells_of_the_actuator_lag():
+    """Sweep flight 48 (cardboard, four bounces and two held contacts), a command logged:
+    the force's answer to the command's known steps tells τ_a to 1%, where its prior
+    (the log's measured lag) allows 11%, and the bounces' intervals carry the fit's own
+    posterior, holding the truth. Without the command (the vehicle file's controller
+    replayed: its own misfit) each fit keeps the prior."""
+    res = simulated(SWEEP_FLIGHTS["48"])
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    e_s, k_t = res.truth["surface"]["cor_surface"], res.truth["surface"]["contact_stiffness_n_per_m"]
+    bounces = [p for p in an.pulses if not p.pulse.held and p.fit is not None]
+    assert len(bounces) == 4
+    for est in bounces:
+        assert est.fit.lag_sigma < 0.25 * an.model.actuator_lag_sigma
+        assert est.cor_surface.ci[0] <= e_s <= est.cor_surface.ci[1]
+        assert est.k_contact.ci[0] <= k_t <= est.k_contact.ci[1]
+    del res.flight.signals["command"]
+    replayed = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    fits = [p.fit for p in replayed.pulses if p.fit is not None]
+    assert fits and all(f.lag_sigma == pytest.approx(replayed.model.actuator_lag_sigma, rel=1e-6) for f in fits)
+
+
 def test_a_strained_fit_is_still_held_to_the_velocitys_approach_speed():
     """Sweep flight 248 (cardboard, contact mode), no command, τ_a the defaults': the
     held contact's first fits miss it (residuals 30 times the noise), τ_a at its 1 ms
