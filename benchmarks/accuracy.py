@@ -23,22 +23,23 @@ Targets (issue 3) apply to pulses with at least 8 force samples.
 from __future__ import annotations
 
 import os
+import sys
+from pathlib import Path
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # one thread a worker: the workers are the parallelism
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from inspectfly_logs.parallel import single_threaded_blas  # noqa: E402
+
+single_threaded_blas()  # before numpy: one thread a worker, the workers are the parallelism
 
 import argparse  # noqa: E402
 import json  # noqa: E402
 import math  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from inspectfly_logs.analysis.analyze import analyze_flight  # noqa: E402
 from inspectfly_logs.config.materials import load_library  # noqa: E402

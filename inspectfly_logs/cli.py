@@ -544,25 +544,12 @@ def _is_cli_error(exc: BaseException) -> bool:
     return hasattr(exc, "format_message") and isinstance(getattr(exc, "exit_code", None), int)
 
 
-BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-
-
-def _single_threaded_blas() -> None:
-    """One BLAS thread unless the user set one: the work is many small matrices (see
-    parallel.py), and numpy's and scipy's OpenBLAS each starting a thread pool at import
-    cost 0.2 s of CPU a run (measured; a third of a short log's start-up). Set before
-    numpy is first imported, which the CLI defers to the command."""
-    import os
-
-    for var in BLAS_THREADS:
-        os.environ.setdefault(var, "1")
-
-
 def main() -> None:
     """Entry point: run the app and turn every failure into one line and an exit code."""
     from .errors import InspectflyError
+    from .parallel import single_threaded_blas
 
-    _single_threaded_blas()
+    single_threaded_blas()  # before numpy, which the CLI imports only in the command
     debug = "--debug" in sys.argv[1:]
     command = typer.main.get_command(app)
     try:

@@ -22,6 +22,17 @@ from typing import Any
 
 _SHARED: dict[str, Any] = {}
 
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def single_threaded_blas() -> None:
+    """One BLAS thread unless the user set one, for a process about to import numpy (the
+    command, a benchmark): numpy's and scipy's OpenBLAS each start a thread pool at
+    import, 0.2 s of CPU a run (a quarter of a short log's start-up, measured), and the
+    fits outside `fork_map`'s limit ran their small matrices on two threads."""
+    for var in BLAS_THREADS:
+        os.environ.setdefault(var, "1")
+
 
 CORE_IDLE_SHARE = 0.7  # a core counts as free where it was idle this share of the time
 

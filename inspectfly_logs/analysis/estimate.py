@@ -813,9 +813,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         # posterior. Otherwise what a pulse tells of τ_a is mostly misfit, and it is its
         # prior: without a command the thrust's levels are free (with the posterior our
         # sweep's foam held `K_t` 0.85 of the time); a replayed controller has its own
-        # misfit; a command on a clock of its own is moved by an offset measured to a
-        # fraction of a ms, which τ_a then takes up (the drawn sweep's `Float64` force:
-        # `e_s` 0.885 → 0.865). With the prior under a logged command the intervals were
+        # misfit; a command on a clock of its own is moved by a measured offset, whose
+        # error τ_a then takes up (the drawn sweep's `Float64` force: `e_s` 0.885 →
+        # 0.865). With the prior under a logged command the intervals were
         # wide: validation `e_s` RMS z 0.93, the sweep's 0.65–0.79 in the bulk.
         n_prior = jac.shape[0] - n
         scale = max(float(res.fun[:n] @ res.fun[:n]) / max(n - p + n_prior, 1), 1.0)
