@@ -18,8 +18,9 @@ Pure numerics on a Flight and its Segmentation. Per pulse:
   surface CoR `e_s = e(ζ)`, the separation and the impulse, with their covariance.
 - **apparent CoR** `−v⁺/v⁻`: the vehicle's momentum equation `m·v̇ = a + d − b·v − F`
   with the fitted force and the reconstructed thrust, fitted to the velocity
-  samples for the velocity's level, a constant disturbance `d` and the estimator's
-  lag (the log's, pooled). Its v⁻ updates the pulse fit's (v⁻, Δv) together, and
+  samples for the velocity's level, a disturbance `d` and its drift (held to a
+  prior) and the estimator's lag (the log's, pooled; else the pulse's own, its σ
+  carried either way). Its v⁻ updates the pulse fit's (v⁻, Δv) together, and
   `−v⁺/v⁻ = Δv/v⁻ − 1`. The velocity signal alone leaves about ±0.05 at 100 Hz and
   5 mm/s; the force impulse carries the change of velocity far more precisely.
 - cross-checks: the velocity-only ratio (lag-corrected), impulse–momentum
@@ -1089,7 +1090,14 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         t_exit = fit.t_exit if fit.t_exit is not None else (
             (fit.t_switch if fit.t_switch is not None else t0) + vm.impact_window)
         t_hi = min(t_hi, max(t_sep, t_exit))
-    t1 = fit.t_separation if fit.t_separation is not None else t0
+    separated = fit.t_separation is not None and fit.t_separation <= t_hi
+    if fit.t_separation is None or not separated:
+        # The contact force acts to the window's end: as far as the fitted motion reaches
+        # (validation log_019's held foam, with the force left out after the touch: v⁻ 34σ low).
+        t_hi = min(t_hi, fit.trajectory.t_end)
+        t1 = t_hi
+    else:
+        t1 = fit.t_separation
     h = 2e-4
     n_back = int(math.ceil((t0 - t_lo) / h))
     n_fwd = int(math.ceil((t_hi - t0) / h))
@@ -1105,25 +1113,27 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     rho = math.exp(-b * h / m)
     gain = (1 - rho) / b if b > 0 else h / m
     phi = rho ** np.arange(grid.size)
-    # Responses of v, from rest at the grid start, to a constant disturbance and to the
-    # known input (thrust minus the fitted contact force).
+    # Responses of v, from rest at the grid start, to a constant disturbance, to its drift
+    # (a ramp from the touch) and to the known input (thrust minus the fitted contact force).
     psi = np.concatenate([[0.0], first_order(np.ones(mid.size), rho, gain)])
+    ramp = np.concatenate([[0.0], first_order(mid - t0, rho, gain)])
     w = np.concatenate([[0.0], first_order(known, rho, gain)])
-    basis = np.column_stack([phi, psi])
+    basis = np.column_stack([phi, psi, ramp])
     tv, vv = vel.t, vel.values
     sel = (tv - lags.max() >= grid[0]) & (tv - lags.min() <= grid[-1])
     tv, vv = tv[sel], vv[sel]
     if tv.size < 8:
         return None
 
-    def design(lag: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-        """The design (…, n, 2) and targets (…, n) at each lag."""
+    def design(lag: np.ndarray | float, columns: int = 3) -> tuple[np.ndarray, np.ndarray]:
+        """The design (…, n, columns) and targets (…, n) at each lag."""
         tq = tv - np.asarray(lag, dtype=float)[..., None]
-        X = np.stack([np.interp(tq, grid, basis[:, j]) for j in range(basis.shape[1])], axis=-1)
+        X = np.stack([np.interp(tq, grid, basis[:, j]) for j in range(columns)], axis=-1)
         return X, vv - np.interp(tq, grid, w)
 
-    # Every lag's two-column least squares at once, by its normal equations.
-    X_all, y_all = design(lags)
+    # The lag: every lag's two-column least squares (level and constant disturbance) at
+    # once, by its normal equations; their χ² curves are pooled over the log's pulses.
+    X_all, y_all = design(lags, 2)
     xtx = np.einsum("lni,lnj->lij", X_all, X_all)
     xty = np.einsum("lni,ln->li", X_all, y_all)
     try:
@@ -1132,17 +1142,35 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     except np.linalg.LinAlgError:
         rss = np.array([np.sum((y - X @ np.linalg.lstsq(X, y, rcond=None)[0]) ** 2) for X, y in zip(X_all, y_all)])
     rss = np.maximum(rss, 0.0)
-    lag = best_lag(lags, rss)
-    X, y = design(lag)
-    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-    resid = y - X @ coef
-    dof = max(tv.size - X.shape[1] - 1, 1)
+    dof = max(tv.size - 3, 1)
+    chi2 = rss / max(float(rss.min()) / dof, 1e-30)
+    if lags.size > 1:
+        # The pulse's own lag (no log's yet): its uncertainty is carried as the log's is
+        # (one 200 Hz bounce of our simulator: v⁻ 1.4σ off RMS without it).
+        own = lag_of(lags, chi2)
+        lag, lag_sigma = own.lag, own.sigma
+    else:
+        lag = best_lag(lags, rss)
+    X, y = design(lag, 2)
+    resid = y - X @ np.linalg.lstsq(X, y, rcond=None)[0]
     s2 = float(resid @ resid / dof)
-    cov_p = normal_inverse(X.T @ X) * s2
+    # At that lag, v⁻ and v⁺ with the disturbance's drift too: a slow random process, it
+    # drifts over the window as the held force fit's does, held to the same prior (a change
+    # of DISTURBANCE_PRIOR_N over the window). Without it the validation flights' v⁻ lay
+    # 3.3σ from the truth, RMS, with a command logged (1.8σ with it).
+    drift = np.diag([0.0, 0.0, s2 * (float(grid[-1] - grid[0]) / DISTURBANCE_PRIOR_N) ** 2])
+
+    def solve(at: float) -> tuple[np.ndarray, np.ndarray]:
+        Xs, ys = design(at)
+        normal = Xs.T @ Xs + drift
+        return np.linalg.lstsq(normal, Xs.T @ ys, rcond=None)[0], normal
+
+    coef, normal = solve(lag)
+    cov_p = normal_inverse(normal) * s2
     k0 = n_back
     g_in = basis[k0]
     v_in = float(g_in @ coef + w[k0])
-    if fit.separated and thrust is not None:
+    if separated and thrust is not None:
         g_out = np.array([np.interp(t1, grid, basis[:, j]) for j in range(basis.shape[1])])
         v_out = float(g_out @ coef + np.interp(t1, grid, w))
         G = np.vstack([g_in, g_out])
@@ -1154,13 +1182,13 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         # v⁻ (and v⁺) where the velocity drops fast move with the lag: its uncertainty
         # adds, along the same direction for both
         moved = []
-        for shifted in (lag - lag_sigma, lag + lag_sigma):
-            Xs, ys = design(shifted)
-            cs, *_ = np.linalg.lstsq(Xs, ys, rcond=None)
+        # (inside the lags searched: a flat χ² curve's σ can reach past them, where the
+        # velocity's samples fall off the grid and tell nothing)
+        for shifted in np.clip((lag - lag_sigma, lag + lag_sigma), VELOCITY_LAGS[0], VELOCITY_LAGS[-1]):
+            cs, _ = solve(float(shifted))
             moved.append(G @ cs + (np.array([w[k0], np.interp(t1, grid, w)])[: G.shape[0]]))
         shift = 0.5 * (moved[1] - moved[0])
         cov = cov + np.outer(shift, shift)
-    chi2 = rss / max(float(rss.min()) / dof, 1e-30)
     return VelocityFit(v_in, v_out, cov, lag, float(coef[1]), math.sqrt(s2), int(tv.size), chi2)
 
 
@@ -1198,12 +1226,16 @@ def pooled_velocity_lag(estimates: list[PulseEstimate]) -> VelocityLag | None:
               and e.velocity_fit.chi2 is not None and e.velocity_fit.chi2.size == VELOCITY_LAGS.size]
     if len(curves) < 2:
         return None
-    total = np.sum(curves, axis=0)
-    i, step = int(np.argmin(total)), float(VELOCITY_LAGS[1] - VELOCITY_LAGS[0])
+    return lag_of(VELOCITY_LAGS, np.sum(curves, axis=0))
+
+
+def lag_of(lags: np.ndarray, chi2: np.ndarray) -> VelocityLag:
+    """The lag at the least of a χ² curve over an even grid, its σ from the curvature."""
+    i, step = int(np.argmin(chi2)), float(lags[1] - lags[0])
     sigma = 4.0 * step  # at the grid's edge, or flat: a few steps
-    if 0 < i < total.size - 1 and (curvature := total[i - 1] - 2 * total[i] + total[i + 1]) > 0:
+    if 0 < i < chi2.size - 1 and (curvature := chi2[i - 1] - 2 * chi2[i] + chi2[i + 1]) > 0:
         sigma = step * math.sqrt(2.0 / curvature)
-    return VelocityLag(best_lag(VELOCITY_LAGS, total), max(sigma, VELOCITY_LAG_SIGMA_FLOOR_S))
+    return VelocityLag(best_lag(lags, chi2), max(sigma, VELOCITY_LAG_SIGMA_FLOOR_S))
 
 
 def _line(t: np.ndarray, v: np.ndarray, at: float, *more: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -1590,7 +1622,11 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     vfit = None
     if fit is not None and vel is not None and len(vel) >= 4:
         lags = VELOCITY_LAGS if velocity_lag is None else np.array([velocity_lag.lag])
-        vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_vel_lo, t_win_hi, lags,
+        # A held contact's velocity as far as its force fit saw the force: over the whole
+        # contact, its law and the disturbance's drift are not the fit's (cardboard held
+        # with a command: v⁻ 18σ off RMS, its residual 10 times the sensor's noise).
+        t_vel_hi = min(t_win_hi, pulse.t_onset + HELD_FIT_WINDOW_S) if pulse.held else t_win_hi
+        vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_vel_lo, t_vel_hi, lags,
                         velocity_lag.sigma if velocity_lag is not None else 0.0)
     unfit = "the contact model could not be fitted to this pulse"
     rejected = _rejected_fit(fit, thrust) if fit is not None else None

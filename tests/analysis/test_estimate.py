@@ -522,6 +522,66 @@ def test_the_logs_velocity_lag_carries_its_uncertainty():
     assert carried.v_in == held.v_in and carried.cov[0, 0] > held.cov[0, 0]
 
 
+def _velocity_z(spec: dict, keep_command: bool = True) -> list[tuple[bool, float, float]]:
+    """Each pulse's (held, velocity fit's v⁻ less the truth's in its σ, the fit's RMS residual)."""
+    res = simulated(spec)
+    if not keep_command:
+        del res.flight.signals["command"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    out = []
+    for est in an.pulses:
+        truth = min(res.truth["pulses"], key=lambda p: abs(p["t_onset"] - est.t_onset))
+        fit = est.velocity_fit
+        if fit is not None and abs(truth["t_onset"] - est.t_onset) < 0.01:
+            out.append((est.pulse.held, (fit.v_in - truth["approach_velocity_mps"]) / np.sqrt(fit.cov[0, 0]), fit.rms))
+    return out
+
+
+def test_a_held_contacts_velocity_fit_holds_the_contact_force():
+    """A held contact's velocity was fitted with the contact force left out after the
+    touch (its fit never separates) and over the whole contact: on cardboard with a
+    command its v⁻ lay 18σ from the truth, RMS (validation log_019's held foam, 34σ).
+    Now the force is in, as far as the force fit saw it."""
+    held = []
+    for seed in (0, 1, 2):
+        spec = {"surface": {"material": "cardboard"}, "flight": {"seed": seed, "mode": "contact"},
+                "disturbance": {"sigma_n": 0.12, "tau_s": 0.5}, "sensors": {"velocity_rate_hz": 200.0}}
+        held += [(z, rms) for is_held, z, rms in _velocity_z(spec) if is_held]
+    assert len(held) == 3
+    assert all(abs(z) < 5.0 for z, _ in held)
+    assert all(rms < 2 * 0.005 for _, rms in held)  # the model fits: the residual is the sensor's noise
+
+
+def test_the_velocity_fit_carries_the_disturbances_drift():
+    """The slow disturbance (σ 0.12 N, 0.5 s) drifts over the velocity fit's 0.3 s before
+    and after a bounce; fitted as a constant, drywall bounces with a command had their v⁻
+    4σ from the truth, RMS. With its drift (held to DISTURBANCE_PRIOR_N over the window)
+    and the pulse's own lag's σ: 1.7σ."""
+    z = []
+    for seed in (0, 1, 2):
+        spec = {"surface": {"material": "drywall"}, "flight": {"seed": seed},
+                "disturbance": {"sigma_n": 0.12, "tau_s": 0.5}, "sensors": {"velocity_rate_hz": 200.0}}
+        z += [zi for _, zi, _ in _velocity_z(spec)]
+    assert len(z) == 3 and float(np.sqrt(np.mean(np.square(z)))) < 2.5
+
+
+def test_a_pulses_own_velocity_lag_carries_its_uncertainty(monkeypatch):
+    """With no log's lag (one pulse), the lag the pulse's own χ² picks is uncertain too,
+    and its v⁻ carries that as it carries the log's: wider than with the lag taken as
+    exact (one 200 Hz bounce of our simulator: v⁻ 1.4σ off, RMS, without it)."""
+    from inspectfly_logs.analysis import estimate
+    from inspectfly_logs.analysis.estimate import VELOCITY_LAGS, VelocityLag, best_lag, fit_velocity
+
+    res, an = sim_and_analyze({"surface": {"material": "drywall"}, "flight": {"seed": 1}})
+    est, vel = an.pulses[0], an.flight.get("velocity")
+    args = (vel, est.fit, an.model, None, est.t_onset - 0.3, est.t_separation + 0.3, VELOCITY_LAGS)
+    carried = fit_velocity(*args)
+    monkeypatch.setattr(estimate, "lag_of", lambda lags, chi2: VelocityLag(best_lag(lags, chi2), 0.0))
+    exact = fit_velocity(*args)
+    assert exact.v_in == carried.v_in and exact.lag == carried.lag
+    assert carried.cov[0, 0] > 1.1 * exact.cov[0, 0]
+
+
 def test_a_pulse_fits_the_actuator_lag_held_to_the_vehicles():
     """Without a command or a vehicle file (the defaults' τ_a of 10 ms, the flight's
     18 ms), a 71 ms cardboard pulse: held at 10 ms, its K_t came out 47% low and e_s
