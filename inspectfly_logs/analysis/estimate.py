@@ -1078,8 +1078,9 @@ class VelocityFit:
 
 def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | None,
                  t_lo: float, t_hi: float, lags: np.ndarray, lag_sigma: float = 0.0) -> VelocityFit | None:
-    """The momentum equation fitted to the velocity samples (module doc). `lag_sigma`:
-    the uncertainty of a single given lag (the log's), carried into v⁻ and v⁺."""
+    """The momentum equation fitted to the velocity samples (module doc), at the best of
+    `lags`. `lag_sigma`: the uncertainty of a single given lag (the log's); over a grid,
+    the chosen lag's own. Either is carried into v⁻ and v⁺."""
     t0 = fit.t0
     if thrust is None:
         # Without a command the thrust is the pulse fit's step, which holds only while the
@@ -1090,14 +1091,13 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         t_exit = fit.t_exit if fit.t_exit is not None else (
             (fit.t_switch if fit.t_switch is not None else t0) + vm.impact_window)
         t_hi = min(t_hi, max(t_sep, t_exit))
-    separated = fit.t_separation is not None and fit.t_separation <= t_hi
-    if fit.t_separation is None or not separated:
+    if fit.t_separation is not None and fit.t_separation <= t_hi:
+        separated, t1 = True, fit.t_separation
+    else:
         # The contact force acts to the window's end: as far as the fitted motion reaches
         # (validation log_019's held foam, with the force left out after the touch: v⁻ 34σ low).
         t_hi = min(t_hi, fit.trajectory.t_end)
-        t1 = t_hi
-    else:
-        t1 = fit.t_separation
+        separated, t1 = False, t_hi
     h = 2e-4
     n_back = int(math.ceil((t0 - t_lo) / h))
     n_fwd = int(math.ceil((t_hi - t0) / h))
@@ -1142,11 +1142,11 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     except np.linalg.LinAlgError:
         rss = np.array([np.sum((y - X @ np.linalg.lstsq(X, y, rcond=None)[0]) ** 2) for X, y in zip(X_all, y_all)])
     rss = np.maximum(rss, 0.0)
-    dof = max(tv.size - 3, 1)
+    dof = max(tv.size - 3, 1)  # the level, the disturbance and the lag
     chi2 = rss / max(float(rss.min()) / dof, 1e-30)
     if lags.size > 1:
         # The pulse's own lag (no log's yet): its uncertainty is carried as the log's is
-        # (one 200 Hz bounce of our simulator: v⁻ 1.4σ off RMS without it).
+        # (three 200 Hz bounces of our simulator: v⁻ 1.3σ off, RMS, without it; 1.0σ with).
         own = lag_of(lags, chi2)
         lag, lag_sigma = own.lag, own.sigma
     else:

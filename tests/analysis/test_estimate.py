@@ -568,7 +568,7 @@ def test_the_velocity_fit_carries_the_disturbances_drift():
 def test_a_pulses_own_velocity_lag_carries_its_uncertainty(monkeypatch):
     """With no log's lag (one pulse), the lag the pulse's own χ² picks is uncertain too,
     and its v⁻ carries that as it carries the log's: wider than with the lag taken as
-    exact (one 200 Hz bounce of our simulator: v⁻ 1.4σ off, RMS, without it)."""
+    exact (three 200 Hz bounces of our simulator: v⁻ 1.3σ off, RMS, without it)."""
     from inspectfly_logs.analysis import estimate
     from inspectfly_logs.analysis.estimate import VELOCITY_LAGS, VelocityLag, best_lag, fit_velocity
 
