@@ -274,9 +274,31 @@ def _stats(errors: list[float]) -> str:
     return f"{np.median(a):.4f} / {np.percentile(a, 95):.4f}"
 
 
+#: the issue's band for "truth inside the 95% interval", by kind of flight
+COVERAGE_BAND = (0.90, 0.97)
+
+
+def coverage_mark(inside: int, n: int, band: tuple[float, float] = COVERAGE_BAND) -> str:
+    """"↑" or "↓" where `inside` of `n` is out of the band by more than chance (a
+    one-sided binomial test at 2.5%, against the band's nearer end), else "". A row of
+    60 pulses whose intervals hold the truth 95% of the time shows 0.90–1.00 in one
+    sweep of four; only a mark says its intervals are too wide or too narrow."""
+    from scipy.stats import binom
+
+    if n == 0:
+        return ""
+    if inside / n > band[1] and binom.sf(inside - 1, n, band[1]) < 0.025:
+        return " ↑"
+    if inside / n < band[0] and binom.cdf(inside, n, band[0]) < 0.025:
+        return " ↓"
+    return ""
+
+
 def _coverage(rows: list[dict], est: str, ci: str, true: str) -> str:
     inside = [r[ci][0] <= r[true] <= r[ci][1] for r in rows if r.get(ci) is not None and r.get(true) is not None]
-    return f"{np.mean(inside):.3f} (n={len(inside)})" if inside else "n/a"
+    if not inside:
+        return "n/a"
+    return f"{np.mean(inside):.3f} (n={len(inside)}){coverage_mark(sum(inside), len(inside))}"
 
 
 #: the sweep's kinds of flight, each a row of the by-kind table
@@ -316,7 +338,9 @@ def by_kind(rows: list[dict]) -> list[str]:
     head = ["| {} | pulses | CoR median / p95 (n) | CoR in 95% CI | e_s median (in CI) | K_t median (in CI) |",
             "| --- | --- | --- | --- | --- | --- |"]
     used = [r for r in rows if r["samples"] >= 8 and r["matched"]]
-    out = ["### By kind of flight (pulses of ≥ 8 force samples)", "", head[0].format("kind"), head[1]]
+    legend = (f"A coverage marked ↑ (↓) is over {COVERAGE_BAND[1]:.2f} (under {COVERAGE_BAND[0]:.2f}) by more "
+              "than its row's size explains (binomial, 2.5% one-sided); unmarked ones outside the band may be chance.")
+    out = ["### By kind of flight (pulses of ≥ 8 force samples)", "", legend, "", head[0].format("kind"), head[1]]
     out += [_kind_row(label, [r for r in used if sel(r)]) for label, sel in KINDS]
     out += ["", "### By material and command (pulses of ≥ 8 force samples)", "", head[0].format("material, command"),
             head[1]]

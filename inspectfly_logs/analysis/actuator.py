@@ -34,6 +34,15 @@ WINDOW_S = 0.3  # a window's slow part (a quadratic in time) is the disturbance'
 AROUND_S = (2.0, 1.0)  # each impact's stretch: the approach before it, the rebound after
 MAX_STRETCHES = 30  # a long log's impacts, evenly chosen: the cost stays bounded
 MIN_SAMPLES = 200  # velocity samples needed over all stretches
+# The log's τ_a is off by more than its χ² curvature says: the velocity estimator is no
+# pure delay, and the disturbance no quadratic over a window. The error is common to a
+# log's windows (their scatter, a sandwich estimate, is two thirds of the curvature's σ,
+# median), so it is the model's misfit, added in quadrature. On our sweep's 129 flights
+# with a measured τ_a (ln τ_a off by 0.08 median, 0.30 at p95) the curvature's σ alone
+# held the truth 0.84 of the time (RMS z 1.56); with the 15% floor it had, 0.99 (RMS
+# 0.80); with 0.08 added, 0.95 (RMS 0.97), and on the drawn sweep's 117 0.97 (0.95).
+# The validation flights' seven measured lags: RMS z 0.98 with it.
+MISFIT_SIGMA_LN = 0.08
 
 
 STEP_WINDOW_S = 0.02  # either side of the F_on crossing, where the command's step is sought ...
@@ -191,11 +200,10 @@ def actuator_lag_from_log(command: Signal | None, velocity: Signal | None, seg: 
     return LagEstimate(lag, math.sqrt(1.0 / a), n_total)
 
 
-def combined_lag(prior_lag: float, prior_sigma_ln: float, measured: LagEstimate,
-                 floor_sigma_ln: float) -> tuple[float, float]:
-    """The prior's ln τ_a and the log's, by inverse variance; the log's no better than
-    `floor_sigma_ln` (its model's own misfit: the velocity estimator is not a pure delay)."""
-    s_m = max(measured.sigma_ln, floor_sigma_ln)
+def combined_lag(prior_lag: float, prior_sigma_ln: float, measured: LagEstimate) -> tuple[float, float]:
+    """The prior's ln τ_a and the log's, by inverse variance; the log's with its model's
+    misfit (`MISFIT_SIGMA_LN`) added to its curvature's σ."""
+    s_m = math.hypot(measured.sigma_ln, MISFIT_SIGMA_LN)
     w_p, w_m = 1.0 / prior_sigma_ln**2, 1.0 / s_m**2
     ln_lag = (w_p * math.log(prior_lag) + w_m * math.log(measured.lag_s)) / (w_p + w_m)
     return math.exp(ln_lag), math.sqrt(1.0 / (w_p + w_m))

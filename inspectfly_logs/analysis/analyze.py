@@ -112,8 +112,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
         except NUMERIC_ERRORS:
             measured = None  # the vehicle's lag stands
     if measured is not None and lag is not None:
-        tau, sigma = combined_lag(model.actuator_lag, model.actuator_lag_sigma, measured,
-                                  ACTUATOR_LAG_SIGMA_LN_FILE)
+        tau, sigma = combined_lag(model.actuator_lag, model.actuator_lag_sigma, measured)
         model = replace(model, actuator_lag=tau, actuator_lag_sigma=sigma)
         done = fork_map(_estimate, indices, (flight, seg, model, lag, done), 2, probe=True)
     elif lag is not None:  # again with the log's velocity lag; the pulse fits are kept ...

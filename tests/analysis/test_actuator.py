@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 from analysis_helpers import simulated
 
-from inspectfly_logs.analysis.actuator import actuator_lag_from_log
+from inspectfly_logs.analysis.actuator import MISFIT_SIGMA_LN, LagEstimate, actuator_lag_from_log, combined_lag
 from inspectfly_logs.analysis.analyze import analyze_flight
+from inspectfly_logs.analysis.estimate import ACTUATOR_LAG_SIGMA_LN
 from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.report.analysis import build_report
 
@@ -98,3 +100,20 @@ def test_a_command_on_the_forces_clock_stays_where_it_is(tmp_path):
     an = analyze_flight(flight, res.scenario.vehicle, load_library())
     assert an.command_offset is None
     assert np.array_equal(an.flight.signals["command"].t_ns, flight.signals["command"].t_ns)
+
+
+def test_the_logs_lag_carries_its_models_misfit():
+    """The log's τ_a is off by more than its χ² curvature says (the velocity estimator is
+    no pure delay): the misfit adds in quadrature, to a sharp curvature and to a wide one
+    alike, in place of a floor that left wide ones as they were and sharp ones at 15%."""
+    prior = (0.010, ACTUATOR_LAG_SIGMA_LN)
+    for sigma in (0.01, 0.2):
+        _, combined = combined_lag(*prior, LagEstimate(0.012, sigma, 1000))
+        measured = math.hypot(sigma, MISFIT_SIGMA_LN)
+        assert combined == pytest.approx((prior[1] ** -2 + measured**-2) ** -0.5, rel=1e-12)
+    res = simulated(SPEC)
+    an = analyze_flight(res.flight, _held_at_ten_ms(res), load_library(), vehicle_from_file=False)
+    assert an.model.actuator_lag_sigma == pytest.approx(
+        (ACTUATOR_LAG_SIGMA_LN**-2 + math.hypot(an.actuator_lag.sigma_ln, MISFIT_SIGMA_LN) ** -2) ** -0.5)
+    assert an.model.actuator_lag_sigma < 0.13  # the 15% floor's gave 0.14
+    assert abs(math.log(an.model.actuator_lag / 0.018)) < 2 * an.model.actuator_lag_sigma
