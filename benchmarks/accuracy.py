@@ -281,8 +281,8 @@ COVERAGE_BAND = (0.90, 0.97)
 def coverage_mark(inside: int, n: int, band: tuple[float, float] = COVERAGE_BAND) -> str:
     """"↑" or "↓" where `inside` of `n` is out of the band by more than chance (a
     one-sided binomial test at 2.5%, against the band's nearer end), else "". A row of
-    60 pulses whose intervals hold the truth 95% of the time shows 0.90–1.00 in one
-    sweep of four; only a mark says its intervals are too wide or too narrow."""
+    60 pulses whose intervals hold the truth 95% of the time reads outside 0.90–0.97
+    in one sweep of five; only a mark says its intervals are too wide or too narrow."""
     from scipy.stats import binom
 
     if n == 0:

@@ -41,7 +41,7 @@ MIN_SAMPLES = 200  # velocity samples needed over all stretches
 # with a measured τ_a (ln τ_a off by 0.08 median, 0.30 at p95) the curvature's σ alone
 # held the truth 0.84 of the time (RMS z 1.56); with the 15% floor it had, 0.99 (RMS
 # 0.80); with 0.08 added, 0.95 (RMS 0.97), and on the drawn sweep's 117 0.97 (0.95).
-# The validation flights' seven measured lags: RMS z 0.98 with it.
+# The validation flights' seven measured lags: RMS z 0.99 with it (1.56 without).
 MISFIT_SIGMA_LN = 0.08
 
 
