@@ -255,7 +255,21 @@ def _run_one(args: tuple[int, int, bool]) -> dict:
     neutral = sum(not any(abs(a - b) <= MATCH_S for b in t_imp) and any(abs(a - b) <= MATCH_S for b in t_bounce)
                   for a in d_imp)
     cor_paper_flight = [r.get("cor_paper") for r in rows if r.get("cor_paper") is not None and not r["held"]]
-    return {"flight": i, "spec": spec, "kind": kind, "rows": rows, "truth_impacts": len(t_imp), "detected_impacts": len(d_imp),
+    # Contacts, each against the truth's that overlaps it; the truth's RMS is of the
+    # noise-free force, so beside it the sensor's white noise and quantisation are added.
+    sensors = spec["sensors"]
+    noise = math.hypot(sensors["force_noise_n"], sensors["force_quantum_n"] / math.sqrt(12.0))
+    contacts = []
+    for tc in truth["contacts"]:
+        ours = next((cm for cm in an.contacts if cm.span.t_start <= tc["t_end"] and cm.span.t_end >= tc["t_start"]),
+                    None)
+        contacts.append({"t_start": tc["t_start"], "t_end": tc["t_end"], "mean_true": tc["mean_force_n"], "rms_true": tc["force_error_rms_n"],
+                         "rms_noisy": None if tc["force_error_rms_n"] is None else math.hypot(tc["force_error_rms_n"],
+                                                                                              noise),
+                         "found": ours is not None, "mean": None if ours is None else ours.mean_force_n,
+                         "rms": None if ours is None else ours.force_error_rms_n, "vehicle_file": kind["lag_known"]})
+    return {"flight": i, "spec": spec, "kind": kind, "rows": rows, "contacts": contacts,
+            "truth_impacts": len(t_imp), "detected_impacts": len(d_imp),
             "matched_truth": matched_t, "matched_detected": matched_d, "neutral_detected": neutral,
             "truth_pulses": len(truth["pulses"]), "detected_pulses": len(detected),
             "material_true": truth["surface"]["material"], "material": an.classification.material,
@@ -352,6 +366,26 @@ def by_kind(rows: list[dict]) -> list[str]:
     return out + [""]
 
 
+def contact_table(contacts: list[dict]) -> list[str]:
+    """score.py's contact figures, by where `F_d` came from: the mean force and the
+    steady-part force-error RMS, relative to the truth's (median), over contacts whose
+    truth became steady."""
+    out = ["### Contacts (the steady part; the truth's RMS noise-free, and with the sensor's noise added)", "",
+           "| F_d from | contacts | not found / never steady | mean force rel. error | RMS rel. error (true F) "
+           "| RMS rel. error (F + noise) |", "| --- | --- | --- | --- | --- | --- |"]
+    for label, sel in (("all", lambda c: True), ("the vehicle file", lambda c: c["vehicle_file"]),
+                       ("the log (no vehicle file)", lambda c: not c["vehicle_file"])):
+        sub = [c for c in contacts if sel(c) and c["rms_true"] is not None]
+        scored = [c for c in sub if c["rms"] is not None]
+        mean = [abs(c["mean"] / c["mean_true"] - 1) for c in scored]
+        rms = [abs(c["rms"] / c["rms_true"] - 1) for c in scored]
+        noisy = [abs(c["rms"] / c["rms_noisy"] - 1) for c in scored]
+        out.append(f"| {label} | {len(sub)} | {sum(not c['found'] for c in sub)} / "
+                   f"{sum(c['found'] and c['rms'] is None for c in sub)} | {_median_text(mean)} | "
+                   f"{_median_text(rms)} | {_median_text(noisy)} |")
+    return out
+
+
 def summarise(results: list[dict]) -> str:
     errors = [r for r in results if "error" in r]
     results = [r for r in results if "error" not in r]
@@ -432,6 +466,7 @@ def summarise(results: list[dict]) -> str:
         inside = [abs(e) <= 1.96 * r[key][1] for e, r in zip(err, sub)]
         out.append(f"| {label} | {len(sub)} | {_stats([abs(e) for e in err])} | "
                    f"{np.mean(inside) if inside else float('nan'):.3f} |")
+    out += ["", *contact_table([c for r in results for c in r.get("contacts", [])])]
     ts = sum(r["t_sim"] for r in results)
     ta = sum(r["t_analysis"] for r in results)
     out += ["", f"time: simulation {ts:.0f} s, analysis {ta:.0f} s (CPU, summed over flights)"]

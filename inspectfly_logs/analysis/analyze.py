@@ -29,6 +29,7 @@ from .estimate import (
     VelocityLag,
     combine_surface,
     contact_metrics,
+    controller_desired_force,
     estimate_pulse,
     failed_estimate,
     pooled_velocity_lag,
@@ -196,7 +197,8 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
                         "rests on them all the same")
     surface = combine_surface(pulses, model.tool_stiffness)
     classification = classify(surface, library)
-    desired = c.desired_force_n if vehicle_from_file else None
+    desired = ((c.desired_force_n, "the vehicle file's desired_force_n") if vehicle_from_file
+               else controller_desired_force(seg))
     contacts = [contact_metrics(seg, span, desired) for span in seg.contacts]
     for cm in contacts:
         if cm.force_error_rms_n is None:
