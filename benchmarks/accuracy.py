@@ -182,7 +182,13 @@ def delivered(res, kind: dict, i: int):
                                                     for k, v in read.signals.items()})
     vehicle = res.scenario.vehicle
     if not kind["lag_known"]:
-        vehicle = dataclasses.replace(vehicle, vehicle=dataclasses.replace(vehicle.vehicle, actuator_lag_s=0.01))
+        # No vehicle file: as a user runs it (score.py too), the mass and the tool spring
+        # given, all else the defaults' (τ_a 10 ms, T_imp, F_on, F_off, F_d, the gains).
+        # Until 71258b2 the flight's own controller stood in, its true T_imp and F_on.
+        from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
+
+        given = {"mass_kg": vehicle.vehicle.mass_kg, "tool_stiffness_n_per_m": vehicle.vehicle.tool_stiffness_n_per_m}
+        vehicle = vehicle_from_dict({"vehicle": given}, source="flags", base=Vehicle())
     elif not kind["command"]:  # the vehicle file's controller stands in for the command, as in the pipeline
         from inspectfly_logs.replay.replay import replayed_command
 
@@ -320,9 +326,9 @@ KINDS = (("all", lambda r: True),
          ("command logged", lambda r: r.get("command", True)), ("no command", lambda r: not r.get("command", True)),
          ("receive lag + jitter (MCAP)", lambda r: r.get("receive_lag", False)),
          ("vehicle file (τ_a, controller)", lambda r: r.get("lag_known", True)),
-         ("τ_a unknown (defaults)", lambda r: not r.get("lag_known", True)),
+         ("no vehicle file (defaults)", lambda r: not r.get("lag_known", True)),
          ("no command, vehicle file (replayed)", lambda r: not r.get("command", True) and r.get("lag_known", True)),
-         ("no command, τ_a unknown", lambda r: not r.get("command", True) and not r.get("lag_known", True)),
+         ("no command, no vehicle file", lambda r: not r.get("command", True) and not r.get("lag_known", True)),
          ("force low-pass", lambda r: r["lowpass"]), ("velocity < 100 Hz", lambda r: r.get("velocity_hz", 200) < 100),
          ("force quantised or samples dropped", lambda r: r.get("degraded", False)),
          ("sensor mounted reversed", lambda r: r.get("reversed", False)),

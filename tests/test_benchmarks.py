@@ -36,3 +36,27 @@ def test_a_coverage_is_marked_out_of_the_band_only_beyond_chance(accuracy):
     assert mark(0, 0) == ""
     rows = [{"ci": (0.0, 1.0), "true": 0.5}] * 130
     assert accuracy._coverage(rows, "est", "ci", "true") == "1.000 (n=130) ↑"
+
+
+def test_a_sweep_flight_without_a_vehicle_file_gets_the_defaults_as_a_user_does(accuracy):
+    """Without a vehicle file the analysis knows the mass and the tool spring (the flags
+    score.py gives), not the flight's controller: its F_on, T_imp and F_d are the
+    defaults'. Until 71258b2 the sweep gave the flight's own, drawn ones."""
+    from types import SimpleNamespace
+
+    from inspectfly_logs.config.params import Vehicle
+    from inspectfly_logs.sim import scenario_from_dict
+
+    spec = accuracy.draw_scenario(7, 2026, drawn_window=True)
+    scenario = scenario_from_dict(spec)
+    kind = {"command": True, "receive_lag": False, "lag_known": False}
+    res = SimpleNamespace(flight=SimpleNamespace(signals={}), scenario=scenario)
+    _, vehicle = accuracy.delivered(res, kind, 7)
+    defaults = Vehicle()
+    assert vehicle.vehicle.mass_kg == spec["vehicle"]["mass_kg"]
+    assert vehicle.vehicle.tool_stiffness_n_per_m == spec["vehicle"]["tool_stiffness_n_per_m"]
+    assert vehicle.vehicle.actuator_lag_s == defaults.vehicle.actuator_lag_s
+    for name in ("force_on_n", "impact_window_s", "desired_force_n"):
+        assert getattr(vehicle.controller, name) == getattr(defaults.controller, name) != getattr(
+            scenario.vehicle.controller, name)
+    assert vehicle.source == "flags"
