@@ -184,7 +184,7 @@ def delivered(res, kind: dict, i: int):
     if not kind["lag_known"]:
         # No vehicle file: as a user runs it (score.py too), the mass and the tool spring
         # given, all else the defaults' (τ_a 10 ms, T_imp, F_on, F_off, F_d, the gains).
-        # Until 71258b2 the flight's own controller stood in, its true T_imp and F_on.
+        # Before 5e7ff22 the flight's own controller stood in, its true T_imp and F_on.
         from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
 
         given = {"mass_kg": vehicle.vehicle.mass_kg, "tool_stiffness_n_per_m": vehicle.vehicle.tool_stiffness_n_per_m}
@@ -269,9 +269,9 @@ def _run_one(args: tuple[int, int, bool]) -> dict:
     for tc in truth["contacts"]:
         ours = next((cm for cm in an.contacts if cm.span.t_start <= tc["t_end"] and cm.span.t_end >= tc["t_start"]),
                     None)
-        contacts.append({"t_start": tc["t_start"], "t_end": tc["t_end"], "mean_true": tc["mean_force_n"], "rms_true": tc["force_error_rms_n"],
-                         "rms_noisy": None if tc["force_error_rms_n"] is None else math.hypot(tc["force_error_rms_n"],
-                                                                                              noise),
+        rms_true = tc["force_error_rms_n"]
+        contacts.append({"t_start": tc["t_start"], "t_end": tc["t_end"], "mean_true": tc["mean_force_n"],
+                         "rms_true": rms_true, "rms_noisy": None if rms_true is None else math.hypot(rms_true, noise),
                          "found": ours is not None, "mean": None if ours is None else ours.mean_force_n,
                          "rms": None if ours is None else ours.force_error_rms_n, "vehicle_file": kind["lag_known"]})
     return {"flight": i, "spec": spec, "kind": kind, "rows": rows, "contacts": contacts,

@@ -41,7 +41,7 @@ def test_a_coverage_is_marked_out_of_the_band_only_beyond_chance(accuracy):
 def test_a_sweep_flight_without_a_vehicle_file_gets_the_defaults_as_a_user_does(accuracy):
     """Without a vehicle file the analysis knows the mass and the tool spring (the flags
     score.py gives), not the flight's controller: its F_on, T_imp and F_d are the
-    defaults'. Until 71258b2 the sweep gave the flight's own, drawn ones."""
+    defaults'. Before 5e7ff22 the sweep gave the flight's own, drawn ones."""
     from types import SimpleNamespace
 
     from inspectfly_logs.config.params import Vehicle

@@ -197,8 +197,10 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
                         "rests on them all the same")
     surface = combine_surface(pulses, model.tool_stiffness)
     classification = classify(surface, library)
-    desired = ((c.desired_force_n, "the vehicle file's desired_force_n") if vehicle_from_file
-               else controller_desired_force(seg))
+    # F_d from the file only where it gives the controller (a file of the vehicle alone
+    # leaves the defaults' 2 N, which is no one's F_d)
+    desired = ((c.desired_force_n, "the vehicle file's desired_force_n")
+               if vehicle_from_file and "controller" in vehicle.sections else controller_desired_force(seg))
     contacts = [contact_metrics(seg, span, desired) for span in seg.contacts]
     for cm in contacts:
         if cm.force_error_rms_n is None:

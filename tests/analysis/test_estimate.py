@@ -256,6 +256,23 @@ def test_without_a_vehicle_file_the_contacts_error_is_about_the_f_d_the_controll
     assert cm.force_error_rms_n == pytest.approx(noisy_truth, rel=0.3)
 
 
+def test_a_vehicle_file_without_its_controller_leaves_f_d_to_the_log():
+    """A file of the vehicle alone (mass, tool spring) does not give `F_d`: the
+    defaults' 2 N is not this controller's 3 N, and about 2 N its contact never became
+    steady: no mean force, no error."""
+    from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
+
+    res = simulated({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3},
+                     "controller": {"desired_force_n": 3.0}})
+    v = res.scenario.vehicle.vehicle
+    vehicle = vehicle_from_dict({"vehicle": {"mass_kg": v.mass_kg, "tool_stiffness_n_per_m": v.tool_stiffness_n_per_m}},
+                                source="vehicle.toml", base=Vehicle())
+    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=True)
+    cm = an.contacts[0]
+    assert "controller saw" in cm.desired_from
+    assert cm.desired_force_n == pytest.approx(res.scenario.vehicle.controller.desired_force_n, abs=0.05)
+
+
 def test_a_tare_that_would_hold_a_touch_is_not_used():
     """A log that begins in contact: its first 0.1 s is no tare; the contact's own median."""
     from inspectfly_logs.analysis.estimate import controller_desired_force
