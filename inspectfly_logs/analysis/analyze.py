@@ -57,20 +57,26 @@ class Analysis:
 def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
     """The vehicle as the fits see it. An actuator lag from the user's vehicle file is
     trusted to ±15%, the default's only to physics.md's range; the contact law's F_d
-    and gains from the file to ±15%, the defaults' to ±100%."""
+    and gains from the file to ±15%, the defaults' to ±100%. Each only where the file
+    sets it: a file of the mass and the tool spring leaves the rest the defaults'."""
     v = vehicle.vehicle
     if v.mass_kg is None:
         raise ValueError("the vehicle has no mass")  # the pipeline asks for one before analysing
     lam = operational_inertia(float(v.mass_kg), v.inertia_kg_m2, v.arm_offset_m)
     c = vehicle.controller
-    spread = FORCE_GAIN_SIGMA_FILE if from_file else 1.0  # the contact law's F_d and gains, relative
+
+    def spread(key: str) -> float:  # the relative σ of a contact-law value
+        return FORCE_GAIN_SIGMA_FILE if from_file and vehicle.gives(f"controller.{key}") else 1.0
+
+    lag_given = from_file and vehicle.gives("vehicle.actuator_lag_s")
     return VehicleModel(lam, v.tool_stiffness_n_per_m, v.drag_n_s_per_m, v.actuator_lag_s, c.max_force_n,
                         force_on=c.force_on_n, controller_rate=c.rate_hz, impact_window=c.impact_window_s,
                         velocity_gain=c.kp_velocity, force_off=c.force_off_n, contact_time=c.contact_time_s,
-                        desired_force=c.desired_force_n, desired_force_sigma=spread * c.desired_force_n,
+                        desired_force=c.desired_force_n,
+                        desired_force_sigma=spread("desired_force_n") * c.desired_force_n,
                         force_gains=(c.kp_force, c.ki_force),
-                        force_gains_sigma=(spread * c.kp_force, spread * c.ki_force),
-                        actuator_lag_sigma=ACTUATOR_LAG_SIGMA_LN_FILE if from_file else ACTUATOR_LAG_SIGMA_LN)
+                        force_gains_sigma=(spread("kp_force") * c.kp_force, spread("ki_force") * c.ki_force),
+                        actuator_lag_sigma=ACTUATOR_LAG_SIGMA_LN_FILE if lag_given else ACTUATOR_LAG_SIGMA_LN)
 
 
 def _estimate(shared: tuple[Flight, Segmentation, VehicleModel, VelocityLag | None, list[PulseEstimate] | None],
@@ -197,10 +203,9 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
                         "rests on them all the same")
     surface = combine_surface(pulses, model.tool_stiffness)
     classification = classify(surface, library)
-    # F_d from the file only where it gives the controller (a file of the vehicle alone
-    # leaves the defaults' 2 N, which is no one's F_d)
+    # F_d from the file only where it sets it (else the defaults' 2 N, which is no one's)
     desired = ((c.desired_force_n, "the vehicle file's desired_force_n")
-               if vehicle_from_file and "controller" in vehicle.sections else controller_desired_force(seg))
+               if vehicle_from_file and vehicle.gives("controller.desired_force_n") else controller_desired_force(seg))
     contacts = [contact_metrics(seg, span, desired) for span in seg.contacts]
     for cm in contacts:
         if cm.force_error_rms_n is None:

@@ -4,7 +4,7 @@ disturbance and flight plan, from a scenario TOML, flags and `--set` overrides."
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -181,6 +181,9 @@ def scenario_from_dict(data: dict[str, dict[str, Any]]) -> Scenario:
     vehicle_data["vehicle"].setdefault("mass_kg", NOMINAL_MASS_KG)
     vehicle_data["controller"] = {**preset, **vehicle_data["controller"]}
     vehicle = vehicle_from_dict(vehicle_data, source="scenario")
+    # The simulator flies every value, set or default: as a vehicle file `sim` writes, all given
+    vehicle = replace(vehicle, given=frozenset(f"{name}.{f.name}" for name, cls in VEHICLE_SECTIONS.items()
+                                               for f in fields(cls)))
     if parts["sensors"].force_sign not in (1.0, -1.0):
         raise UsageError("sensors.force_sign must be 1 or -1")
     return Scenario(vehicle=vehicle, **parts)

@@ -106,3 +106,32 @@ def test_the_cores_counted_are_the_ones_this_process_may_use(monkeypatch):
     ticks = parallel.cpu_ticks()
     assert ticks is not None and ticks[2] == 1
     assert parallel.jobs_for(10, 2) == 1
+
+
+def test_a_vehicle_file_is_trusted_only_for_the_values_it_sets():
+    """A file of the mass and the tool spring does not give τ_a or the contact law: held
+    to the defaults' 10 ms and 2 N at a file's ±15%, a flight with another controller's
+    were fitted to the wrong ones. A scenario (the simulator's, or the file `sim`
+    writes) sets them all."""
+    from inspectfly_logs.analysis.estimate import (
+        ACTUATOR_LAG_SIGMA_LN,
+        ACTUATOR_LAG_SIGMA_LN_FILE,
+        FORCE_GAIN_SIGMA_FILE,
+    )
+    from inspectfly_logs.config.params import vehicle_from_dict
+    from inspectfly_logs.sim import scenario_from_dict
+
+    partial = vehicle_from_dict({"vehicle": {"mass_kg": 2.5, "tool_stiffness_n_per_m": 6e4}}, source="v.toml")
+    vm = analysis.vehicle_model(partial, from_file=True)
+    assert vm.actuator_lag_sigma == ACTUATOR_LAG_SIGMA_LN
+    assert vm.desired_force_sigma == pytest.approx(vm.desired_force)  # ±100%: the defaults'
+    lag_and_fd = vehicle_from_dict({"vehicle": {"actuator_lag_s": 0.012}, "controller": {"desired_force_n": 3.0}},
+                                   source="v.toml", base=partial)
+    vm = analysis.vehicle_model(lag_and_fd, from_file=True)
+    assert vm.actuator_lag_sigma == ACTUATOR_LAG_SIGMA_LN_FILE
+    assert vm.desired_force_sigma == pytest.approx(FORCE_GAIN_SIGMA_FILE * 3.0)
+    assert vm.force_gains_sigma == pytest.approx(vm.force_gains)  # the gains still the defaults'
+    scenario = scenario_from_dict({"surface": {"material": "wood"}}).vehicle
+    vm = analysis.vehicle_model(scenario, from_file=True)
+    assert vm.actuator_lag_sigma == ACTUATOR_LAG_SIGMA_LN_FILE
+    assert vm.force_gains_sigma == pytest.approx([FORCE_GAIN_SIGMA_FILE * g for g in vm.force_gains])
