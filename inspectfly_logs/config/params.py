@@ -72,12 +72,16 @@ class Vehicle:
     controller: ControllerParams = field(default_factory=ControllerParams)
     allocation: AllocationParams = field(default_factory=AllocationParams)
     source: str = "defaults"  # "flags", a file path, or "defaults"
-    sections: frozenset[str] = frozenset()  # the sections a file or the flags gave
-    given: frozenset[str] = frozenset()  # their keys, as "section.key": the rest are the defaults'
+    given: frozenset[str] = frozenset()  # the keys a file, the flags or a scenario set, as "section.key"
 
     def gives(self, key: str) -> bool:
-        """Whether a file, the flags or a scenario set `key` ("section.key")."""
+        """Whether `key` ("section.key") was set: the rest are the defaults'."""
         return key in self.given
+
+    @property
+    def sections(self) -> frozenset[str]:
+        """The sections that set a key."""
+        return frozenset(key.partition(".")[0] for key in self.given)
 
     @property
     def mass_kg(self) -> float | None:
@@ -146,8 +150,7 @@ def vehicle_from_dict(data: dict[str, Any], source: str, base: Vehicle | None = 
             raise UsageError(f"'{section}' must be a table in the vehicle file")
         parts[section] = update_params(getattr(base, section), section, content)
     keys = frozenset(f"{section}.{key}" for section, content in data.items() for key in content)
-    vehicle = replace(base, **parts, source=source, sections=base.sections | frozenset(parts),
-                      given=base.given | keys)
+    vehicle = replace(base, **parts, source=source, given=base.given | keys)
     c = vehicle.controller
     if c.force_off_n >= c.force_on_n:
         raise UsageError("controller.force_off_n must be below controller.force_on_n")

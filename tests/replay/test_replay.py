@@ -200,7 +200,8 @@ def test_a_replay_the_logged_state_disowns_is_not_used():
     wrong = vehicle_from_dict({"controller": {"impact_window_s": 0.2}}, "test", base=res.scenario.vehicle)
     command, note = replayed_command(res.flight, wrong)
     assert command is None and "the thrust was fitted instead" in note
-    defaults = replace(res.scenario.vehicle, sections=frozenset({"vehicle"}))  # a file without [controller]
+    vehicle_keys = frozenset(k for k in res.scenario.vehicle.given if k.startswith("vehicle."))
+    defaults = replace(res.scenario.vehicle, given=vehicle_keys)  # a file without [controller]
     assert replayed_command(res.flight, defaults) == (None, None)
 
 
