@@ -19,7 +19,7 @@ and the overrides given, and compares the two flights through the same analysis.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -28,7 +28,7 @@ from ..analysis.analyze import Analysis, analyze_flight
 from ..analysis.estimate import NUMERIC_ERRORS
 from ..analysis.segment import noise_sigma, orient
 from ..config.materials import Material
-from ..config.params import Vehicle
+from ..config.params import ControllerParams, Vehicle
 from ..core.contact import surface_stiffness
 from ..core.control import APPROACH, HOVER, HybridController, allocation_matrix, operational_inertia, rotor_speeds
 from ..errors import UsageError
@@ -124,6 +124,10 @@ def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) ->
 
 REPLAYED_MIN_STATE_AGREEMENT = 0.98  # with a logged state, the replay that stands in for a command
 REPLAYED_MAX_S = 600.0  # the replay runs tick by tick (about 4 µs a tick): a longer log keeps the fitted thrust
+# The controller's keys its command depends on: all but the mission's plan (when to
+# leave hover, how often), which a logged state gives the replay.
+PLAN_KEYS = frozenset({"hover_time_s", "hover_between_s", "approaches"})
+LAW_KEYS = tuple(f"controller.{f.name}" for f in fields(ControllerParams) if f.name not in PLAN_KEYS)
 
 
 def replayed_command(flight: Flight, vehicle: Vehicle, force_sign: float | None = None
@@ -133,10 +137,19 @@ def replayed_command(flight: Flight, vehicle: Vehicle, force_sign: float | None 
     pulse fits' thrust. Without it each impact's thrust is a fitted step, held through
     the impact window, which misses the contact and approach laws after it (cardboard
     and foam `K_t` 50–90% off in our sweep). Where the log has the state, the replay
-    must agree with it; else it is not used. (The signal, or None; a note for the report.)"""
+    must agree with it; else it is not used. A file that leaves some of the law's keys
+    to the defaults is replayed only where a logged state can check it: unchecked, the
+    defaults' law would stand in for the vehicle's as if it were known.
+    (The signal, or None; a note for the report.)"""
     if (flight.get("command") is not None or flight.get("velocity") is None or vehicle.mass_kg is None
             or "controller" not in vehicle.sections):
         return None, None
+    unset = [key.partition(".")[2] for key in LAW_KEYS if not vehicle.gives(key)]
+    if unset and flight.get("state") is None:
+        shown = ", ".join(unset[:4]) + (f" and {len(unset) - 4} more" if len(unset) > 4 else "")
+        return None, (f"no command logged; the vehicle file's controller was not replayed for the thrust: it leaves "
+                      f"{shown} to the defaults, and no state is logged to check a replay against, so the thrust "
+                      "was fitted")
     force = flight.signals["force"]
     span = float(force.t[-1] - force.t[0]) if len(force) > 1 else 0.0
     if span > REPLAYED_MAX_S:

@@ -205,6 +205,28 @@ def test_a_replay_the_logged_state_disowns_is_not_used():
     assert replayed_command(res.flight, defaults) == (None, None)
 
 
+def test_a_partial_controller_is_replayed_only_where_a_logged_state_checks_it():
+    """A file that sets a key or two of `[controller]` leaves the rest of the law to the
+    defaults: unchecked, that replay would stand in for the vehicle's controller as if
+    it were known. With the logged state it is checked (here the flight flew the
+    defaults' law, so it agrees and is used)."""
+    from inspectfly_logs.replay.replay import LAW_KEYS, replayed_command
+
+    res = simulated(NO_COMMAND_CONTACT)
+    del res.flight.signals["command"]
+    vehicle_keys = frozenset(k for k in res.scenario.vehicle.given if k.startswith("vehicle."))
+    partial = replace(res.scenario.vehicle, given=vehicle_keys | {"controller.desired_force_n"})
+    command, note = replayed_command(res.flight, partial)
+    assert command is not None and "replayed" in note
+    whole = replace(res.scenario.vehicle, given=vehicle_keys | set(LAW_KEYS))
+    state = res.flight.signals.pop("state")
+    command, note = replayed_command(res.flight, partial)
+    assert command is None and "leaves rate_hz, max_force_n" in note and "the thrust was fitted" in note
+    command, note = replayed_command(res.flight, whole)
+    assert command is not None and "replayed" in note
+    res.flight.signals["state"] = state
+
+
 def test_the_report_says_the_command_was_replayed(tmp_path):
     """End to end: a log without a command, its vehicle file beside it."""
     from inspectfly_logs.options import AnalyzeOptions
