@@ -116,8 +116,6 @@ def reads_log(*, analysis: bool = True, bounce_gap: bool = True, vehicle: Any = 
 
         @functools.wraps(command)
         def run(**given: Any) -> None:
-            from .pipeline import AnalyzeOptions
-
             values = {name: given.pop(name, default) for name, (_, default) in shared.items()}
             opts = AnalyzeOptions({name: values[name] for name in _SELECTORS}, values["vehicle"],
                                   values.get("mass"), values.get("tool_stiffness"), values.get("materials"),
@@ -229,12 +227,13 @@ def analyze(
 ) -> None:
     """Segment a flight, estimate CoR and stiffness per impact, classify the surface."""
     from .pipeline import analyze_log
-    from .report.analysis import build_report, render_markdown, render_text, to_json, write_report_dir
 
     _check_rrd(rerun, "--rerun")
     _check_output(log, out, "--out")
     _check_output(log, rerun, "--rerun")
     analysis, signals, vehicle_from = analyze_log(log, opts)
+    from .report.analysis import build_report, render_markdown, render_text, to_json, write_report_dir
+
     report = build_report(analysis, signals, vehicle_from)
     written: list[Path] = []
     if out is not None:

@@ -1,21 +1,24 @@
 """From a log path to a report: read, choose signals, resolve the vehicle, analyse.
 
 Checks happen in the contract's order: the arguments, then reading the log (exit 3),
-then finding the signals (exit 4), then the vehicle (exit 2).
+then finding the signals (exit 4), then the vehicle (exit 2). The analysis (scipy's
+0.5 s of imports) is imported once the log has been read: a damaged or wrong log is
+told at once.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from .analysis.analyze import Analysis, analyze_flight
 from .config.materials import load_library
 from .config.vehicle import find_vehicle_file, resolve_vehicle
 from .errors import UsageError
 from .io import RoleReport, choose_signals, open_log, read_flight
 from .options import AnalyzeOptions, check_options
-from .replay.replay import replayed_command
+
+if TYPE_CHECKING:
+    from .analysis.analyze import Analysis
 
 
 def signals_section(reports: dict[str, RoleReport], flight) -> dict[str, dict[str, Any]]:
@@ -49,6 +52,9 @@ def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, di
                          "(no NAME.vehicle.toml or vehicle.toml was found beside the log)")
     if found is not None:
         flight.source.warnings.append(f"vehicle file found beside the log: {found}")
+    from .analysis.analyze import analyze_flight
+    from .replay.replay import replayed_command
+
     # A given selector fixes the sign: the reader has already applied its '-' (negated once, here never again).
     force_choice = reports["force"].choice
     force_sign = 1.0 if force_choice is not None and force_choice.reason.startswith("given") else None

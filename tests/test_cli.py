@@ -108,6 +108,22 @@ def test_help_is_light():
     assert "HEAVY []" in result.stdout, result.stdout + result.stderr
 
 
+def test_info_and_a_bad_log_do_not_wait_for_the_analysis_to_import(tmp_path):
+    # scipy.optimize and the fits cost 0.5–0.7 s of imports: `info` needs neither, and
+    # `analyze` tells a damaged log before it needs them (both imported them first).
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    for argv in (["info", str(FIXTURES / "wood_bounce.mcap")], ["analyze", str(empty), "--mass", "2"]):
+        code = (f"import sys; sys.argv=['inspectfly', *{argv!r}]\n"
+                "from inspectfly_logs import cli\n"
+                "try:\n    cli.main()\nexcept SystemExit as e:\n    print('EXIT', e.code)\n"
+                "print('LOADED', sorted(m for m in ('scipy.optimize', 'inspectfly_logs.analysis.estimate') "
+                "if m in sys.modules))")
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert "LOADED []" in result.stdout, argv[0] + ": " + result.stdout + result.stderr
+    assert "EXIT 3" in result.stdout
+
+
 def test_the_command_runs_one_blas_thread_unless_told_otherwise():
     # numpy's and scipy's thread pools cost a short log a sixth of its CPU (cli._single_threaded_blas).
     code = ("import os, sys; sys.argv=['inspectfly','--help']\n"
