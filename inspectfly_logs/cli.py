@@ -232,6 +232,7 @@ def analyze(
     _check_output(log, out, "--out")
     _check_output(log, rerun, "--rerun")
     analysis, signals, vehicle_from = analyze_log(log, opts)
+    # The report imports the analysis: only now, so that a damaged log is told at once.
     from .report.analysis import build_report, render_markdown, render_text, to_json, write_report_dir
 
     report = build_report(analysis, signals, vehicle_from)

@@ -223,8 +223,7 @@ def test_a_partial_controller_is_replayed_only_where_a_logged_state_checks_it():
     command, note = replayed_command(res.flight, partial)
     assert command is None and "leaves rate_hz, max_force_n" in note and "the thrust was fitted" in note
     command, note = replayed_command(res.flight, whole)
-    assert command is not None and "replayed" in note
-    res.flight.signals["state"] = state
+    assert command is not None and "replayed" in note and state is not None
 
 
 def test_the_report_says_the_command_was_replayed(tmp_path):
