@@ -277,21 +277,25 @@ def replay(
 ) -> None:
     """Replay the hybrid controller over the log; compare it with the logged one; what-if flights."""
     from .pipeline import analyze_log
-    from .replay.replay import replay as run_replay
-    from .replay.replay import what_if as run_what_if
-    from .report.analysis import to_json
-    from .report.replay import build_replay_report, render_replay_text, write_replay_dir
-    from .sim.scenario import merge, parse_assignment
 
     overrides: dict[str, dict[str, Any]] = {}
-    for assignment in set_ or []:
-        overrides = merge(overrides, parse_assignment(assignment))
+    if set_:
+        from .sim.scenario import merge, parse_assignment  # the simulator's: scipy's imports
+
+        for assignment in set_:
+            overrides = merge(overrides, parse_assignment(assignment))
     if overrides and not what_if:
         raise typer.BadParameter("--set changes a what-if flight: add --what-if", param_hint="--set")
     _check_rrd(rerun, "--rerun")
     _check_output(log, out, "--out")
     _check_output(log, rerun, "--rerun")
     analysis, _, vehicle_from = analyze_log(log, opts)
+    # Imported only now, like analyze's report, so that a damaged log is told at once.
+    from .replay.replay import replay as run_replay
+    from .replay.replay import what_if as run_what_if
+    from .report.analysis import to_json
+    from .report.replay import build_replay_report, render_replay_text, write_replay_dir
+
     rp = run_replay(analysis.flight, analysis.vehicle, analysis.segmentation.sign)
     wi = None
     if what_if:

@@ -110,10 +110,12 @@ def test_help_is_light():
 
 def test_info_and_a_bad_log_do_not_wait_for_the_analysis_to_import(tmp_path):
     # scipy.optimize and the fits cost 0.5–0.7 s of imports: `info` needs neither, and
-    # `analyze` tells a damaged log before it needs them (both imported them first).
+    # `analyze` and `replay` tell a damaged log before they need them (all three
+    # imported them first).
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
-    for argv in (["info", str(FIXTURES / "wood_bounce.mcap")], ["analyze", str(empty), "--mass", "2"]):
+    for argv in (["info", str(FIXTURES / "wood_bounce.mcap")], ["replay", str(empty), "--mass", "2"],
+                 ["analyze", str(empty), "--mass", "2"]):
         code = (f"import sys; sys.argv=['inspectfly', *{argv!r}]\n"
                 "from inspectfly_logs import cli\n"
                 "try:\n    cli.main()\nexcept SystemExit as e:\n    print('EXIT', e.code)\n"
