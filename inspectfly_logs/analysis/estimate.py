@@ -61,7 +61,7 @@ from ..core.dynamics import (
     mode_matrix,
     picoseconds,
 )
-from ..core.sensor import first_order, lowpass_samples
+from ..core.sensor import LowpassGrid, first_order
 from ..flight import ControllerState, Flight, Signal
 from .segment import ContactSpan, Pulse, Segmentation
 
@@ -199,7 +199,7 @@ class Thrust:
         self.period = float(np.median(np.diff(self.tk))) if self.tk.size > 1 else 2e-3
 
     def _index(self, t: np.ndarray) -> np.ndarray:
-        return np.clip(np.searchsorted(self.tk, t, side="right") - 1, 0, max(self.tk.size - 1, 0))
+        return np.minimum(np.maximum(np.searchsorted(self.tk, t, side="right") - 1, 0), max(self.tk.size - 1, 0))
 
     def command(self, t: np.ndarray | float) -> np.ndarray:
         return self.uk[self._index(np.atleast_1d(t))]
@@ -272,6 +272,7 @@ def _velocities(fit: PulseFit) -> np.ndarray:
 
 
 SUBSTEPS = 4  # separation searched on a grid of a quarter step, then refined to ROOT_TOL_S
+_SUBSTEP_FRACTIONS = np.arange(1, SUBSTEPS + 1) / SUBSTEPS
 ROOT_TOL_S = 1e-10
 
 
@@ -378,6 +379,11 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     if gain or d_kp or d_ki:
         traj.tangents_ok = False  # a law's gains (their sensitivities): derivatives not carried
     i, n = 0, points.size - 1
+    # Where a run under one command must end: the command or its derivatives change, or
+    # the window ends (the laws after it rewrite only the commands they reach, and a run
+    # is merged only before them).
+    ends = np.flatnonzero((commands[1:n] != commands[: n - 1]) | dsteps[1:n]
+                          | ((points[1:n] < exit_) != (points[: n - 1] < exit_))) + 1
     while i < n:  # contact: runs of steps under one command
         j = i + 1
         if points[i] >= exit_ and traj.law is None:
@@ -402,9 +408,9 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             z[U] = commands[i] + gain * (float(z[V]) - v_exit)  # its velocity feedback, each tick
             commands[i] = z[U]
         else:
-            while not slope and j < n and commands[j] == commands[i] and (points[j] < exit_) == (points[i] < exit_) \
-                    and not dsteps[j]:
-                j += 1
+            if not slope:
+                after = int(np.searchsorted(ends, i, side="right"))
+                j = int(ends[after]) if after < ends.size else n
             z[U] = commands[i]
             dz[U] = dcommands[i]
         if slope:  # held over each command's step at its middle's value
@@ -497,6 +503,7 @@ class _ContactRun:
         self._sep_row = np.zeros(N_STATE)  # the separation function as a row on the state
         self._sep_row[Y], self._sep_row[V] = m.k_contact, m.c_contact
         self._sep_row[ONE] = -m.k_contact * (m.wall or 0.0)
+        self._sep_weights = np.array([m.k_contact, m.c_contact, 0.0])  # ... on the modal motion's (y, v, a)
 
     def step_without_separation(self, z: np.ndarray, length: float) -> np.ndarray | None:
         """The transition matrix one step on, where the separation function keeps its
@@ -513,8 +520,8 @@ class _ContactRun:
             phis = np.array(closed) if closed[0] is not None else expm(self.matrix[None] * taus[:, None, None])
             kept = self._steps[key] = (np.einsum("j,qjk->qk", self._sep_row, phis), phis[-1])
         rows, phi = kept
-        values = rows @ z
-        if np.any((values[:-1] > 0.0) & (values[1:] <= 0.0)):
+        values = (rows @ z).tolist()  # a handful: Python's comparisons are faster than numpy's here
+        if any(a > 0.0 and b <= 0.0 for a, b in zip(values[:-1], values[1:])):
             return None
         return phi
 
@@ -522,7 +529,7 @@ class _ContactRun:
         """`τ ↦ K_t·(y − y_w) + c_t·v` from `z`, for arrays of τ."""
         m = self.model
         if self.modal.ok:
-            level, w = self.modal.combination(z, np.array([m.k_contact, m.c_contact, 0.0]))
+            level, w = self.modal.combination(z, self._sep_weights)
             level -= m.k_contact * (m.wall or 0.0)
             lam = self.modal.lam
             return lambda taus: level + (np.exp(np.multiply.outer(taus, lam)) @ w).real
@@ -536,8 +543,7 @@ class _ContactRun:
     def separation(self, z: np.ndarray, offsets: np.ndarray) -> float | None:
         """The first separation after the run's start, `offsets` its step boundaries."""
         lengths = np.diff(offsets)
-        frac = np.arange(1, SUBSTEPS + 1) / SUBSTEPS
-        taus = np.concatenate([[0.0], (offsets[:-1, None] + lengths[:, None] * frac[None, :]).ravel()])
+        taus = np.concatenate([[0.0], (offsets[:-1, None] + lengths[:, None] * _SUBSTEP_FRACTIONS[None, :]).ravel()])
         sep = self._separation_function(z)
         values = sep(taus)
         hits = np.nonzero((values[:-1] > 0.0) & (values[1:] <= 0.0))[0]
@@ -1035,12 +1041,24 @@ def _sensed(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: 
             return np.where((s >= t0)[:, None], traj.force_at(np.maximum(s, t0), tangents=True), 0.0)
         return np.where(s >= t0, traj.force_at(np.maximum(s, t0)), 0.0)
 
-    if not tau > 0.0:
+    if not tau > 0.0 or times.size == 0:
         return force(times)
     start = np.zeros(1 + traj.n_tangents)  # the derivatives start from 0: the measured force does not move
     start[0] = before
-    return lowpass_samples(times, t_before, start if tangents else before, force, tau, substeps=substeps,
-                           breaks=(t0,))
+    return _lowpass_grid(times, t_before, substeps, t0).filter(force, start if tangents else before, tau)
+
+
+_GRIDS: dict[tuple, LowpassGrid] = {}  # a fit's last few windows' low-pass grids: its Jacobian's columns reuse them
+
+
+def _lowpass_grid(times: np.ndarray, t_before: float, substeps: int, t0: float) -> LowpassGrid:
+    key = (times.tobytes(), t_before, substeps, t0)
+    grid = _GRIDS.get(key)
+    if grid is None:
+        if len(_GRIDS) >= 16:
+            _GRIDS.clear()
+        grid = _GRIDS[key] = LowpassGrid(times, t_before, substeps, breaks=(t0,))
+    return grid
 
 
 def fitted_force(seg: Segmentation, est: PulseEstimate) -> tuple[np.ndarray, np.ndarray] | None:

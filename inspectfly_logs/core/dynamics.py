@@ -266,7 +266,7 @@ class Trajectory:
         """Exact states (n, 9) and modes (n,) at times `t` (within the simulated span)."""
         times = np.atleast_1d(np.asarray(t, dtype=float))
         t0 = self._t0[: self._n]
-        idx = np.clip(np.searchsorted(t0, times, side="right") - 1, 0, self._n - 1)
+        idx = np.minimum(np.maximum(np.searchsorted(t0, times, side="right") - 1, 0), self._n - 1)  # not np.clip: slow
         modes = self._modes[idx]
         tau = times - t0[idx]
         z0 = self._z0[idx]
@@ -286,7 +286,7 @@ class Trajectory:
         if self.axis.wall is None:
             return out
         t0 = self._t0[: self._n]
-        idx = np.clip(np.searchsorted(t0, times, side="right") - 1, 0, self._n - 1)
+        idx = np.minimum(np.maximum(np.searchsorted(t0, times, side="right") - 1, 0), self._n - 1)  # not np.clip: slow
         inside = self._modes[idx] == Mode.CONTACT
         if not inside.any():
             return out

@@ -32,34 +32,63 @@ def lowpass_samples(times: np.ndarray, t_prev: float, y_prev: float | np.ndarray
         return times.copy()
     if not tau > 0.0:
         return force_at(times)
-    edges = np.concatenate([[t_prev], times])
-    frac = np.arange(substeps) / substeps
-    node_t = np.concatenate([(edges[:-1, None] + np.diff(edges)[:, None] * frac[None, :]).ravel(), times[-1:]])
-    br = np.sort(np.asarray(breaks, dtype=float))
-    br = br[(br > t_prev) & (br < times[-1])]
-    if not br.size:
-        x = force_at(node_t)
-    else:  # each break twice: its left limit before any node at its time, its right limit after
-        left_at, right_at = np.searchsorted(node_t, br, side="left"), np.searchsorted(node_t, br, side="right")
-        k = node_t.size
-        x_all = force_at(np.concatenate([node_t, np.nextafter(br, -np.inf), br]))  # one call: the input's cost
-        x, x_left, x_right = x_all[:k], x_all[k : k + br.size], x_all[k + br.size :]
-        shift = np.arange(br.size)  # np.insert's indices are the original array's
-        node_t = np.insert(np.insert(node_t, right_at, br), left_at + shift, br)
-        x = np.insert(np.insert(x, right_at, x_right, axis=0), left_at + shift, x_left, axis=0)
-    a, b = node_t[:-1], node_t[1:]
-    xa, xb = x[:-1], x[1:]
-    r = (b - a) / tau
-    one_minus_e = -np.expm1(-r)
-    # g = 1 − (1 − e)/r: the ramp's share; its series where r is tiny (and 0 at r = 0)
-    g = 0.5 * r
-    big = r >= 1e-6
-    g[big] = 1.0 - one_minus_e[big] / r[big]
-    if x.ndim > 1:
-        one_minus_e, g = one_minus_e[:, None], g[:, None]
-    contribution = one_minus_e * xa + (xb - xa) * g  # at the segment's end b
-    y = _decayed_sums(node_t, contribution, y_prev, tau)
-    return y[np.searchsorted(node_t, times, side="right") - 1]
+    return LowpassGrid(times, t_prev, substeps, breaks).filter(force_at, y_prev, tau)
+
+
+class LowpassGrid:
+    """`lowpass_samples`'s nodes for one set of sample times, start and breaks, and the
+    filter's weights on them for each time constant used: a fit filters a new input on
+    the same grid many times (each of its Jacobian's columns), and building the grid
+    cost as much as the filtering."""
+
+    def __init__(self, times: np.ndarray, t_prev: float, substeps: int = 2,
+                 breaks: Sequence[float] | np.ndarray = ()) -> None:
+        edges = np.concatenate([[t_prev], times])
+        frac = np.arange(substeps) / substeps
+        node_t = np.concatenate([(edges[:-1, None] + np.diff(edges)[:, None] * frac[None, :]).ravel(), times[-1:]])
+        br = np.sort(np.asarray(breaks, dtype=float))
+        br = br[(br > t_prev) & (br < times[-1])]
+        self.order: np.ndarray | None = None  # the query's values in node order, where breaks were added
+        if not br.size:
+            self.query_t = self.nodes = node_t
+        else:  # each break twice: its left limit before any node at its time, its right limit after
+            left_at, right_at = np.searchsorted(node_t, br, side="left"), np.searchsorted(node_t, br, side="right")
+            k = node_t.size
+            self.query_t = np.concatenate([node_t, np.nextafter(br, -np.inf), br])  # one call: the input's cost
+            shift = np.arange(br.size)  # np.insert's indices are the original array's
+            self.nodes = np.insert(np.insert(node_t, right_at, br), left_at + shift, br)
+            self.order = np.insert(np.insert(np.arange(k), right_at, k + br.size + shift), left_at + shift, k + shift)
+        self.pick = np.searchsorted(self.nodes, times, side="right") - 1
+        self._weights: dict[float, tuple[np.ndarray, np.ndarray, list]] = {}
+
+    def weights(self, tau: float) -> tuple[np.ndarray, np.ndarray, list]:
+        """Each segment's step share `1 − e^{−r}` and ramp share `g`, and the running
+        sums' blocks (`_decay_blocks`), for time constant `tau`."""
+        kept = self._weights.get(tau)
+        if kept is None:
+            if len(self._weights) > 8:
+                self._weights.clear()
+            a, b = self.nodes[:-1], self.nodes[1:]
+            r = (b - a) / tau
+            one_minus_e = -np.expm1(-r)
+            # g = 1 − (1 − e)/r: the ramp's share; its series where r is tiny (and 0 at r = 0)
+            g = 0.5 * r
+            big = r >= 1e-6
+            g[big] = 1.0 - one_minus_e[big] / r[big]
+            kept = self._weights[tau] = (one_minus_e, g, _decay_blocks(self.nodes, tau))
+        return kept
+
+    def filter(self, force_at: Input, y_prev: float | np.ndarray, tau: float) -> np.ndarray:
+        """The filter's output at the sample times for input `force_at` (`lowpass_samples`)."""
+        x = force_at(self.query_t)
+        if self.order is not None:
+            x = x[self.order]
+        one_minus_e, g, blocks = self.weights(tau)
+        xa, xb = x[:-1], x[1:]
+        if x.ndim > 1:
+            one_minus_e, g = one_minus_e[:, None], g[:, None]
+        contribution = one_minus_e * xa + (xb - xa) * g  # at the segment's end b
+        return _run_blocks(blocks, contribution, y_prev)[self.pick]
 
 
 _BLOCK = 400.0  # time constants a block of the running sum spans (e^400 is far from overflow)
@@ -72,24 +101,43 @@ def _decayed_sums(node_t: np.ndarray, contribution: np.ndarray, y0: float | np.n
     _FORGETS time constants forget the past to double precision (a filter much faster
     than the samples): there y is the contribution alone. Columns of `contribution`
     (n − 1, k) are filtered apart."""
+    return _run_blocks(_decay_blocks(node_t, tau), contribution, y0)
+
+
+def _decay_blocks(node_t: np.ndarray, tau: float) -> list:
+    """`_decayed_sums`'s blocks for these nodes and `tau`: (start, end, None) for a run of
+    forgetting steps, (start, end, (e^{−rel}, e^{rel})) for a running sum."""
     u = (node_t - node_t[0]) / tau
-    y = np.empty((node_t.size, *contribution.shape[1:]))
-    y[0] = y0
+    blocks: list = [node_t.size]
     slow = np.flatnonzero(np.diff(u) <= _FORGETS)  # the steps that remember
     start, last = 0, node_t.size - 1
     while start < last:
         if u[start + 1] - u[start] > _FORGETS:  # a run of forgetting steps, at once
             k = int(np.searchsorted(slow, start))
             end = int(slow[k]) if k < slow.size else last
-            y[start + 1 : end + 1] = contribution[start:end]
+            blocks.append((start, end, None))
             start = end
             continue
         end = max(int(np.searchsorted(u, u[start] + _BLOCK, side="right")) - 1, start + 1)
         rel = u[start + 1 : end + 1] - u[start]
-        if contribution.ndim > 1:
-            rel = rel[:, None]
-        y[start + 1 : end + 1] = np.exp(-rel) * (y[start] + np.cumsum(contribution[start:end] * np.exp(rel), axis=0))
+        blocks.append((start, end, (np.exp(-rel), np.exp(rel))))
         start = end
+    return blocks
+
+
+def _run_blocks(blocks: list, contribution: np.ndarray, y0: float | np.ndarray) -> np.ndarray:
+    """The recurrence over `_decay_blocks`'s blocks."""
+    y = np.empty((blocks[0], *contribution.shape[1:]))
+    y[0] = y0
+    column = contribution.ndim > 1
+    for start, end, factors in blocks[1:]:
+        if factors is None:
+            y[start + 1 : end + 1] = contribution[start:end]
+            continue
+        down, up = factors
+        if column:
+            down, up = down[:, None], up[:, None]
+        y[start + 1 : end + 1] = down * (y[start] + np.cumsum(contribution[start:end] * up, axis=0))
     return y
 
 
