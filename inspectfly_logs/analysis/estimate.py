@@ -276,7 +276,10 @@ _SUBSTEP_FRACTIONS = np.arange(1, SUBSTEPS + 1) / SUBSTEPS
 ROOT_TOL_S = 1e-10
 
 
-LINEAR_PARAMS = (2, 5, BEFORE_PARAM, AFTER_PARAM)  # _fly's parameters the motion is linear in (v⁻, the levels)
+T0_PARAM = 3  # the touch time's place in _fly's parameters (and in fit_pulse's x)
+# _fly's parameters whose derivatives a flight carries: v⁻ and the levels (the motion is
+# linear in them), and the touch time t0 (the motion from a later start)
+TANGENT_PARAMS = (2, T0_PARAM, 5, BEFORE_PARAM, AFTER_PARAM)
 FILTER_X = 4  # the sensor's low-pass constant's place in fit_pulse's x (τ/h), which _fly does not see
 
 
@@ -291,11 +294,14 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     at the separation, relaxes as exp(−K_t·t/c_t)): the touch meets it deformed by s₀,
     and the force begins at K_t·s₀ + c_t·v⁻.
 
-    `tangents` (of LINEAR_PARAMS): the motion's derivatives by them are carried along
-    (`Trajectory.carry_tangents`): the states are linear in them, so their derivatives
-    move with the same transition matrices, and the contact force is continuous at the
+    `tangents` (of TANGENT_PARAMS): the motion's derivatives by them are carried along
+    (`Trajectory.carry_tangents`): the states are linear in v⁻ and the levels, so their
+    derivatives move with the same transition matrices; so does t0's, from `−M·z₀` plus
+    what of z₀ moves with t0 (the motion's own rate at the touch, taken back: the
+    inputs after it keep their times). The contact force is continuous at the
     separation, so moving it adds nothing (after it the force and its derivatives are
-    0). Where the flight touches again after it, `traj.tangents_ok` is False.
+    0). Where the flight touches again after it, or a law's feedback runs from the
+    touch, `traj.tangents_ok` is False.
 
     Until the separation the motion is the contact mode's closed form, evaluated at a
     run of steps at once (ModalMotion): one run while the thrust's command holds (all of
@@ -317,11 +323,15 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     z[ONE], z[V] = 1.0, v_in
     if 2 in col:
         dz[V, col[2]] = 1.0
+    moved = np.zeros(N_STATE)  # what of the touch's state moves with t0 (the t0 tangent's start, `−M·z₀` besides)
     if relaxing is not None:
         z[Y] = z[S] = _deformation_left(k, model.c_contact, t0, relaxing)
+        if t0 > relaxing[0]:
+            moved[Y] = moved[S] = -z[Y] * k / model.c_contact  # its relaxation, exp(−K_t·t/c_t)
     exit_ = math.inf
     if thrust is not None:
         z[A], z[U] = float(thrust.at(t0)[0]), float(thrust.command(t0)[0])
+        moved[A] = (z[U] - z[A]) / thrust.lag if thrust.lag > 0 else 0.0  # the logged thrust keeps its times
         breaks = thrust.breaks(t0, t_end)
     else:
         # No command logged: the command holds the steady approach's (drag·v⁻; a following
@@ -417,6 +427,13 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             z[D] = theta[5] + slope * (0.5 * float(points[i] + points[j]) - t0)
             if BEFORE_PARAM in col:
                 dz[D, col[BEFORE_PARAM]] = 0.5 * float(points[i] + points[j]) - t0
+            if T0_PARAM in col:
+                dz[D, col[T0_PARAM]] = -slope * (0.5 if i == 0 else 1.0)
+        if i == 0 and T0_PARAM in col:  # the motion from a later start, under the first step's command
+            moved[D] = dz[D, col[T0_PARAM]]
+            dz[:, col[T0_PARAM]] = moved - contact.matrix @ z
+            if traj.law is not None:
+                traj.tangents_ok = False  # a law's feedback from the touch: not carried
         traj.append(float(points[i]), Mode.CONTACT, z, dz)
         if j == i + 1 and (phi := contact.step_without_separation(z, float(points[j] - points[i]))) is not None:
             z, dz, i = phi @ z, phi @ dz, j  # a logged command's step: most are, and most stay in contact
@@ -516,8 +533,9 @@ class _ContactRun:
             if len(self._steps) > 256:
                 self._steps.clear()
             taus = (key * 1e-12) * np.arange(SUBSTEPS + 1) / SUBSTEPS
-            closed = [self.modal.transition(float(tau)) for tau in taus]
-            phis = np.array(closed) if closed[0] is not None else expm(self.matrix[None] * taus[:, None, None])
+            phis = self.modal.transitions(taus)
+            if phis is None:
+                phis = expm(self.matrix[None] * taus[:, None, None])
             kept = self._steps[key] = (np.einsum("j,qjk->qk", self._sep_row, phis), phis[-1])
         rows, phi = kept
         values = (rows @ z).tolist()  # a handful: Python's comparisons are faster than numpy's here
@@ -664,11 +682,12 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     flown: dict[str, Any] = {}  # resid's last x, its flight and residuals
 
     def jacobian(x: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
-        """resid's Jacobian. The linear parameters' columns (v⁻ and the thrust's or the
-        disturbance's levels) from the derivatives the flight at x carried; the filter's
-        from that flight too (the filter acts on its force alone, and a flight is most
-        of an evaluation's cost); the others by forward differences with scipy's steps
-        ('2-point')."""
+        """resid's Jacobian. The tangent parameters' columns (v⁻, t0 and the thrust's or
+        the disturbance's levels) from the derivatives the flight at x carried; the
+        filter's from that flight too (the filter acts on its force alone, and a flight
+        is most of an evaluation's cost), and so is the part of t0's that moves the
+        touch's force step through the filter; the others by forward differences with
+        scipy's steps ('2-point')."""
         if "x" not in flown or not np.array_equal(flown["x"], x) or not flown["linear"]:
             resid(x)
         r0, traj, dsensed, linear = flown["r"], flown["traj"], flown["dsensed"], flown["linear"]
@@ -680,6 +699,10 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                 unit[i] = 1.0
                 jac[: tt.size, i] = dsensed @ dtheta[i, list(linear)]
                 jac[tt.size :, i] = priors(x + unit, traj.law) - priors(x, traj.law)  # linear: exact
+                if i == T0_PARAM:  # the force's step at the touch, moved on the same flight
+                    step = _forward_step(float(x[i]), float(lb[i]), float(ub[i]))
+                    sensed = _sensed(traj, tt, x[i] + step, x[FILTER_X] * h, before, t_before, substeps)
+                    jac[: tt.size, i] += ((sensed - ff) / s - r0[: tt.size]) / step
                 continue
             step = _forward_step(float(x[i]), float(lb[i]), float(ub[i]))
             if i == FILTER_X:
@@ -695,11 +718,11 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
 
     def theta_map(size: int) -> tuple[np.ndarray, tuple[int, ...], frozenset[int]]:
         """d theta / d x (theta(x) is linear in x: a reordering, and a₀ = drag·v⁻ held),
-        theta's linear parameters (LINEAR_PARAMS it has), and the x whose columns they
+        theta's tangent parameters (TANGENT_PARAMS it has), and the x whose columns they
         give (those that move only them), once a fit."""
         if "dtheta" not in flown:
             dtheta = np.array([theta(np.eye(size)[i]) for i in range(size)])
-            linear = tuple(q for q in LINEAR_PARAMS if q < dtheta.shape[1])
+            linear = tuple(q for q in TANGENT_PARAMS if q < dtheta.shape[1])
             analytic = frozenset(i for i in range(size) if set(np.flatnonzero(dtheta[i])) <= set(linear))
             flown["dtheta"] = (dtheta, linear, analytic)
         return flown["dtheta"]

@@ -172,6 +172,23 @@ class ModalMotion:
         phi[oc] = self.out_dyn @ (tau * self.to_eq - integral @ self.to_eq) + self.out_const * tau
         return phi
 
+    def transitions(self, taus: np.ndarray) -> np.ndarray | None:
+        """`transition` at each of `taus` (n,), (n, 9, 9) at once: the same products, a
+        matrix each (bit for bit the same)."""
+        if not (self.ok and self.integrable):
+            return None
+        lt = np.multiply.outer(taus, self.lam)[:, None, :]
+        along = ((self.vec * np.exp(lt)) @ self.vec_inv).real
+        integral = ((self.vec * (np.expm1(lt) / self.lam)) @ self.vec_inv).real
+        phi = np.repeat(np.eye(N_STATE)[None], taus.size, axis=0)
+        dd, dc, od, oc = self._blocks
+        phi[(slice(None), *dd)] = along
+        phi[(slice(None), *dc)] = self.to_eq - along @ self.to_eq
+        phi[(slice(None), *od)] = self.out_dyn @ integral
+        phi[(slice(None), *oc)] = (self.out_dyn @ (taus[:, None, None] * self.to_eq - integral @ self.to_eq)
+                                   + self.out_const * taus[:, None, None])
+        return phi
+
     def yv(self, z0: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """`(y, v)` (n, 2) at offsets `tau` (n,) from states `z0` (n, 9); or (n, k, 2) from
         (n, k, 9), a row's k states (a state and its derivatives) at its one offset."""

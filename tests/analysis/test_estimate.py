@@ -950,12 +950,15 @@ def test_a_held_contact_fits_its_disturbance_drifting_over_the_window():
 
 @pytest.mark.parametrize("flight, command", [("248", False), ("48", True), ("9", True), ("37", False)])
 def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, command):
-    """The fit's Jacobian takes its linear parameters' columns (v⁻, the thrust's or the
-    disturbance's levels, the disturbance's drift) from the derivatives the flight
-    carries, the filter's from the same flight: each equals the forward difference of
-    the residuals (scipy's '2-point'), under the contact law without a command (248),
-    with a surface still relaxing (48), a held contact's drift (9) and a push before
-    the touch (37)."""
+    """The fit's Jacobian takes its tangent parameters' columns (v⁻, the touch time t0,
+    the thrust's or the disturbance's levels, the disturbance's drift) from the
+    derivatives the flight carries, the filter's from the same flight: each equals the
+    forward difference of the residuals (scipy's '2-point'), under the contact law
+    without a command (248), with a surface still relaxing (48: t0 moves its
+    deformation, and the logged thrust keeps its times), a held contact's drift (9: t0
+    moves the drift's steps) and a push before the touch (37). t0's column also moves
+    the touch's force step through the sensor's filter; each of those parts, left out,
+    fails a case here."""
     from scipy.optimize._numdiff import approx_derivative
 
     from inspectfly_logs.analysis import estimate

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from inspectfly_logs.core.sensor import cutoff_to_tau, lowpass_samples
+from inspectfly_logs.core.sensor import LowpassGrid, cutoff_to_tau, lowpass_samples
 
 TAU = 0.4e-3
 TIMES = np.arange(1, 13) * 0.5e-3
@@ -23,6 +23,21 @@ def test_a_step_and_ramp_inside_a_sample_interval_is_exact(t_step: float) -> Non
     lag = np.maximum(TIMES - t_step, 0.0)
     exact = np.where(TIMES >= t_step, jump * -np.expm1(-lag / TAU) + slope * (lag + TAU * np.expm1(-lag / TAU)), 0.0)
     np.testing.assert_allclose(y, exact, rtol=1e-12, atol=1e-12)
+
+
+def test_a_grid_kept_for_many_inputs_and_time_constants_gives_each_its_own_output() -> None:
+    """A fit filters each of its Jacobian's inputs on one kept grid; each time constant
+    keeps its own weights, and each output is what a fresh grid gives."""
+    grid = LowpassGrid(TIMES, 0.0, substeps=3, breaks=[0.73e-3])
+    inputs = [lambda t: np.where(t >= 0.73e-3, 5.0 + 1e3 * t, 0.0),
+              lambda t: np.column_stack([np.sin(3e3 * t), np.where(t >= 0.73e-3, 1.0, 0.0)])]
+    for tau in (TAU, 3 * TAU, TAU):
+        for force, start in zip(inputs, (0.5, np.array([0.5, 0.0]))):
+            kept = grid.filter(force, start, tau)
+            fresh = lowpass_samples(TIMES, 0.0, start, force, tau, substeps=3, breaks=[0.73e-3])
+            np.testing.assert_array_equal(kept, fresh)
+    slow, fast = grid.filter(inputs[0], 0.5, 3 * TAU), grid.filter(inputs[0], 0.5, TAU)
+    assert np.all(slow[3:] < fast[3:])  # the slower filter trails the rising force
 
 
 def test_the_filter_starts_from_its_state_and_decays() -> None:
