@@ -331,15 +331,16 @@ def view(
 ) -> None:
     """Open the segmented flight in the Rerun viewer, or save it (--save FILE.rrd)."""
     from .pipeline import analyze_log
-    from .report.analysis import build_report
+    from .viz import check_display
 
     _check_rrd(save, "--save")
     _check_output(log, save, "--save")
+    if save is None:
+        check_display()
+    analysis, signals, vehicle_from = analyze_log(log, opts)  # a damaged log told before rerun's import (1 s)
+    from .report.analysis import build_report
     from .viz import recording
 
-    if save is None:
-        recording.check_display()
-    analysis, signals, vehicle_from = analyze_log(log, opts)
     report = build_report(analysis, signals, vehicle_from)
     rp = None
     if with_replay:

@@ -109,17 +109,18 @@ def test_help_is_light():
 
 
 def test_info_and_a_bad_log_do_not_wait_for_the_analysis_to_import(tmp_path):
-    # scipy.optimize and the fits cost 0.5–0.7 s of imports: `info` needs neither, and
-    # `analyze` and `replay` tell a damaged log before they need them (all three
-    # imported them first).
+    # scipy.optimize and the fits cost 0.5–0.7 s of imports, rerun 1 s: `info` needs
+    # none, and `analyze`, `replay` and `view` tell a damaged log before they need them
+    # (all four imported them first).
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
     for argv in (["info", str(FIXTURES / "wood_bounce.mcap")], ["replay", str(empty), "--mass", "2"],
+                 ["view", str(empty), "--mass", "2", "--save", str(tmp_path / "out.rrd")],
                  ["analyze", str(empty), "--mass", "2"]):
         code = (f"import sys; sys.argv=['inspectfly', *{argv!r}]\n"
                 "from inspectfly_logs import cli\n"
                 "try:\n    cli.main()\nexcept SystemExit as e:\n    print('EXIT', e.code)\n"
-                "print('LOADED', sorted(m for m in ('scipy.optimize', 'inspectfly_logs.analysis.estimate') "
+                "print('LOADED', sorted(m for m in ('scipy.optimize', 'inspectfly_logs.analysis.estimate', 'rerun') "
                 "if m in sys.modules))")
         result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
         assert "LOADED []" in result.stdout, argv[0] + ": " + result.stdout + result.stderr

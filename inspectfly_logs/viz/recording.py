@@ -36,10 +36,9 @@ import rerun.blueprint as rrb
 
 from ..analysis.analyze import Analysis
 from ..analysis.estimate import fitted_force
-from ..errors import UsageError
 from ..flight import STATE_NAMES, Signal
 from ..report.analysis import Report, pulse_summary, verdict_text
-from . import check_rrd_target
+from . import check_display, check_rrd_target
 
 APPLICATION_ID = "inspectfly"
 CHUNK_ROWS = 100_000
@@ -342,13 +341,6 @@ def write_recording(path: Path, an: Analysis, report: Report, replay: Any = None
         if tmp.exists():
             tmp.unlink()
     return path
-
-
-def check_display() -> None:
-    """The viewer is a desktop window: on Linux without a display, say so before any work."""
-    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise UsageError("no display to open the viewer on: use --save FILE.rrd, "
-                         "then open it with 'rerun FILE.rrd' where there is a screen")
 
 
 def open_viewer(an: Analysis, report: Report, replay: Any = None,
