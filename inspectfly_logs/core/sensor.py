@@ -59,9 +59,9 @@ class LowpassGrid:
             self.nodes = np.insert(np.insert(node_t, right_at, br), left_at + shift, br)
             self.order = np.insert(np.insert(np.arange(k), right_at, k + br.size + shift), left_at + shift, k + shift)
         self.pick = np.searchsorted(self.nodes, times, side="right") - 1
-        self._weights: dict[float, tuple[np.ndarray, np.ndarray, list]] = {}
+        self._weights: dict[float, tuple[np.ndarray, np.ndarray, list[Block]]] = {}
 
-    def weights(self, tau: float) -> tuple[np.ndarray, np.ndarray, list]:
+    def weights(self, tau: float) -> tuple[np.ndarray, np.ndarray, list[Block]]:
         """Each segment's step share `1 − e^{−r}` and ramp share `g`, and the running
         sums' blocks (`_decay_blocks`), for time constant `tau`."""
         kept = self._weights.get(tau)
@@ -88,7 +88,7 @@ class LowpassGrid:
         if x.ndim > 1:
             one_minus_e, g = one_minus_e[:, None], g[:, None]
         contribution = one_minus_e * xa + (xb - xa) * g  # at the segment's end b
-        return _run_blocks(blocks, contribution, y_prev)[self.pick]
+        return _run_blocks(self.nodes.size, blocks, contribution, y_prev)[self.pick]
 
 
 _BLOCK = 400.0  # time constants a block of the running sum spans (e^400 is far from overflow)
@@ -101,14 +101,17 @@ def _decayed_sums(node_t: np.ndarray, contribution: np.ndarray, y0: float | np.n
     _FORGETS time constants forget the past to double precision (a filter much faster
     than the samples): there y is the contribution alone. Columns of `contribution`
     (n − 1, k) are filtered apart."""
-    return _run_blocks(_decay_blocks(node_t, tau), contribution, y0)
+    return _run_blocks(node_t.size, _decay_blocks(node_t, tau), contribution, y0)
 
 
-def _decay_blocks(node_t: np.ndarray, tau: float) -> list:
+Block = tuple[int, int, tuple[np.ndarray, np.ndarray] | None]
+
+
+def _decay_blocks(node_t: np.ndarray, tau: float) -> list[Block]:
     """`_decayed_sums`'s blocks for these nodes and `tau`: (start, end, None) for a run of
     forgetting steps, (start, end, (e^{−rel}, e^{rel})) for a running sum."""
     u = (node_t - node_t[0]) / tau
-    blocks: list = [node_t.size]
+    blocks: list[Block] = []
     slow = np.flatnonzero(np.diff(u) <= _FORGETS)  # the steps that remember
     start, last = 0, node_t.size - 1
     while start < last:
@@ -125,12 +128,12 @@ def _decay_blocks(node_t: np.ndarray, tau: float) -> list:
     return blocks
 
 
-def _run_blocks(blocks: list, contribution: np.ndarray, y0: float | np.ndarray) -> np.ndarray:
-    """The recurrence over `_decay_blocks`'s blocks."""
-    y = np.empty((blocks[0], *contribution.shape[1:]))
+def _run_blocks(n_nodes: int, blocks: list[Block], contribution: np.ndarray, y0: float | np.ndarray) -> np.ndarray:
+    """The recurrence over `_decay_blocks`'s blocks, y at each of the `n_nodes` nodes."""
+    y = np.empty((n_nodes, *contribution.shape[1:]))
     y[0] = y0
     column = contribution.ndim > 1
-    for start, end, factors in blocks[1:]:
+    for start, end, factors in blocks:
         if factors is None:
             y[start + 1 : end + 1] = contribution[start:end]
             continue
