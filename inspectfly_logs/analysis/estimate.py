@@ -60,6 +60,7 @@ from ..core.dynamics import (
     contact_force,
     mode_matrix,
     picoseconds,
+    piece_index,
 )
 from ..core.sensor import LowpassGrid, first_order
 from ..flight import ControllerState, Flight, Signal
@@ -199,7 +200,7 @@ class Thrust:
         self.period = float(np.median(np.diff(self.tk))) if self.tk.size > 1 else 2e-3
 
     def _index(self, t: np.ndarray) -> np.ndarray:
-        return np.minimum(np.maximum(np.searchsorted(self.tk, t, side="right") - 1, 0), max(self.tk.size - 1, 0))
+        return piece_index(self.tk, t)
 
     def command(self, t: np.ndarray | float) -> np.ndarray:
         return self.uk[self._index(np.atleast_1d(t))]

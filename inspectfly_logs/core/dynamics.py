@@ -202,6 +202,13 @@ class ModalMotion:
         return (eq[:, :2] + moved).reshape(*z0.shape[:-1], 2)
 
 
+def piece_index(starts: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Each time's piece: the last of the increasing `starts` at or before it (the first
+    for earlier times). Not np.clip, which checks the integer type's limits at every
+    call (a fit's flights make many)."""
+    return np.minimum(np.maximum(np.searchsorted(starts, t, side="right") - 1, 0), max(starts.size - 1, 0))
+
+
 def picoseconds(t: float) -> int:
     """A time to the picosecond: the key a transition matrix is kept by. The matrix is
     computed from the key (`key * 1e-12`), so that one key gives one matrix whatever
@@ -283,7 +290,7 @@ class Trajectory:
         """Exact states (n, 9) and modes (n,) at times `t` (within the simulated span)."""
         times = np.atleast_1d(np.asarray(t, dtype=float))
         t0 = self._t0[: self._n]
-        idx = np.minimum(np.maximum(np.searchsorted(t0, times, side="right") - 1, 0), self._n - 1)  # not np.clip: slow
+        idx = piece_index(t0, times)
         modes = self._modes[idx]
         tau = times - t0[idx]
         z0 = self._z0[idx]
@@ -303,7 +310,7 @@ class Trajectory:
         if self.axis.wall is None:
             return out
         t0 = self._t0[: self._n]
-        idx = np.minimum(np.maximum(np.searchsorted(t0, times, side="right") - 1, 0), self._n - 1)  # not np.clip: slow
+        idx = piece_index(t0, times)
         inside = self._modes[idx] == Mode.CONTACT
         if not inside.any():
             return out
