@@ -51,6 +51,7 @@ from ..core.dynamics import (
     D,
     ExactAxis,
     ModalMotion,
+    ModalTangent,
     Mode,
     S,
     Trajectory,
@@ -59,6 +60,8 @@ from ..core.dynamics import (
     Y,
     contact_force,
     mode_matrix,
+    mode_matrix_derivatives,
+    moved_transitions,
     picoseconds,
     piece_index,
 )
@@ -197,7 +200,31 @@ class Thrust:
             else:
                 ak[1:] = self.uk[:-1]
         self.ak = ak
+        self._dak: np.ndarray | None = None  # d ak / d ln τ_a, when first asked (`lag_derivative`)
         self.period = float(np.median(np.diff(self.tk))) if self.tk.size > 1 else 2e-3
+
+    def lag_derivative(self, t: float) -> float:
+        """`∂a(t)/∂ln τ_a`, the commands keeping their times: at the ticks
+        `∂a_k = ρ·∂a_{k−1} + (a_{k−1} − u_{k−1})·ρ·Δ/τ_a` (ρ = e^{−Δ/τ_a}), and between them
+        `a = u_k + (a_k − u_k)·e^{−δ/τ_a}` moves by `(∂a_k + (a_k − u_k)·δ/τ_a)·e^{−δ/τ_a}`."""
+        lag = self.lag
+        if lag <= 0 or self.uk.size == 0:
+            return 0.0
+        if self._dak is None:
+            dak = np.zeros_like(self.ak)
+            if self.uk.size > 1:
+                gaps = np.diff(self.tk) / lag
+                rho = np.exp(-gaps)
+                drive = (self.ak[:-1] - self.uk[:-1]) * gaps
+                if np.ptp(rho) < 1e-12:  # regular ticks: the recurrence in one call
+                    dak[1:] = first_order(drive, float(rho[0]), float(rho[0]))
+                else:
+                    for k in range(1, dak.size):
+                        dak[k] = rho[k - 1] * (dak[k - 1] + drive[k - 1])
+            self._dak = dak
+        k = int(self._index(np.array([t]))[0])
+        delta = (t - float(self.tk[k])) / lag
+        return float((self._dak[k] + (self.ak[k] - self.uk[k]) * delta) * math.exp(-delta))
 
     def _index(self, t: np.ndarray) -> np.ndarray:
         return piece_index(self.tk, t)
@@ -278,9 +305,11 @@ ROOT_TOL_S = 1e-10
 
 
 T0_PARAM = 3  # the touch time's place in _fly's parameters (and in fit_pulse's x)
+# _fly's parameters that move the contact mode's matrix: ln K_t, ln ζ, ln τ_a
+MATRIX_PARAMS = (0, 1, LAG_PARAM)
 # _fly's parameters whose derivatives a flight carries: v⁻ and the levels (the motion is
-# linear in them), and the touch time t0 (the motion from a later start)
-TANGENT_PARAMS = (2, T0_PARAM, 5, BEFORE_PARAM, AFTER_PARAM)
+# linear in them), the touch time t0 (the motion from a later start), and the matrix's
+TANGENT_PARAMS = (0, 1, 2, T0_PARAM, 5, LAG_PARAM, BEFORE_PARAM, AFTER_PARAM)
 FILTER_X = 4  # the sensor's low-pass constant's place in fit_pulse's x (τ/h), which _fly does not see
 
 
@@ -299,10 +328,13 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     (`Trajectory.carry_tangents`): the states are linear in v⁻ and the levels, so their
     derivatives move with the same transition matrices; so does t0's, from `−M·z₀` plus
     what of z₀ moves with t0 (the motion's own rate at the touch, taken back: the
-    inputs after it keep their times). The contact force is continuous at the
-    separation, so moving it adds nothing (after it the force and its derivatives are
-    0). Where the flight touches again after it, or a law's feedback runs from the
-    touch, `traj.tangents_ok` is False.
+    inputs after it keep their times). ln K_t, ln ζ and ln τ_a (MATRIX_PARAMS) move the
+    contact mode's matrix: their derivatives also gain `∂Φ·z` a step (ModalTangent),
+    and start from what the touch's state owes them (the surface's deformation left,
+    relaxing at c_t/K_t; the logged thrust through the lag). The contact force is
+    continuous at the separation, so moving it adds nothing (after it the force and its
+    derivatives are 0). Where the flight touches again after it, a law's feedback runs
+    from the touch, or the contact mode has no closed form, `traj.tangents_ok` is False.
 
     Until the separation the motion is the contact mode's closed form, evaluated at a
     run of steps at once (ModalMotion): one run while the thrust's command holds (all of
@@ -318,8 +350,14 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     traj = Trajectory(model, matrices)
     col = {q: c for c, q in enumerate(tangents)}
     dz = np.zeros((N_STATE, len(tangents)))  # d z / d theta[tangents]
+    # the matrix's parameters among them: their derivatives are driven by the motion too
+    moving = [q for q in MATRIX_PARAMS if q in col]
+    moved_by = contact.tangents() if moving else {}
+    if moved_by is None:  # no closed form (a repeated eigenvalue): no tangents this flight
+        traj.tangents_ok, moving, moved_by = False, [], {}
+    m_cols, m_rows = [col[q] for q in moving], [MATRIX_PARAMS.index(q) for q in moving]
     if tangents:
-        traj.carry_tangents(len(tangents))
+        traj.carry_tangents(len(tangents), {col[q]: moved_by[q] for q in moving})
     z = np.zeros(N_STATE)
     z[ONE], z[V] = 1.0, v_in
     if 2 in col:
@@ -329,10 +367,17 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         z[Y] = z[S] = _deformation_left(k, model.c_contact, t0, relaxing)
         if t0 > relaxing[0]:
             moved[Y] = moved[S] = -z[Y] * k / model.c_contact  # its relaxation, exp(−K_t·t/c_t)
+        # ... its relaxation time c_t/K_t = 2ζ·sqrt(m/K_t): d ln/d ln K_t = −1/2, d ln/d ln ζ = 1
+        by_relax = z[Y] * (1.0 + max(t0 - relaxing[0], 0.0) * k / model.c_contact)
+        for q, d_ln_relax in ((0, -0.5), (1, 1.0)):
+            if q in moving:
+                dz[Y, col[q]] = dz[S, col[q]] = by_relax * d_ln_relax
     exit_ = math.inf
     if thrust is not None:
         z[A], z[U] = float(thrust.at(t0)[0]), float(thrust.command(t0)[0])
         moved[A] = (z[U] - z[A]) / thrust.lag if thrust.lag > 0 else 0.0  # the logged thrust keeps its times
+        if LAG_PARAM in moving:
+            dz[A, col[LAG_PARAM]] = thrust.lag_derivative(t0)
         breaks = thrust.breaks(t0, t_end)
     else:
         # No command logged: the command holds the steady approach's (drag·v⁻; a following
@@ -359,7 +404,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             if t0 < at < t_end:
                 breaks = np.sort(np.append(breaks, at))
         breaks = breaks[breaks < t_end]
-    slope = 0.0
+    slope, drifting = 0.0, thrust is not None and len(theta) > BEFORE_PARAM  # a held contact's drift fitted
     if thrust is not None:
         z[D] = theta[5]  # the fitted disturbance at the touch ...
         if 5 in col:
@@ -411,7 +456,9 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             z[U] = min(max(raw, -vm.max_force), vm.max_force)
             commands[i] = z[U]
             if tangents:
-                derror = d_after - ((model.k_contact * dz[Y] + model.c_contact * dz[V]) if force > 0 else 0.0)
+                dforce = (model.k_contact * dz[Y] + model.c_contact * dz[V]
+                          + _force_law_own(model, z, moving, m_cols, len(tangents)))
+                derror = d_after - (dforce if force > 0 else 0.0)
                 dintegral = dintegral + derror * float(points[j] - points[i])
                 dz[U] = d_after + k_pf * derror + k_if * dintegral if abs(raw) < vm.max_force else 0.0
                 dcommands[i] = dz[U]
@@ -419,12 +466,12 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             z[U] = commands[i] + gain * (float(z[V]) - v_exit)  # its velocity feedback, each tick
             commands[i] = z[U]
         else:
-            if not slope:
+            if not drifting:
                 after = int(np.searchsorted(ends, i, side="right"))
                 j = int(ends[after]) if after < ends.size else n
             z[U] = commands[i]
             dz[U] = dcommands[i]
-        if slope:  # held over each command's step at its middle's value
+        if drifting:  # held over each command's step at its middle's value (its derivative even at 0)
             z[D] = theta[5] + slope * (0.5 * float(points[i] + points[j]) - t0)
             if BEFORE_PARAM in col:
                 dz[D, col[BEFORE_PARAM]] = 0.5 * float(points[i] + points[j]) - t0
@@ -436,16 +483,25 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             if traj.law is not None:
                 traj.tangents_ok = False  # a law's feedback from the touch: not carried
         traj.append(float(points[i]), Mode.CONTACT, z, dz)
-        if j == i + 1 and (phi := contact.step_without_separation(z, float(points[j] - points[i]))) is not None:
-            z, dz, i = phi @ z, phi @ dz, j  # a logged command's step: most are, and most stay in contact
+        length = float(points[j] - points[i])
+        if j == i + 1 and (phi := contact.step_without_separation(z, length)) is not None:
+            # a logged command's step: most are, and most stay in contact
+            z, dz, i = phi @ z, _carried(phi, z, dz, contact, length, m_cols, m_rows), j
             continue
         root = contact.separation(z, points[i : j + 1] - points[i])
         if root is None:
-            phi = contact.transition(float(points[j] - points[i]))
-            z, dz, i = phi @ z, phi @ dz, j
+            phi = contact.transition(length)
+            z, dz, i = phi @ z, _carried(phi, z, dz, contact, length, m_cols, m_rows), j
             continue
         phi = contact.transition(root)
-        z = phi @ z
+        if tangents:  # the state at the separation, which moves: K_t·y + c_t·v stays 0 there
+            moved_dz = _carried(phi, z, dz, contact, root, m_cols, m_rows)
+            z = phi @ z
+            rate = contact.matrix @ z
+            shift = -(contact.sep_row @ moved_dz + _force_law_own(model, z, moving, m_cols, len(tangents)))
+            traj.separation_tangents = moved_dz + np.outer(rate, shift / float(contact.sep_row @ rate))
+        else:
+            z = phi @ z
         t_sep = float(points[i]) + root
         v_sep = float(z[V])
         traj.append(t_sep, Mode.FREE, z)
@@ -474,6 +530,28 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         return traj, t_sep, v_sep
     traj.append(float(points[n]), Mode.CONTACT, z, dz)
     return traj, None, None
+
+
+def _force_law_own(model: AxisModel, z: np.ndarray, moving: list[int], m_cols: list[int], k: int) -> np.ndarray:
+    """The contact force's derivatives at a fixed state (k tangents): `∂F/∂ln K_t =
+    K_t·y + c_t·v/2`, `∂F/∂ln ζ = c_t·v` (c_t = 2ζ·sqrt(K_t·m)), none by ln τ_a."""
+    out = np.zeros(k)
+    for q, c_q in zip(moving, m_cols):
+        if q == 0:
+            out[c_q] = model.k_contact * (float(z[Y]) - (model.wall or 0.0)) + 0.5 * model.c_contact * float(z[V])
+        elif q == 1:
+            out[c_q] = model.c_contact * float(z[V])
+    return out
+
+
+def _carried(phi: np.ndarray, z: np.ndarray, dz: np.ndarray, contact: _ContactRun, length: float,
+             m_cols: list[int], m_rows: list[int]) -> np.ndarray:
+    """The state's derivatives `length` on: `Φ·∂z`, and where a parameter moves the
+    matrix (`m_cols`, MATRIX_PARAMS' `m_rows`), `∂Φ·z` besides."""
+    out = phi @ dz
+    if m_cols:
+        out[:, m_cols] += (contact.tangent_transitions(length)[m_rows] @ z).T
+    return out
 
 
 def _unit(col: dict[int, int], q: int) -> np.ndarray:
@@ -517,10 +595,12 @@ class _ContactRun:
         self._phi: dict[int, np.ndarray] = {}
         self._free: dict[float, ExactAxis] = {}
         self._steps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._tangents: dict[int, ModalTangent] | None = None
+        self._dphi: dict[int, np.ndarray] = {}
         m = model
-        self._sep_row = np.zeros(N_STATE)  # the separation function as a row on the state
-        self._sep_row[Y], self._sep_row[V] = m.k_contact, m.c_contact
-        self._sep_row[ONE] = -m.k_contact * (m.wall or 0.0)
+        self.sep_row = np.zeros(N_STATE)  # the separation function as a row on the state
+        self.sep_row[Y], self.sep_row[V] = m.k_contact, m.c_contact
+        self.sep_row[ONE] = -m.k_contact * (m.wall or 0.0)
         self._sep_weights = np.array([m.k_contact, m.c_contact, 0.0])  # ... on the modal motion's (y, v, a)
 
     def step_without_separation(self, z: np.ndarray, length: float) -> np.ndarray | None:
@@ -537,7 +617,7 @@ class _ContactRun:
             phis = self.modal.transitions(taus)
             if phis is None:
                 phis = expm(self.matrix[None] * taus[:, None, None])
-            kept = self._steps[key] = (np.einsum("j,qjk->qk", self._sep_row, phis), phis[-1])
+            kept = self._steps[key] = (np.einsum("j,qjk->qk", self.sep_row, phis), phis[-1])
         rows, phi = kept
         values = (rows @ z).tolist()  # a handful: Python's comparisons are faster than numpy's here
         if any(a > 0.0 and b <= 0.0 for a, b in zip(values[:-1], values[1:])):
@@ -571,6 +651,29 @@ class _ContactRun:
         j = int(hits[0])
         return float(brentq(lambda tau: float(sep(np.array([tau]))[0]), float(taus[j]), float(taus[j + 1]),
                             xtol=ROOT_TOL_S, rtol=1e-14))
+
+    def tangents(self) -> dict[int, ModalTangent] | None:
+        """How the contact's motion moves with ln K_t, ln ζ and ln τ_a (by _fly's
+        MATRIX_PARAMS; c_t = 2ζ·sqrt(K_t·m) moves with the first two), where the mode has
+        a closed form; None where it has not."""
+        if self._tangents is None and self.modal.ok and self.modal.integrable:
+            m = self.model
+            d_k, d_c, d_lag = mode_matrix_derivatives(m, Mode.CONTACT)
+            by = (m.k_contact * d_k + 0.5 * m.c_contact * d_c, m.c_contact * d_c, m.lag * d_lag)
+            self._tangents = {q: ModalTangent(self.modal, d) for q, d in zip(MATRIX_PARAMS, by)}
+        return self._tangents
+
+    def tangent_transitions(self, tau: float) -> np.ndarray:
+        """`∂Φ(τ)` by each of MATRIX_PARAMS (3, 9, 9), kept by the length (`transition`'s key)."""
+        key = picoseconds(tau)
+        kept = self._dphi.get(key)
+        if kept is None:
+            if len(self._dphi) > 256:
+                self._dphi.clear()
+            tangents = self.tangents()
+            assert tangents is not None
+            kept = self._dphi[key] = moved_transitions([tangents[q] for q in MATRIX_PARAMS], key * 1e-12)
+        return kept
 
     def free_axis(self, step: float) -> ExactAxis:
         """The free motion's stepper (its transition matrices kept for the next flight)."""
@@ -683,12 +786,14 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     flown: dict[str, Any] = {}  # resid's last x, its flight and residuals
 
     def jacobian(x: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
-        """resid's Jacobian. The tangent parameters' columns (v⁻, t0 and the thrust's or
-        the disturbance's levels) from the derivatives the flight at x carried; the
-        filter's from that flight too (the filter acts on its force alone, and a flight
-        is most of an evaluation's cost), and so is the part of t0's that moves the
-        touch's force step through the filter; the others by forward differences with
-        scipy's steps ('2-point')."""
+        """resid's Jacobian. The tangent parameters' columns (ln K_t, ln ζ, v⁻, t0, the
+        thrust's or the disturbance's levels, ln τ_a) from the derivatives the flight at
+        x carried; the filter's from that flight too (the filter acts on its force alone,
+        and a flight is most of an evaluation's cost), and so is the part of t0's that
+        moves the touch's force step through the filter; the others (the laws' gains,
+        and all where the flight's tangents do not hold) by forward differences with
+        scipy's steps ('2-point'). The matrix's three were once differenced too: three
+        more flights an evaluation."""
         if "x" not in flown or not np.array_equal(flown["x"], x) or not flown["linear"]:
             resid(x)
         r0, traj, dsensed, linear = flown["r"], flown["traj"], flown["dsensed"], flown["linear"]
@@ -879,18 +984,32 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])), t_switch, t_exit,
                               relaxing)
     impulse = _impulse(traj, x[3], t_sep if t_sep is not None else t_end)
-    # Uncertainties of the impulse and of (v_in, Δv) through the fit's covariance.
+    # Uncertainties of the impulse and of (v_in, Δv) through the fit's covariance: their
+    # derivatives by xc from the state's at the separation (or at t_end) that one flight
+    # carries, where its tangents hold (J_F's, and v's as the separation moves); else by
+    # forward differences, a flight a parameter.
     grads = np.zeros((3, p))  # rows: J, v_in, Δv; columns: xc's
     grads[1, 2] = 1.0
-    for i in range(p):
-        step = 1e-6 * max(abs(xc[i]), 1e-3) if i != 3 else 1e-7
-        xp = xc.copy()
-        xp[i] += step
-        trp, tsp, vsp = _fly(theta(xp), vm, thrust, t_end if t_sep is None else max(t_end, t_sep + 1e-3),
-                             t_switch, t_exit, relaxing)
-        grads[0, i] = (_impulse(trp, xp[3], tsp if tsp is not None else t_end) - impulse) / step
-        if v_sep is not None and vsp is not None:
-            grads[2, i] = ((xp[2] - vsp) - (xc[2] - v_sep)) / step
+    far = t_end if t_sep is None else max(t_end, t_sep + 1e-3)
+    dtheta, linear, _ = theta_map(p)
+    trt, tst, _ = _fly(x, vm, thrust, far, t_switch, t_exit, relaxing, linear)
+    carried = trt.separation_tangents if tst is not None else trt.end_tangents()
+    if trt.tangents_ok and (tst is None) == (t_sep is None) and carried is not None:
+        by_x = carried @ dtheta[:, list(linear)].T  # the state's derivatives by xc
+        grads[0] = by_x[JF]  # J_F is 0 at the touch, wherever it is
+        if v_sep is not None:
+            grads[2] = grads[1] - by_x[V]
+    else:  # from flights to the same end as the one at xc (the separation's root is found on its steps' grid)
+        tr0, ts0, vs0 = _fly(x, vm, thrust, far, t_switch, t_exit, relaxing)
+        j0 = _impulse(tr0, x[3], ts0 if ts0 is not None else t_end)
+        for i in range(p):
+            step = 1e-6 * max(abs(xc[i]), 1e-3) if i != 3 else 1e-7
+            xp = xc.copy()
+            xp[i] += step
+            trp, tsp, vsp = _fly(theta(xp), vm, thrust, far, t_switch, t_exit, relaxing)
+            grads[0, i] = (_impulse(trp, xp[3], tsp if tsp is not None else t_end) - j0) / step
+            if vs0 is not None and vsp is not None:
+                grads[2, i] = ((xp[2] - vsp) - (xc[2] - vs0)) / step
     full = grads @ cov @ grads.T
     # After the window the controller runs its next law with gains the pulse cannot tell
     # (a soft pulse at the noise either way; K_t off by half on our 250 Hz foam with the
@@ -899,7 +1018,6 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     # at g = 0). Each is carried in, g ~ N(0, σ²), linearised like τ_a's (x̂ moving by
     # dx̂/dg), a secant over 1σ. So is the speed the surface relaxes from (`relaxing`),
     # the touch before's as its fit told it.
-    far = t_end if t_sep is None else max(t_end, t_sep + 1e-3)  # the samples (to t_end) and the separation
     nuisances: list[tuple[float, tuple[Trajectory, float | None, float | None]]] = []  # (σ, flown at +1σ)
     gains: list[tuple[int, float]] = []
     if traj.law == "contact":

@@ -73,6 +73,20 @@ def mode_matrix(axis: AxisModel, mode: int) -> np.ndarray:
     return m
 
 
+def mode_matrix_derivatives(axis: AxisModel, mode: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`mode_matrix`'s derivatives by K_t, c_t and τ_a (the contact mode's; it is linear
+    in K_t, c_t and 1/τ_a): what a fit's tangents by them are driven by (ModalTangent)."""
+    d_k, d_c, d_lag = (np.zeros((N_STATE, N_STATE)) for _ in range(3))
+    if mode == Mode.CONTACT:
+        w = axis.wall if axis.wall is not None else 0.0
+        d_k[V, Y], d_k[V, ONE], d_k[JF, Y], d_k[JF, ONE] = -1.0 / axis.mass, w / axis.mass, 1.0, -w
+        d_c[V, V], d_c[JF, V] = -1.0 / axis.mass, 1.0
+    if axis.lag > 0:
+        d_lag[A, U] = -1.0 / axis.lag**2
+        d_lag[A, A] = 1.0 / axis.lag**2
+    return d_k, d_c, d_lag
+
+
 def contact_force(axis: AxisModel, z: np.ndarray) -> np.ndarray:
     """Contact force for states in contact (no tension)."""
     return np.maximum(0.0, axis.k_contact * (z[..., Y] - axis.wall) + axis.c_contact * z[..., V])
@@ -125,6 +139,7 @@ class ModalMotion:
                 self.ok = bool(np.isfinite(cond) and cond < 1e8 and np.isfinite(self.to_eq).all())
                 self.lam, self.vec, self.vec_inv = lam, vec, vec_inv
                 self.out_dyn, self.out_const = matrix[od], matrix[oc]
+                self.dynamic = a_dd
 
     def combination(self, z0: np.ndarray, weights: np.ndarray) -> tuple[float, np.ndarray]:
         """`weights · x(τ) = level + Re Σ w_j·e^{λ_j τ}` from one state: (level, w)."""
@@ -202,6 +217,91 @@ class ModalMotion:
         return (eq[:, :2] + moved).reshape(*z0.shape[:-1], 2)
 
 
+class ModalTangent:
+    """How a ModalMotion's motion moves as its matrix moves by `dmatrix` (a parameter's
+    derivative, `mode_matrix_derivatives`), from a state that does not move itself: the
+    dynamic states by the derivative of the exponential in the eigenbasis
+    (Daleckii–Krein: `∂e^{Aτ} = V·(G(τ) ∘ V⁻¹·∂A·V)·V⁻¹`, `G_ij` the divided difference
+    of `e^{λτ}` at λ_i, λ_j), their equilibrium's move, and the outputs' integrals of
+    both (`moved_transitions`, `moved_yv`). A fit's Jacobian columns by K_t, ζ and τ_a
+    come from them and the flight at x, where each was another flight."""
+
+    def __init__(self, modal: ModalMotion, dmatrix: np.ndarray) -> None:
+        if not (modal.ok and modal.integrable):
+            raise ValueError("a ModalTangent needs a ModalMotion with a closed form (ok and integrable)")
+        dd, dc, od, oc = modal._blocks
+        self.modal, self.dmatrix = modal, dmatrix
+        self.coupling = modal.vec_inv @ dmatrix[dd] @ modal.vec  # V⁻¹·∂A·V
+        self.d_to_eq = -np.linalg.solve(modal.dynamic, dmatrix[dd] @ modal.to_eq + dmatrix[dc])
+        self.d_out_dyn, self.d_out_const = dmatrix[od], dmatrix[oc]
+
+
+def _divided_differences(modal: ModalMotion, taus: np.ndarray,
+                         integrals: bool = True) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None]:
+    """At offsets `taus` (n,): `e^{λτ}` and `F = ∫₀^τ e^{λs} ds` (n, d), and their divided
+    differences (n, d, d): `G_ij = (e^{λ_i τ} − e^{λ_j τ})/(λ_i − λ_j)`, `τ·e^{λ_i τ}` on
+    the diagonal, and `H = ∫₀^τ G`: `(F_i − F_j)/(λ_i − λ_j)`, `(τ·e^{λτ} − F)/λ` there
+    (F and H None without `integrals`). The differences' rounding is absolute
+    (ε·|e^{λτ}|/|λ_i − λ_j|), and the modal form is used only where the eigenvalues are
+    apart (`ModalMotion.ok`)."""
+    lam = modal.lam
+    lt = taus[:, None] * lam[None, :]
+    grow = np.exp(lt)
+    gap = lam[:, None] - lam[None, :]
+    diag = np.arange(lam.size)
+    gap[diag, diag] = 1.0
+    g = (grow[:, :, None] - grow[:, None, :]) / gap
+    g[:, diag, diag] = taus[:, None] * grow
+    if not integrals:
+        return grow, None, g, None
+    grown = np.expm1(lt) / lam
+    h = (grown[:, :, None] - grown[:, None, :]) / gap
+    h[:, diag, diag] = (taus[:, None] * grow - grown) / lam
+    return grow, grown, g, h
+
+
+def moved_transitions(tangents: list[ModalTangent], tau: float) -> np.ndarray:
+    """`∂Φ(τ)` (k, 9, 9) by each of `tangents` (of one ModalMotion): a state's derivative
+    moves as `∂z(τ) = Φ(τ)·∂z₀ + ∂Φ(τ)·z₀` (`ModalMotion.transition`'s blocks, derived)."""
+    m = tangents[0].modal
+    grows, growns, gs, hs = _divided_differences(m, np.array([tau]))
+    assert growns is not None and hs is not None
+    grow, grown, g, h = grows[0], growns[0], gs[0], hs[0]
+    along = ((m.vec * grow) @ m.vec_inv).real  # e^{Aτ}
+    integral = ((m.vec * grown) @ m.vec_inv).real  # ∫₀^τ e^{As} ds
+    coupling = np.stack([t.coupling for t in tangents])
+    d_along = (m.vec @ (g * coupling) @ m.vec_inv).real
+    d_integral = (m.vec @ (h * coupling) @ m.vec_inv).real
+    d_to_eq = np.stack([t.d_to_eq for t in tangents])
+    d_out_dyn = np.stack([t.d_out_dyn for t in tangents])
+    d_out_const = np.stack([t.d_out_const for t in tangents])
+    out = np.zeros((len(tangents), N_STATE, N_STATE))
+    dd, dc, od, oc = m._blocks
+    every = slice(None)
+    out[(every, *dd)] = d_along
+    out[(every, *dc)] = d_to_eq - d_along @ m.to_eq - along @ d_to_eq
+    out[(every, *od)] = d_out_dyn @ integral + m.out_dyn @ d_integral
+    out[(every, *oc)] = (d_out_dyn @ (tau * m.to_eq - integral @ m.to_eq)
+                         + m.out_dyn @ (tau * d_to_eq - d_integral @ m.to_eq - integral @ d_to_eq)
+                         + d_out_const * tau)
+    return out
+
+
+def moved_yv(tangents: list[ModalTangent], z0: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """`(∂y, ∂v)` (k, n, 2) by each of `tangents` (of one ModalMotion) at offsets `taus`
+    (n,), each from its own state `z0` (n, 9): `moved_transitions`' first two rows
+    applied, without the matrices (a fit's samples need only these, for its force)."""
+    m = tangents[0].modal
+    grow, _, g, _ = _divided_differences(m, taus, integrals=False)
+    const = z0[:, m.const]
+    q = (z0[:, m.dyn] - const @ m.to_eq.T) @ m.vec_inv.T  # the modes' amplitudes
+    coupling = np.stack([t.coupling for t in tangents])  # (k, d, d)
+    d_eq = np.einsum("kdc,nc->knd", np.stack([t.d_to_eq for t in tangents]), const)
+    # x = eq + V·e^{Λτ}·q: ∂x = ∂eq − V·e^{Λτ}·V⁻¹·∂eq + V·(G ∘ C)·q
+    modes = np.einsum("nij,kij->kni", g * q[:, None, :], coupling) - (d_eq @ m.vec_inv.T) * grow
+    return d_eq[..., :2] + (modes @ m.vec[:2].T).real
+
+
 def piece_index(starts: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Each time's piece: the last of the increasing `starts` at or before it (the first
     for earlier times). Not np.clip, which checks the integer type's limits at every
@@ -229,8 +329,10 @@ class Trajectory:
         self._phi_cache: dict[tuple[int, int], np.ndarray] = {}
         self._modal: ModalMotion | None = None
         self._dz0: np.ndarray | None = None  # a fit's: each piece's state derivatives (n, 9, k), `carry_tangents`
+        self._moving: dict[int, ModalTangent] = {}  # ... of them, those by a contact matrix's parameter
         self.tangents_ok = True  # ... and whether they hold (a fit's flight that touched again: not)
         self.law: str | None = None  # a fit's: the controller's law after its impact window
+        self.separation_tangents: np.ndarray | None = None  # ... the state's derivatives at its separation (9, k)
 
     def _phi(self, mode: int, tau: np.ndarray) -> np.ndarray:
         """Transition matrices; offsets (rounded to 1 ps) recur, so small batches are cached,
@@ -249,14 +351,21 @@ class Trajectory:
             out[i] = phi
         return out
 
+    def end_tangents(self) -> np.ndarray | None:
+        """The derivatives (9, k) of the state the motion was flown to (`carry_tangents`)."""
+        return None if self._dz0 is None or not self._n else self._dz0[self._n - 1]
+
     @property
     def n_tangents(self) -> int:
         return 0 if self._dz0 is None else self._dz0.shape[2]
 
-    def carry_tangents(self, k: int) -> None:
+    def carry_tangents(self, k: int, moving: dict[int, ModalTangent] | None = None) -> None:
         """Keep, beside each piece's state, its derivatives by k parameters (`append`'s
-        `dz`; none given: zero), for `force_at`'s."""
+        `dz`; none given: zero), for `force_at`'s. `moving`: the columns by a parameter of
+        the contact mode's matrix, with how its motion moves (the rest move the state
+        only: their derivatives ride along the same motion)."""
         self._dz0 = np.zeros((self._t0.shape[0], N_STATE, k))
+        self._moving = dict(moving or {})
 
     def append(self, t: float, mode: int, z: np.ndarray, dz: np.ndarray | None = None) -> None:
         n = self._n
@@ -278,7 +387,7 @@ class Trajectory:
         state = self.__dict__.copy()
         n = self._n
         state.update(_t0=self._t0[:n].copy(), _modes=self._modes[:n].copy(), _z0=self._z0[:n].copy(), _phi_cache={},
-                     _modal=None, _dz0=None)
+                     _modal=None, _dz0=None, _moving={})
         return state
 
     @property
@@ -334,6 +443,12 @@ class Trajectory:
         out[inside, 0] = np.maximum(0.0, force)
         if k_t:  # no tension: where the force is clamped at zero, so are its derivatives
             slope = kc * yv[:, 1:, 0] + cc * yv[:, 1:, 1]
+            if self._moving:  # the motion's own move, and the force law's (∂K_t, ∂c_t)
+                moved = moved_yv(list(self._moving.values()), self._z0[k], tau)
+                for c, (col, tangent) in enumerate(self._moving.items()):
+                    d_k, d_c = tangent.dmatrix[JF, Y], tangent.dmatrix[JF, V]  # the contact force is J_F's integrand
+                    slope[:, col] += (kc * moved[c, :, 0] + cc * moved[c, :, 1] + d_k * (yv[:, 0, 0] - self.axis.wall)
+                                      + d_c * yv[:, 0, 1])
             out[inside, 1:] = np.where((force > 0.0)[:, None], slope, 0.0)
         return out
 

@@ -1040,3 +1040,55 @@ def test_a_clear_choice_of_thrust_levels_keeps_its_interval(flight_108):
     worse = replace(fit, rms_n=fit.rms_n * 10.0, params=fit.params[:-1], cov=fit.cov * 4.0, alternative=None)
     assert _chi2(worse, 0.03) > _chi2(fit, 0.03) + 1000
     assert _better(worse, fit, 0.03) is fit
+
+
+@pytest.mark.parametrize("irregular", [False, True])
+def test_the_logged_thrusts_move_with_the_actuator_lag_is_its_derivative(irregular):
+    """`Thrust.lag_derivative` (the fits' ln τ_a column starts from it) equals the central
+    difference of the thrust through a lag a little longer and shorter, on regular
+    ticks (the recurrence in one call) and on jittered ones."""
+    import math
+
+    from inspectfly_logs.analysis.estimate import Thrust
+    from inspectfly_logs.flight import Signal
+
+    rng = np.random.default_rng(5)
+    t = np.arange(0.0, 0.5, 0.002)
+    if irregular:
+        t = np.sort(t + rng.uniform(0.0, 1e-3, t.size))
+    thrust = Thrust(Signal((t * 1e9).astype(np.int64), rng.normal(size=t.size), "N", "u"), 0.012, 0.1, 0.4)
+    h = 1e-6
+    for at in (0.2013, 0.3, 0.35555):
+        up, down = (float(thrust.with_lag(0.012 * math.exp(s * h)).at(at)[0]) for s in (1, -1))
+        assert thrust.lag_derivative(at) == pytest.approx((up - down) / (2 * h), rel=1e-7, abs=1e-9)
+
+
+@pytest.mark.parametrize(("flight", "command"), [("48", True), ("9", True), ("248", False), ("37", False)])
+def test_the_impulses_and_velocity_changes_derivatives_are_the_flights(monkeypatch, flight, command):
+    """The impulse's and Δv's uncertainties come from their derivatives by the fit's
+    parameters: from the state's at the separation (its time moving with them) or at the
+    window's end, that one flight carries; else by forward differences, a flight a
+    parameter. Both give the same figures, with a surface still relaxing (48), a held
+    contact (9), under the contact law without a command (248) and a push before the
+    touch (37, whose flights touch again: the differences there). The differences were
+    once taken from a flight to another end than theirs: a held contact's separation
+    at the window's end, found on another grid, gave its Δv a σ of 1.1 m/s (flight 9)."""
+    from inspectfly_logs.core.dynamics import Trajectory
+
+    def figures() -> list[np.ndarray]:
+        res = simulated(SWEEP_FLIGHTS[flight])
+        if not command:
+            res.flight.signals.pop("command")
+        an = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
+        fits = [p.fit for p in an.pulses if p.fit is not None]
+        assert fits
+        return [np.concatenate([[f.impulse_sigma], f.dv_cov.ravel(), f.dv_lag]) for f in fits]
+
+    carried = figures()
+    monkeypatch.setattr(Trajectory, "end_tangents", lambda self: None)
+    monkeypatch.setattr(Trajectory, "separation_tangents", property(lambda self: None, lambda self, value: None),
+                        raising=False)
+    differenced = figures()
+    assert len(carried) == len(differenced)
+    for a, b in zip(carried, differenced):
+        np.testing.assert_allclose(a, b, rtol=2e-3, atol=1e-9)

@@ -7,7 +7,22 @@ import pytest
 from scipy.linalg import expm
 
 from inspectfly_logs.core.contact import damping
-from inspectfly_logs.core.dynamics import N_STATE, ONE, AxisModel, ExactAxis, ModalMotion, Mode, S, V, Y, mode_matrix
+from inspectfly_logs.core.dynamics import (
+    N_STATE,
+    ONE,
+    AxisModel,
+    ExactAxis,
+    ModalMotion,
+    ModalTangent,
+    Mode,
+    S,
+    V,
+    Y,
+    mode_matrix,
+    mode_matrix_derivatives,
+    moved_transitions,
+    moved_yv,
+)
 
 
 @pytest.mark.parametrize("mode", [Mode.CONTACT, Mode.FREE])
@@ -58,3 +73,30 @@ def test_the_closed_form_transition_matrix_is_the_exponential(mode, k):
         exact = expm(matrix * tau)
         np.testing.assert_allclose(ModalMotion(matrix).transition(tau), exact, rtol=1e-11,
                                    atol=1e-11 * np.abs(exact).max())
+
+
+@pytest.mark.parametrize("k", [1e3, 1e5, 1e7])
+@pytest.mark.parametrize("zeta", [0.05, 0.3, 3.0])
+def test_the_motions_derivatives_by_its_matrix_are_the_exponentials(k, zeta):
+    """`∂Φ(τ)` by K_t, c_t and τ_a (the fits' Jacobian columns by them) is the corner
+    block of the exponential of `[[M, ∂M], [0, M]]` (Van Loan's), and the samples'
+    (∂y, ∂v) are its rows applied to each sample's own state."""
+    axis = AxisModel(2.5, 0.4, 0.01, k, damping(zeta, k, 2.5), wall=0.0)
+    matrix = mode_matrix(axis, Mode.CONTACT)
+    derivatives = mode_matrix_derivatives(axis, Mode.CONTACT)
+    modal = ModalMotion(matrix)
+    tangents = [ModalTangent(modal, d) for d in derivatives]
+    rng = np.random.default_rng(3)
+    z0 = rng.normal(size=(4, N_STATE))
+    z0[:, ONE] = 1.0
+    taus = np.array([0.0, 1e-6, 2e-3, 2e-2])
+    yv = moved_yv(tangents, z0, taus)
+    for tau_i, tau in enumerate(taus):
+        moved = moved_transitions(tangents, tau)
+        for i, d in enumerate(derivatives):
+            block = np.block([[matrix, d], [np.zeros_like(matrix), matrix]])
+            exact = expm(block * tau)[:N_STATE, N_STATE:]
+            floor = 1e-15 * np.abs(d).max()  # at τ = 0 the exact block is 0: rounding about it
+            np.testing.assert_allclose(moved[i], exact, rtol=1e-8, atol=1e-9 * np.abs(exact).max() + floor)
+            np.testing.assert_allclose(yv[i, tau_i], (exact @ z0[tau_i])[[Y, V]], rtol=1e-8,
+                                       atol=1e-9 * np.abs(exact @ z0[tau_i]).max() + floor)
