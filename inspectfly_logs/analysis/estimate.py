@@ -933,8 +933,13 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             continue
         if best is None or res.cost < best[0]:
             best, best_start = (res.cost, res.x, res), (k_back, zeta0, k_start, v_start)
-        if 2 * best[0] / max(tt.size - len(x0), 1) < 2.0:
-            break  # a fit at the noise: no need for the other starting points
+        # A fit at the noise needs no other starting point; but a held contact's that ran
+        # to a damper still tries the softer ones (`softer`): a damper fits a held push
+        # within the noise too (drawn-window sweep flight 269, foam: ζ at its bound of 8,
+        # rejected, where the softer start's spring fits better).
+        damper = pulse.held and math.exp(best[1][1]) > OVERDAMPED_ZETA
+        if 2 * best[0] / max(tt.size - len(x0), 1) < 2.0 and not damper:
+            break
     if best is None:
         return None
     _, xc, res = best

@@ -14,7 +14,8 @@ from inspectfly_logs.core.dynamics import U
 from inspectfly_logs.core.sensor import first_order
 
 # Flights of the accuracy sweep (benchmarks/accuracy.py, seed 2026), by number, as drawn
-# before it drew the impact window (the controller's default 30 ms).
+# before it drew the impact window (the controller's default 30 ms); "-drawn" ones as
+# `--drawn-impact-window` draws them.
 SWEEP_FLIGHTS = json.loads((Path(__file__).parent / "sweep_flights.json").read_text())
 
 
@@ -1092,3 +1093,25 @@ def test_the_impulses_and_velocity_changes_derivatives_are_the_flights(monkeypat
     assert len(carried) == len(differenced)
     for a, b in zip(carried, differenced):
         np.testing.assert_allclose(a, b, rtol=2e-3, atol=1e-9)
+
+
+def test_a_held_push_that_fits_a_damper_at_the_noise_tries_the_softer_starts():
+    """A held foam contact (drawn-window sweep flight 269, e_s 0.109): the first start ran
+    to a damper that fits within the noise, and the fit stopped there, before the softer
+    starts (`fit_pulse`'s `softer`) it exists for. With the defaults' vehicle the damper
+    reached ζ's bound and the pulse had no estimate; with the vehicle file, ζ 3.8 gave
+    e_s 0.016 in [0.003, 0.064]. The softer start's spring fits better (χ² 39.2 against
+    42.5) and holds the truth either way."""
+    from inspectfly_logs.analysis.estimate import OVERDAMPED_ZETA
+    from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
+
+    res = simulated(SWEEP_FLIGHTS["269-drawn"])
+    truth = res.truth["surface"]["cor_surface"]
+    own = res.scenario.vehicle
+    given = {"mass_kg": own.vehicle.mass_kg, "tool_stiffness_n_per_m": own.vehicle.tool_stiffness_n_per_m}
+    defaults = vehicle_from_dict({"vehicle": given}, source="flags", base=Vehicle())
+    for vehicle, from_file in ((own, True), (defaults, False)):
+        an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=from_file)
+        (held,) = [p for p in an.pulses if p.pulse.held]
+        assert held.fit is not None and held.fit.zeta < OVERDAMPED_ZETA
+        assert held.cor_surface.ci[0] <= truth <= held.cor_surface.ci[1]
