@@ -457,7 +457,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             commands[i] = z[U]
             if tangents:
                 dforce = (model.k_contact * dz[Y] + model.c_contact * dz[V]
-                          + _force_law_own(model, z, moving, m_cols, len(tangents)))
+                          + _force_law_own(moved_by, z, moving, m_cols, len(tangents)))
                 derror = d_after - (dforce if force > 0 else 0.0)
                 dintegral = dintegral + derror * float(points[j] - points[i])
                 dz[U] = d_after + k_pf * derror + k_if * dintegral if abs(raw) < vm.max_force else 0.0
@@ -498,7 +498,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             moved_dz = _carried(phi, z, dz, contact, root, m_cols, m_rows)
             z = phi @ z
             rate = contact.matrix @ z
-            shift = -(contact.sep_row @ moved_dz + _force_law_own(model, z, moving, m_cols, len(tangents)))
+            shift = -(contact.sep_row @ moved_dz + _force_law_own(moved_by, z, moving, m_cols, len(tangents)))
             traj.separation_tangents = moved_dz + np.outer(rate, shift / float(contact.sep_row @ rate))
         else:
             z = phi @ z
@@ -532,15 +532,14 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     return traj, None, None
 
 
-def _force_law_own(model: AxisModel, z: np.ndarray, moving: list[int], m_cols: list[int], k: int) -> np.ndarray:
-    """The contact force's derivatives at a fixed state (k tangents): `∂F/∂ln K_t =
-    K_t·y + c_t·v/2`, `∂F/∂ln ζ = c_t·v` (c_t = 2ζ·sqrt(K_t·m)), none by ln τ_a."""
+def _force_law_own(moved_by: dict[int, ModalTangent], z: np.ndarray, moving: list[int], m_cols: list[int],
+                   k: int) -> np.ndarray:
+    """The contact force's derivatives at a fixed state (k tangents): the J_F row of
+    each matrix parameter's derivative (the contact force is J_F's integrand), as
+    `Trajectory.force_at` takes it: `K_t·y + c_t·v/2` by ln K_t, `c_t·v` by ln ζ."""
     out = np.zeros(k)
     for q, c_q in zip(moving, m_cols):
-        if q == 0:
-            out[c_q] = model.k_contact * (float(z[Y]) - (model.wall or 0.0)) + 0.5 * model.c_contact * float(z[V])
-        elif q == 1:
-            out[c_q] = model.c_contact * float(z[V])
+        out[c_q] = float(moved_by[q].dmatrix[JF] @ z)
     return out
 
 

@@ -383,11 +383,12 @@ class Trajectory:
         self._n = n + 1
 
     def __getstate__(self) -> dict:
-        """Pickled (from a worker process) without the transition-matrix cache or spare rows."""
+        """Pickled (from a worker process) without the transition-matrix cache, spare rows or
+        a fit's tangents."""
         state = self.__dict__.copy()
         n = self._n
         state.update(_t0=self._t0[:n].copy(), _modes=self._modes[:n].copy(), _z0=self._z0[:n].copy(), _phi_cache={},
-                     _modal=None, _dz0=None, _moving={})
+                     _modal=None, _dz0=None, _moving={}, separation_tangents=None)
         return state
 
     @property
