@@ -127,6 +127,20 @@ def test_info_and_a_bad_log_do_not_wait_for_the_analysis_to_import(tmp_path):
     assert "EXIT 3" in result.stdout
 
 
+def test_analyze_and_replay_import_no_scipy(tmp_path):
+    # Importing scipy.optimize cost 0.6 s of CPU a run, more than a median validation
+    # log's analysis: the fits use `core.solvers` (scipy's algorithms on numpy).
+    for argv in (["analyze", str(FIXTURES / "wood_bounce.mcap"), "--format", "json"],
+                 ["replay", str(FIXTURES / "wood_bounce.mcap"), "--out", str(tmp_path / "replay")]):
+        code = (f"import sys; sys.argv=['inspectfly', *{argv!r}]\n"
+                "from inspectfly_logs import cli\n"
+                "try:\n    cli.main()\nexcept SystemExit as e:\n    print('EXIT', e.code)\n"
+                "print('SCIPY', sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))")
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert "SCIPY []" in result.stdout, argv[0] + ": " + result.stdout[-500:] + result.stderr[-2000:]
+        assert "EXIT" not in result.stdout or "EXIT 0" in result.stdout, result.stdout[-500:] + result.stderr[-2000:]
+
+
 def test_the_command_runs_one_blas_thread_unless_told_otherwise():
     # numpy's and scipy's thread pools cost a short log a sixth of its CPU (cli._single_threaded_blas).
     code = ("import os, sys; sys.argv=['inspectfly','--help']\n"

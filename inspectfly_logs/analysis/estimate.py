@@ -37,8 +37,6 @@ from functools import partial
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
-from scipy.optimize import OptimizeResult, brentq, least_squares
 
 from ..core.contact import cor_from_zeta, damping, free_collision, surface_stiffness
 from ..core.control import TARE_WINDOW_S
@@ -66,6 +64,7 @@ from ..core.dynamics import (
     piece_index,
 )
 from ..core.sensor import LowpassGrid, first_order
+from ..core.solvers import LeastSquaresResult, brentq, expm, least_squares
 from ..flight import ControllerState, Flight, Signal
 from .segment import ContactSpan, Pulse, Segmentation
 
@@ -854,7 +853,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     # above the noise (the baseline-crossing boundary may hold noise samples).
     clear = np.nonzero(f[i0 : pulse.i1 + 1] > max(4.0 * sigma, 0.1))[0]
     j = i0 + (int(clear[0]) if clear.size else 0)
-    best: tuple[float, np.ndarray, OptimizeResult] | None = None
+    best: tuple[float, np.ndarray, LeastSquaresResult] | None = None
     starts = [(k_back, zeta0, 0.0, k0, v0) for k_back in (1, 2) for zeta0 in (0.25, 0.6)]
     best_start: tuple[int, float, float, float] | None = None
 
@@ -926,8 +925,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         x0 = list(np.clip(x0, lb, ub))
 
         try:
-            res = least_squares(resid, x0, jac=partial(jacobian, lb=np.array(lb), ub=np.array(ub)), bounds=(lb, ub),
-                                x_scale="jac", max_nfev=150, xtol=1e-10, ftol=1e-6)
+            res = least_squares(resid, x0, partial(jacobian, lb=np.array(lb), ub=np.array(ub)), (lb, ub),
+                                max_nfev=150, xtol=1e-10, ftol=1e-6)
         except (ValueError, np.linalg.LinAlgError):
             continue
         if best is None or res.cost < best[0]:

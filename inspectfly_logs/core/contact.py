@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from scipy.optimize import brentq, minimize_scalar
+from .solvers import brentq
 
 
 def series_stiffness(k_tool: float, k_surface: float) -> float:
@@ -101,9 +101,12 @@ def free_collision(k_contact: float, zeta: float, mass: float, speed: float) -> 
         d, dd = pen(t)
         return k_contact * d + c * dd
 
-    res = minimize_scalar(lambda t: -force(t), bounds=(0.0, duration), method="bounded",
-                          options={"xatol": duration * 1e-10})
-    t_peak, peak = float(res.x), -float(res.fun)
-    if force(0.0) >= peak:
-        t_peak, peak = 0.0, force(0.0)
-    return FreeCollision(duration, peak, t_peak, -pen(duration)[1] / speed)
+    def force_rate(t: float) -> float:  # dF/dt, with m·δ̈ = −(c·δ̇ + K·δ)
+        d, dd = pen(t)
+        return k_contact * dd - c / mass * (c * dd + k_contact * d)
+
+    # The force rises from c·v only where c²/m < K (ζ < ½), to its one peak inside.
+    t_peak = 0.0
+    if force_rate(0.0) > 0.0 > force_rate(duration):
+        t_peak = brentq(force_rate, 0.0, duration, xtol=duration * 1e-12)
+    return FreeCollision(duration, force(t_peak), t_peak, -pen(duration)[1] / speed)

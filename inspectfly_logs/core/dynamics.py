@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
-from scipy.linalg import expm
-from scipy.optimize import brentq
+
+from .solvers import brentq, expm
 
 Y, V, A, S, U, D, JF, JO, ONE = range(9)
 N_STATE = 9

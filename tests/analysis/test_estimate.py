@@ -800,9 +800,9 @@ def test_a_push_is_tried_once_from_the_best_start(monkeypatch):
         fits.append([])
         return real_fit(*args, **kw)
 
-    def least_squares(fun, x0, **kw):
+    def least_squares(fun, x0, *args, **kw):
         fits[-1].append(float(x0[5]))  # the start's push: the thrust the step tends to
-        return real_lsq(fun, x0, **kw)
+        return real_lsq(fun, x0, *args, **kw)
 
     monkeypatch.setattr(estimate, "fit_pulse", fit_pulse)
     monkeypatch.setattr(estimate, "least_squares", least_squares)
@@ -967,8 +967,8 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
     real = estimate.least_squares
     checked: list[float] = []
 
-    def comparing(fun, x0, jac=None, bounds=None, **kwargs):
-        res = real(fun, x0, jac=jac, bounds=bounds, **kwargs)
+    def comparing(fun, x0, jac, bounds, **kwargs):
+        res = real(fun, x0, jac, bounds, **kwargs)
         given = jac(res.x)
         numeric = approx_derivative(lambda x: fun(x, tangents=False), res.x, method="2-point", bounds=bounds)
         scale = np.abs(numeric).max(axis=0) + 1e-12
@@ -981,6 +981,35 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
         res.flight.signals.pop("command")
     analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
     assert checked and max(checked) < 1e-4
+
+
+@pytest.mark.parametrize("flight, command", [("248", False), ("48", True)])
+def test_the_fits_land_where_scipys_least_squares_lands(monkeypatch, flight, command):
+    """`core.solvers.least_squares` stands in for scipy's (whose import cost a median
+    log more than its analysis): from each start of each fit both go to the same
+    optimum, most by as many steps. (The two SVDs differ in their last bits, and a fit
+    that stops on ftol can stop a step apart: flight 48 has one, its cost 6e-4 apart.)"""
+    import scipy.optimize
+
+    from inspectfly_logs.analysis import estimate
+
+    real = estimate.least_squares
+    compared: list[tuple[bool, float]] = []
+
+    def comparing(fun, x0, jac, bounds, **kwargs):
+        ref = scipy.optimize.least_squares(fun, x0, jac=jac, bounds=bounds, x_scale="jac", **kwargs)
+        res = real(fun, x0, jac, bounds, **kwargs)
+        same = res.nfev == ref.nfev and np.abs(res.x - ref.x).max() < 1e-5
+        compared.append((same, abs(res.cost - ref.cost) / ref.cost))
+        return res
+
+    monkeypatch.setattr(estimate, "least_squares", comparing)
+    res = simulated(SWEEP_FLIGHTS[flight])
+    if not command:
+        res.flight.signals.pop("command")
+    analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
+    assert len(compared) >= 8
+    assert np.mean([same for same, _ in compared]) >= 0.8 and max(dc for _, dc in compared) < 2e-3
 
 
 def test_a_held_contact_after_a_bounce_fits_its_push_before_from_every_start():
