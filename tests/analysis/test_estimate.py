@@ -986,30 +986,34 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
 @pytest.mark.parametrize("flight, command", [("248", False), ("48", True)])
 def test_the_fits_land_where_scipys_least_squares_lands(monkeypatch, flight, command):
     """`core.solvers.least_squares` stands in for scipy's (whose import cost a median
-    log more than its analysis): from each start of each fit both go to the same
-    optimum, most by as many steps. (The two SVDs differ in their last bits, and a fit
-    that stops on ftol can stop a step apart: flight 48 has one, its cost 6e-4 apart.)"""
+    log more than its analysis): the flight's estimates are the same with either, to
+    a hundredth of their intervals. (Not each start's fit: the two SVDs differ in their
+    last bits, and a fit's path can part there: on flight 48 one start's fit stops a
+    step apart from scipy's, its cost 6e-4 off; the best of the starts is the same.)"""
     import scipy.optimize
 
     from inspectfly_logs.analysis import estimate
 
-    real = estimate.least_squares
-    compared: list[tuple[bool, float]] = []
+    def with_scipy(fun, x0, jac, bounds, **kwargs):
+        return scipy.optimize.least_squares(fun, x0, jac=jac, bounds=bounds, x_scale="jac", **kwargs)
 
-    def comparing(fun, x0, jac, bounds, **kwargs):
-        ref = scipy.optimize.least_squares(fun, x0, jac=jac, bounds=bounds, x_scale="jac", **kwargs)
-        res = real(fun, x0, jac, bounds, **kwargs)
-        same = res.nfev == ref.nfev and np.abs(res.x - ref.x).max() < 1e-5
-        compared.append((same, abs(res.cost - ref.cost) / ref.cost))
-        return res
-
-    monkeypatch.setattr(estimate, "least_squares", comparing)
     res = simulated(SWEEP_FLIGHTS[flight])
     if not command:
         res.flight.signals.pop("command")
-    analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
-    assert len(compared) >= 8
-    assert np.mean([same for same, _ in compared]) >= 0.8 and max(dc for _, dc in compared) < 2e-3
+    ours = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
+    monkeypatch.setattr(estimate, "least_squares", with_scipy)
+    theirs = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
+    compared = 0
+    for a, b in zip(ours.pulses, theirs.pulses, strict=True):
+        for name in ("cor", "cor_surface", "k_contact", "approach_velocity"):
+            ea, eb = getattr(a, name), getattr(b, name)
+            assert (ea.value is None) == (eb.value is None), name
+            if ea.value is not None and ea.ci is not None and eb.ci is not None:
+                width = ea.ci[1] - ea.ci[0]
+                assert abs(ea.value - eb.value) <= 0.01 * width, (name, ea, eb)
+                assert max(abs(ea.ci[0] - eb.ci[0]), abs(ea.ci[1] - eb.ci[1])) <= 0.01 * width, (name, ea, eb)
+                compared += 1
+    assert compared >= 3
 
 
 def test_a_held_contact_after_a_bounce_fits_its_push_before_from_every_start():
