@@ -3,11 +3,11 @@ the matrix exponential, on numpy alone.
 
 Why not scipy's: importing `scipy.optimize` (which pulls in `scipy.sparse`,
 `scipy.spatial`, `scipy.special`, and through scipy's array-API layer `numpy.f2py`)
-costs 0.6 s of CPU a run on this project's 2-core CI machine, more than the analysis
-of a median validation log (0.2–0.7 s), and `inspectfly analyze` starts a process a
-log. These are scipy's own algorithms for the one case used here, so a fit lands
-where `scipy.optimize.least_squares(method="trf", x_scale="jac")` lands (the tests
-check both agree); the simulator and the tests still use scipy.
+costs 0.6 s of CPU a run (measured on a 2-core machine), more than the analysis of a
+median validation log (0.2–0.7 s), and `inspectfly analyze` starts a process a log.
+These are scipy's own algorithms for the one case used here, so a fit lands where
+`scipy.optimize.least_squares(method="trf", x_scale="jac")` lands (the tests check
+both agree); the simulator and the tests still use scipy.
 
 - `least_squares`: the Trust Region Reflective method (Branch, Coleman & Li 1999) with
   finite bounds, an exact trust-region step from one SVD a step (Moré 1977), and the
@@ -303,12 +303,12 @@ def _step_to_bound(x: np.ndarray, s: np.ndarray, lb: np.ndarray, ub: np.ndarray)
 def _strictly_feasible(x: np.ndarray, lb: np.ndarray, ub: np.ndarray, rstep: float) -> np.ndarray:
     """x moved off any bound it is on (by `rstep` relative, or to the next float for 0)."""
     x_new = x.copy()
-    lower_dist, upper_dist = x - lb, ub - x
     if rstep == 0:
         lower, upper = x <= lb, x >= ub
         x_new[lower] = np.nextafter(lb[lower], ub[lower])
         x_new[upper] = np.nextafter(ub[upper], lb[upper])
     else:
+        lower_dist, upper_dist = x - lb, ub - x
         upper = upper_dist <= np.minimum(lower_dist, rstep * np.maximum(1, np.abs(ub)))
         lower = ~upper & (lower_dist <= np.minimum(upper_dist, rstep * np.maximum(1, np.abs(lb))))
         x_new[lower] = lb[lower] + rstep * np.maximum(1, np.abs(lb[lower]))
