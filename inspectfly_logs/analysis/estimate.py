@@ -300,7 +300,10 @@ def _velocities(fit: PulseFit) -> np.ndarray:
 
 SUBSTEPS = 4  # separation searched on a grid of a quarter step, then refined to ROOT_TOL_S
 _SUBSTEP_FRACTIONS = np.arange(1, SUBSTEPS + 1) / SUBSTEPS
-ROOT_TOL_S = 1e-10
+# The touch's and separation's roots: the separation is a node of the sensor filter's
+# grid, so its error is the residuals' (1e-10 s was 1e-4 N on a stiff pulse's slope);
+# the transitions are taken to the picosecond.
+ROOT_TOL_S = 1e-12
 
 
 T0_PARAM = 3  # the touch time's place in _fly's parameters (and in fit_pulse's x)
@@ -1005,8 +1008,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     else:  # from flights to the same end as the one at xc (the separation's root is found on its steps' grid)
         tr0, ts0, vs0 = _fly(x, vm, thrust, far, t_switch, t_exit, relaxing)
         j0 = _impulse(tr0, x[3], ts0 if ts0 is not None else t_end)
-        for i in range(p):
-            step = 1e-6 * max(abs(xc[i]), 1e-3) if i != 3 else 1e-7
+        for i in range(p):  # steps floored at 1e-6: a push near 0 N stepped by 1e-9 N read Δv's rounding
+            step = 1e-6 * max(abs(xc[i]), 1.0) if i != 3 else 1e-7
             xp = xc.copy()
             xp[i] += step
             trp, tsp, vsp = _fly(theta(xp), vm, thrust, far, t_switch, t_exit, relaxing)
@@ -1019,22 +1022,27 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     # approach law's held at 0): the contact law's (K_pf, K_if) about the vehicle's, or
     # the approach law's velocity feedback g about 0 (the fit's constant a₂ is that law
     # at g = 0). Each is carried in, g ~ N(0, σ²), linearised like τ_a's (x̂ moving by
-    # dx̂/dg), a secant over 1σ. So is the speed the surface relaxes from (`relaxing`),
-    # the touch before's as its fit told it.
-    nuisances: list[tuple[float, tuple[Trajectory, float | None, float | None]]] = []  # (σ, flown at +1σ)
+    # dx̂/dg), by secants to ±1σ, each weighing half (a soft pulse's answer to the gain is
+    # not linear: one side's secant can say half what the other does). So is the speed
+    # the surface relaxes from (`relaxing`), the touch before's as its fit told it.
+    nuisances: list[tuple[float, tuple[Trajectory, float | None, float | None]]] = []  # (step, flown there)
     gains: list[tuple[int, float]] = []
     if traj.law == "contact":
         gains = [(q, sd_q) for q, sd_q in zip(FORCE_GAIN_PARAMS, vm.force_gains_sigma) if sd_q > 0]
     elif traj.law == "approach" and vm.velocity_gain > 0:
         gains = [(GAIN_PARAM, vm.velocity_gain)]
     for q, g in gains:
-        extra = np.zeros(len(FORCE_GAIN_PARAMS) + 1)
-        extra[q - GAIN_PARAM] = g
-        nuisances.append((g, _fly(np.append(x, extra), vm, thrust, far, t_switch, t_exit, relaxing)))
+        for side in (g, -g):
+            extra = np.zeros(len(FORCE_GAIN_PARAMS) + 1)
+            extra[q - GAIN_PARAM] = side
+            nuisances.append((side, _fly(np.append(x, extra), vm, thrust, far, t_switch, t_exit, relaxing)))
     if relaxing is not None and relaxing[2] > 0:
-        faster = (relaxing[0], relaxing[1] + relaxing[2], relaxing[2])
-        nuisances.append((relaxing[2], _fly(x, vm, thrust, far, t_switch, t_exit, faster)))
-    gain_shifts = []  # (J, v_in, Δv) moved by each nuisance at 1σ
+        for side in (relaxing[2], -min(relaxing[2], relaxing[1])):  # a speed, not under 0
+            if side == 0.0:
+                continue
+            moved = (relaxing[0], relaxing[1] + side, relaxing[2])
+            nuisances.append((side, _fly(x, vm, thrust, far, t_switch, t_exit, moved)))
+    gain_shifts = []  # (J, v_in, Δv) moved by each nuisance's secant, at 1σ over √2
     for g, (trg, tsg, vsg) in nuisances:
         dr = np.zeros(int(rows.sum()))
         dr[:n] = (_sensed(trg, tt, xc[3], xc[4] * h, before, t_before, substeps) - ff) / s / math.sqrt(scale)
@@ -1042,8 +1050,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         sens_g = -bread @ (weighted[:, :-1].T @ (dr / g))
         direct = np.array([(_impulse(trg, xc[3], tsg if tsg is not None else t_end) - impulse) / g, 0.0,
                            (v_sep - vsg) / g if v_sep is not None and vsg is not None else 0.0])
-        gain_shifts.append((grads[:, :-1] @ sens_g + direct) * g)
-        cov[:-1, :-1] += np.outer(sens_g, sens_g) * g**2
+        gain_shifts.append((grads[:, :-1] @ sens_g + direct) * abs(g) / math.sqrt(2.0))
+        cov[:-1, :-1] += np.outer(sens_g, sens_g) * g**2 / 2.0
     # Split into the actuator lag's part (shared by the flight's pulses: one τ_a) and the
     # rest (each pulse's own): the regression of (J, v_in, Δv) on ln τ_a.
     var_lag = max(float(cov[-1, -1]), 1e-300)
@@ -1176,33 +1184,77 @@ def _sensed(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: 
             t_before: float, substeps: int, tangents: bool = False) -> np.ndarray:
     """The model force as the sensor reports it: zero before the touch, then through
     the sensor's first-order low-pass (time constant `tau`, 0: none), in continuous
-    time (core/sensor.py; the touch's force step is a break). The filter starts from
-    the measured force `before`, at the sample `t_before` just before the window (a
-    previous pulse's filtered tail may still be decaying there). `tangents`: (n, 1 + k),
-    with the derivatives the trajectory carries (`_fly`'s) after the force."""
+    time (core/sensor.py). The filter starts from the measured force `before`, at the
+    sample `t_before` just before the window (a previous pulse's filtered tail may
+    still be decaying there). `tangents`: (n, 1 + k), with the derivatives the
+    trajectory carries (`_fly`'s) after the force.
+
+    The filter's grid breaks at the touch (the force's step) and at each later change
+    of mode: a touch's step again, and a separation's corner, where the force meets
+    its zero with its slope. Left between two nodes, the line across that corner bent
+    the residuals each time a parameter moved the separation past a node (drawn-window
+    sweep flight 215: the fit's slope along ln K_t changed by 27% within 1e-8 of its
+    optimum, and the fit stopped there)."""
+
+    changes, modes = traj.mode_changes()
+    later = changes > t0
+    changes, separations = changes[later], changes[later & (modes == Mode.FREE)]
 
     def force(s: np.ndarray) -> np.ndarray:
-        if tangents:
-            return np.where((s >= t0)[:, None], traj.force_at(np.maximum(s, t0), tangents=True), 0.0)
-        return np.where(s >= t0, traj.force_at(np.maximum(s, t0)), 0.0)
+        if not tangents:
+            return np.where(s >= t0, traj.force_at(np.maximum(s, t0)), 0.0)
+        left = np.isin(s, np.nextafter(separations, -np.inf))  # just before it left: its slopes
+        return np.where((s >= t0)[:, None], traj.force_at(np.maximum(s, t0), tangents=True, clamp=~left), 0.0)
 
     if not tau > 0.0 or times.size == 0:
         return force(times)
+    grid = _lowpass_grid(times, t_before, substeps, (t0, *changes))
+    if not tangents:
+        return grid.filter(force, before, tau)
     start = np.zeros(1 + traj.n_tangents)  # the derivatives start from 0: the measured force does not move
     start[0] = before
-    return _lowpass_grid(times, t_before, substeps, t0).filter(force, start if tangents else before, tau)
+    x, y = grid.filter_nodes(force, start, tau)
+    out = y[grid.pick]
+    for t_sep in separations if out.shape[1] > 1 else ():
+        rate = traj.force_rate(float(np.nextafter(t_sep, -np.inf)))
+        _separation_moves(out, times, grid.nodes, x, y, t_sep, tau, rate)
+    return out
+
+
+def _separation_moves(out: np.ndarray, times: np.ndarray, nodes: np.ndarray, x: np.ndarray, y: np.ndarray,
+                      t_sep: float, tau: float, rate: float) -> None:
+    """The filtered force's derivatives (`out[:, 1:]`) as the separation, a node of the
+    filter's grid, moves. Filtered at fixed nodes, the line from the node before it
+    (a) to its 0 moves with the force's derivatives there and at the separation's left
+    limit (t_L, taken there unclamped): right where the force is straight over
+    [a, t_sep]. The separation moves by −t_L/Ḟ, and the output after it by that times
+    ∂y/∂t_sep = e^{−(t−t_sep)/τ}·(∂y_sep/∂t_sep + y_sep/τ), y_sep the output at it: in
+    place of the fixed nodes' e^{−(t−t_sep)/τ}·g(r)·t_L. (Without it the Jacobian's
+    columns missed the curvature's share, 1e-3 of a column on sweep flights 37 and 48.)"""
+    j = int(np.searchsorted(nodes, t_sep, side="left"))  # its left limit's node
+    if not 0 < j < nodes.size or nodes[j] != t_sep or not rate < 0.0:
+        return
+    r = (t_sep - nodes[j - 1]) / tau
+    e = math.exp(-r)
+    g = 0.5 * r if r < 1e-6 else 1.0 - (1.0 - e) / r
+    dg = 0.5 if r < 1e-6 else -e / r + (1.0 - e) / (r * r)
+    x_a, x_l, y_a, y_sep = x[j - 1, 0], x[j, 0], y[j - 1, 0], y[j, 0]
+    dy_sep = (e * (x_a - y_a) + (x_l - x_a) * dg) / tau
+    after = times >= t_sep
+    decay = np.exp(-(times[after] - t_sep) / tau)
+    out[after, 1:] -= np.outer(decay * ((dy_sep + y_sep / tau) / rate + g), x[j, 1:])
 
 
 _GRIDS: dict[tuple, LowpassGrid] = {}  # a fit's last few windows' low-pass grids: its Jacobian's columns reuse them
 
 
-def _lowpass_grid(times: np.ndarray, t_before: float, substeps: int, t0: float) -> LowpassGrid:
-    key = (times.tobytes(), t_before, substeps, t0)
+def _lowpass_grid(times: np.ndarray, t_before: float, substeps: int, breaks: tuple[float, ...]) -> LowpassGrid:
+    key = (times.tobytes(), t_before, substeps, breaks)
     grid = _GRIDS.get(key)
     if grid is None:
         if len(_GRIDS) >= 16:
             _GRIDS.clear()
-        grid = _GRIDS[key] = LowpassGrid(times, t_before, substeps, breaks=(t0,))
+        grid = _GRIDS[key] = LowpassGrid(times, t_before, substeps, breaks=breaks)
     return grid
 
 

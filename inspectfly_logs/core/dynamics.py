@@ -391,6 +391,25 @@ class Trajectory:
                      _modal=None, _dz0=None, _moving={}, separation_tangents=None)
         return state
 
+    def mode_changes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The times the motion touched or left the surface (a piece in another mode than
+        the one before it), and the mode it changed to."""
+        modes = self._modes[: self._n]
+        at = np.flatnonzero(modes[1:] != modes[:-1]) + 1
+        return self._t0[at].copy(), modes[at].copy()
+
+    def force_rate(self, t: float) -> float:
+        """dF/dt at `t` inside a contact piece, along the contact mode's motion (at a
+        separation's left limit: the slope the force meets its zero with)."""
+        k = int(piece_index(self._t0[: self._n], np.array([t]))[0])
+        if self._modal is None:
+            self._modal = ModalMotion(self.matrices[Mode.CONTACT])
+        z = self._modal.state(self._z0[k], t - self._t0[k])
+        if z is None:
+            z = self.state_at(t)[0][0]
+        dz = self.matrices[Mode.CONTACT] @ z
+        return float(self.axis.k_contact * dz[Y] + self.axis.c_contact * dz[V])
+
     @property
     def t_end(self) -> float:
         """The last time the motion was flown to."""
@@ -411,9 +430,13 @@ class Trajectory:
                 out[sel] = np.einsum("nij,nj->ni", self._phi(mode, tau[sel]), z0[sel])
         return out, modes
 
-    def force_at(self, t: np.ndarray | float, tangents: bool = False) -> np.ndarray:
+    def force_at(self, t: np.ndarray | float, tangents: bool = False,
+                 clamp: bool | np.ndarray = True) -> np.ndarray:
         """The contact force at times `t`: only the contact pieces' (y, v) are needed.
-        `tangents`: (n, 1 + k), its derivatives by the `carry_tangents` parameters after it."""
+        `tangents`: (n, 1 + k), its derivatives by the `carry_tangents` parameters after it,
+        0 where the force is not positive; but not where `clamp` (a mask of `t`) is False
+        (a separation's left limit: the force is 0 to the root's tolerance there, its
+        slope is not)."""
         times = np.atleast_1d(np.asarray(t, dtype=float))
         k_t = self._dz0.shape[2] if tangents and self._dz0 is not None else 0
         out = np.zeros((times.size, 1 + k_t)) if tangents else np.zeros(times.size)
@@ -450,7 +473,10 @@ class Trajectory:
                     d_k, d_c = tangent.dmatrix[JF, Y], tangent.dmatrix[JF, V]  # the contact force is J_F's integrand
                     slope[:, col] += (kc * moved[c, :, 0] + cc * moved[c, :, 1] + d_k * (yv[:, 0, 0] - self.axis.wall)
                                       + d_c * yv[:, 0, 1])
-            out[inside, 1:] = np.where((force > 0.0)[:, None], slope, 0.0)
+            kept = force > 0.0
+            if clamp is not True:
+                kept |= ~np.broadcast_to(clamp, times.shape)[inside]
+            out[inside, 1:] = np.where(kept[:, None], slope, 0.0)
         return out
 
 

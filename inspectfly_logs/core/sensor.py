@@ -80,6 +80,11 @@ class LowpassGrid:
 
     def filter(self, force_at: Input, y_prev: float | np.ndarray, tau: float) -> np.ndarray:
         """The filter's output at the sample times for input `force_at` (`lowpass_samples`)."""
+        return self.filter_nodes(force_at, y_prev, tau)[1][self.pick]
+
+    def filter_nodes(self, force_at: Input, y_prev: float | np.ndarray, tau: float) -> tuple[np.ndarray, np.ndarray]:
+        """The input and the filter's output at every node (`nodes`; a break's left limit
+        first)."""
         x = force_at(self.query_t)
         if self.order is not None:
             x = x[self.order]
@@ -88,7 +93,7 @@ class LowpassGrid:
         if x.ndim > 1:
             one_minus_e, g = one_minus_e[:, None], g[:, None]
         contribution = one_minus_e * xa + (xb - xa) * g  # at the segment's end b
-        return _run_blocks(self.nodes.size, blocks, contribution, y_prev)[self.pick]
+        return x, _run_blocks(self.nodes.size, blocks, contribution, y_prev)
 
 
 _BLOCK = 400.0  # time constants a block of the running sum spans (e^400 is far from overflow)

@@ -531,7 +531,9 @@ def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocit
     few percent. The velocity signal's v⁻ updates the pair together; Δv combined alone
     with that v⁻ gave CoRs of 0.5–0.7 (truth 0.25) inside intervals ±5 wide. (The
     pulse outlasts the 30 ms window threefold and the law after it is not the fit's
-    constant: the sweep's weakest kind, where errors of 0.02–0.04 remain.)"""
+    constant: the sweep's weakest kind, where errors of 0.02–0.04 remain. That law's
+    unknown gain is carried in by secants to both sides: the one to +1σ alone gave
+    seeds 4 and 5 intervals of ±0.009 and ±0.020 that missed errors of 0.015 and 0.034.)"""
     for seed in (3, 4, 5):
         spec = {"surface": {"material": "foam"}, "flight": {"seed": seed},
                 "sensors": {"force_rate_hz": 250.0, "velocity_rate_hz": 200.0}}
@@ -540,8 +542,8 @@ def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocit
         an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
         est, truth = an.pulses[0], res.truth["pulses"][0]["cor"]
         half = 0.5 * (est.cor.ci[1] - est.cor.ci[0])
-        assert abs(est.cor.value - truth) < 0.04 and half < 0.06
-        assert abs(est.cor.value - truth) < 2.5 * half  # an interval of the error's size, not 100 times it
+        assert abs(est.cor.value - truth) < 0.04 and half < 0.1  # not the ±5 of Δv alone
+        assert est.cor.ci[0] <= truth <= est.cor.ci[1]
 
 
 def test_the_logs_velocity_lag_carries_its_uncertainty():
@@ -958,7 +960,8 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
     without a command (248), with a surface still relaxing (48: t0 moves its
     deformation, and the logged thrust keeps its times), a held contact's drift (9: t0
     moves the drift's steps) and a push before the touch (37). t0's column also moves
-    the touch's force step through the sensor's filter; each of those parts, left out,
+    the touch's force step through the sensor's filter, and every column moves the
+    separation, a node of the filter's grid (48, 37); each of those parts, left out,
     fails a case here."""
     from scipy.optimize._numdiff import approx_derivative
 
@@ -970,6 +973,7 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
     def comparing(fun, x0, jac, bounds, **kwargs):
         res = real(fun, x0, jac, bounds, **kwargs)
         given = jac(res.x)
+
         numeric = approx_derivative(lambda x: fun(x, tangents=False), res.x, method="2-point", bounds=bounds)
         scale = np.abs(numeric).max(axis=0) + 1e-12
         checked.append(float((np.abs(given - numeric).max(axis=0) / scale).max()))
@@ -980,7 +984,10 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
     if not command:
         res.flight.signals.pop("command")
     analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
-    assert checked and max(checked) < 1e-4
+    # 2e-4: the differences' own error, a step times the second derivative, is 1e-4 of
+    # t0's column on one of flight 37's fits (linear in the step: 8e-6 at a tenth of it),
+    # whose touch meets a filter of a twentieth of a sample; a part left out is 1e-3 or more.
+    assert checked and max(checked) < 2e-4
 
 
 @pytest.mark.parametrize("flight, command", [("248", False), ("48", True)])
@@ -988,8 +995,8 @@ def test_the_fits_land_where_scipys_least_squares_lands(monkeypatch, flight, com
     """`core.solvers.least_squares` stands in for scipy's (whose import cost a median
     log more than its analysis): the flight's estimates are the same with either, to
     a hundredth of their intervals. (Not each start's fit: the two SVDs differ in their
-    last bits, and a fit's path can part there: on flight 48 one start's fit stops a
-    step apart from scipy's, its cost 6e-4 off; the best of the starts is the same.)"""
+    last bits, and a fit's path can part there. On flight 248 one start's of 11 ends
+    in another minimum, its cost 3% apart; the best of the starts is the same.)"""
     import scipy.optimize
 
     from inspectfly_logs.analysis import estimate
@@ -1014,6 +1021,35 @@ def test_the_fits_land_where_scipys_least_squares_lands(monkeypatch, flight, com
                 assert max(abs(ea.ci[0] - eb.ci[0]), abs(ea.ci[1] - eb.ci[1])) <= 0.01 * width, (name, ea, eb)
                 compared += 1
     assert compared >= 3
+
+
+def test_a_fits_residuals_have_no_kink_where_its_separation_passes_a_filter_node(monkeypatch):
+    """The sensor filter's grid breaks at the separation, the force's corner: left
+    between two nodes, the line across it bent the residuals wherever a parameter moved
+    the separation past one. At the optimum of this flight's filtered fits (drawn-window
+    sweep flight 215, concrete, no command) the residuals' slope along ln K_t changed
+    by up to 20% within 3e-7 of it (27% as the sweep delivers it), and fits stopped
+    there; now by under 1e-4."""
+    from inspectfly_logs.analysis import estimate
+
+    real = estimate.least_squares
+    bends: list[float] = []
+
+    def probing(fun, x0, jac, bounds, **kwargs):
+        res = real(fun, x0, jac, bounds, **kwargs)
+        if res.x[estimate.FILTER_X] > 0.05:  # a filter of a twentieth of a sample or more
+            h = 1e-7
+            along = np.array([fun(res.x + k * h * np.eye(res.x.size)[0], tangents=False) for k in range(-3, 4)])
+            slopes = np.diff(along, axis=0) / h
+            bends.append(float(np.abs(np.diff(slopes, axis=0)).max() / np.abs(slopes).max()))
+        return res
+
+    monkeypatch.setattr(estimate, "least_squares", probing)
+    res = simulated(SWEEP_FLIGHTS["215-drawn"])
+    del res.flight.signals["command"]
+    analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=True)
+    assert len(bends) >= 20
+    assert max(bends) < 1e-4
 
 
 def test_a_held_contact_after_a_bounce_fits_its_push_before_from_every_start():
@@ -1148,3 +1184,4 @@ def test_a_held_push_that_fits_a_damper_at_the_noise_tries_the_softer_starts():
         (held,) = [p for p in an.pulses if p.pulse.held]
         assert held.fit is not None and held.fit.zeta < OVERDAMPED_ZETA
         assert held.cor_surface.ci[0] <= truth <= held.cor_surface.ci[1]
+
