@@ -407,8 +407,8 @@ class Trajectory:
         z = self._modal.state(self._z0[k], t - self._t0[k])
         if z is None:
             z = self.state_at(t)[0][0]
-        dz = self.matrices[Mode.CONTACT] @ z
-        return float(self.axis.k_contact * dz[Y] + self.axis.c_contact * dz[V])
+        contact = self.matrices[Mode.CONTACT]
+        return float(contact[JF] @ (contact @ z))  # the force is J_F's integrand: its row is the force law
 
     @property
     def t_end(self) -> float:
