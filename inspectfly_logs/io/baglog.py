@@ -54,21 +54,24 @@ class BagLog:
         self.decoded_fast: set[str] = set()  # the topics the fast path decoded
         self._ros1_index: Any = None
         self._damaged = False  # rosbags could not open it: the fast path only
-        if path.is_file() and self._open_ros1_index():
-            return
-        if path.is_dir() and self._open_sqlite_metadata():
-            return
-        try:
-            with AnyReader([path], default_typestore=typestore()) as reader:
-                self.format = LogFormat.ROS1_BAG if reader.is2 is False else LogFormat.ROS2_BAG
-                self._connections = [(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
-                self._start, self._end = reader.start_time, reader.end_time
-        except rosbags_errors() as exc:  # rosbags raises many kinds; all mean "cannot open"
-            why = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}" if str(exc) else type(exc).__name__
-            if not (path.is_file() and self._open_damaged_sqlite(why)):  # a directory: its files, by open_bag
-                raise UnreadableLog(f"{path}: not a readable bag ({why})", reason=why) from None
-        if self.format == LogFormat.ROS2_BAG and path.is_dir():
-            self.format = LogFormat.ROS2_BAG_DIR
+        if not ((path.is_file() and self._open_ros1_index()) or (path.is_dir() and self._open_sqlite_metadata())):
+            try:
+                with AnyReader([path], default_typestore=typestore()) as reader:
+                    self.format = LogFormat.ROS1_BAG if reader.is2 is False else LogFormat.ROS2_BAG
+                    self._connections = [(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
+                    self._start, self._end = reader.start_time, reader.end_time
+            except rosbags_errors() as exc:  # rosbags raises many kinds; all mean "cannot open"
+                why = f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}" if str(exc) else type(exc).__name__
+                if not (path.is_file() and self._open_damaged_sqlite(why)):  # a directory: its files, by open_bag
+                    raise UnreadableLog(f"{path}: not a readable bag ({why})", reason=why) from None
+            if self.format == LogFormat.ROS2_BAG and path.is_dir():
+                self.format = LogFormat.ROS2_BAG_DIR
+        # A damaged metadata.yaml can leave a topic without its type (`type:` and nothing
+        # after, which rosbags takes as None): such a topic cannot be decoded, and is left out.
+        untyped = sorted(str(t) for t, ty, _ in self._connections if not (isinstance(ty, str) and ty))
+        if untyped:
+            self.warnings.append(f"the bag gives no message type for {', '.join(untyped)}: left out")
+            self._connections = [c for c in self._connections if isinstance(c[1], str) and c[1]]
 
     def _open_sqlite_metadata(self) -> bool:
         """A ROS 2 SQLite3 bag directory's topics, counts and span from its metadata.yaml

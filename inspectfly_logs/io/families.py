@@ -38,7 +38,18 @@ def rosbags_errors() -> tuple[type[Exception], ...]:
     from rosbags.serde import SerdeError
     from rosbags.typesys import TypesysError
 
-    return (*DECODE, *FILE, AnyReaderError, Ros1ReaderError, Ros2ReaderError, SerdeError, TypesysError, sqlite3.Error)
+    return (*DECODE, *FILE, AnyReaderError, Ros1ReaderError, Ros2ReaderError, SerdeError, TypesysError, sqlite3.Error,
+            *_apsw_errors())
+
+
+def _apsw_errors() -> tuple[type[Exception], ...]:
+    """rosbags ≥ 0.11 reads SQLite3 storage through apsw, whose errors are not
+    sqlite3's (a flipped byte in a .db3: apsw.CorruptError part-way through reading)."""
+    try:
+        import apsw
+    except ImportError:  # rosbags < 0.11 reads through sqlite3
+        return ()
+    return (apsw.Error,)
 
 
 def codec_errors() -> tuple[type[Exception], ...]:

@@ -117,3 +117,44 @@ def test_opened_from_metadata_like_rosbags(tmp_path, monkeypatch):
     assert ours.format == theirs.format == "ROS 2 bag directory"
     assert ours.topics() == theirs.topics()
     assert (ours.origin, ours._end) == (theirs.origin, theirs._end)
+
+
+def test_damage_rosbags_meets_part_way_is_damage(tmp_path, monkeypatch):
+    """rosbags ≥ 0.11 reads SQLite3 through apsw, whose errors are not sqlite3's: a
+    damaged page met part-way through rosbags' reading (a flipped byte in a fuzzed
+    copy of fixtures/wood_bounce_ros2) raised apsw.CorruptError, an internal error. It
+    is damage: what was read is kept, and said."""
+    apsw = pytest.importorskip("apsw")
+    from rosbags.highlevel import AnyReader
+
+    bag = tmp_path / "bag"
+    _write_bag(bag, n=2000)
+    real = AnyReader.messages
+
+    def breaks_part_way(self, *args, **kwargs):
+        for i, item in enumerate(real(self, *args, **kwargs)):
+            if i == 1200:
+                raise apsw.CorruptError("database disk image is malformed")
+            yield item
+
+    monkeypatch.setattr(AnyReader, "messages", breaks_part_way)
+    monkeypatch.setattr(baglog.BagLog, "_read_fast", lambda self, collector: set(collector.wanted))
+    flight = _read(bag, {})
+    assert 0 < len(flight.signals["force"]) < 2000
+    assert "CorruptError: database disk image is malformed" in flight.source.recovered["stopped_at"]
+
+
+def test_a_metadata_topic_without_its_type_is_not_trusted(tmp_path, cli):
+    """A damaged metadata.yaml whose topic lost its type (`type:` and nothing after)
+    gave an internal error (None has no rsplit); the bag is opened without it."""
+    bag = tmp_path / "bag"
+    _write_bag(bag, n=300)
+    meta = bag / "metadata.yaml"
+    text = meta.read_text()
+    assert "type: std_msgs/msg/Float64" in text
+    meta.write_text(text.replace("type: std_msgs/msg/Float64", "type:"))
+    for command in ("info", "analyze"):
+        result = cli(command, str(bag), *(["--mass", "2", "--tool-stiffness", "5e4"] if command == "analyze" else []))
+        assert result.returncode in (0, 3, 4), result.stderr
+        assert "Traceback" not in result.stderr and "internal error" not in result.stderr
+        assert len(result.stderr.strip().splitlines()) <= 3
