@@ -64,6 +64,19 @@ def times_ns(values: np.ndarray) -> tuple[np.ndarray, str]:
     return whole.astype(np.int64) * scale + np.rint((v - whole) * scale).astype(np.int64), unit
 
 
+FAR_S = 86_400.0  # a time this far from a log's median is damage, not a sample: one log is one outing
+
+
+def far_times(t: np.ndarray) -> np.ndarray:
+    """The finite times more than FAR_S from the median, in the unit the median's
+    magnitude says (`EPOCH_UNITS`). A damaged cell (1e300 in a column of seconds) made
+    the whole column read as ns since the epoch, and its span overflowed."""
+    finite = np.isfinite(t)
+    med = float(np.median(t[finite]))
+    per_s = next((1e9 / k for limit, _, k in EPOCH_UNITS if abs(med) >= limit), 1.0)
+    return finite & (np.abs(np.where(finite, t, med) - med) > FAR_S * per_s)
+
+
 class CsvLog:
     """A CSV log behind the reader interface."""
 
@@ -94,6 +107,11 @@ class CsvLog:
             raise UnreadableLog(f"{path}: column '{self.time_column}' holds no times")
         if not good.all():
             self.warnings.append(f"{int((~good).sum())} rows without a valid time were dropped")
+        far = good & far_times(t)
+        if far.any():
+            good &= ~far
+            self.warnings.append(f"{int(far.sum())} rows with a time more than a day from the log's others "
+                                 "were dropped")
         frame = frame.loc[good]
         t_ns, unit = times_ns(raw[good].to_numpy())
         if unit != "s":

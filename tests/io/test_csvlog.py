@@ -96,3 +96,28 @@ def test_epoch_times_are_read_by_their_magnitude():
     assert unit == "s" and (t == [0, 1_000_000, 2_500_000_000]).all()
     t, unit = times_ns(np.array([1.7e9, 1.7e9 + 0.5]))  # seconds since the epoch
     assert unit == "s" and t[1] - t[0] == 500_000_000
+
+
+@pytest.mark.parametrize("damage", ["1e300", "-1e300", "1.7e9"])
+def test_a_time_far_from_the_rest_is_a_dropped_row(simulated, tmp_path, cli, damage):
+    """A damaged time cell (1e300 in a column of seconds) made the whole column read as
+    ns since the epoch and the analysis overflowed (an internal error); a day's worth
+    of distance from the log's median time is damage, dropped with a warning."""
+    clean = tmp_path / "clean.csv"
+    write_flight(simulated.flight, clean)
+    lines = clean.read_text().splitlines()
+    for row in (5, len(lines) // 2, len(lines) - 3):
+        cells = lines[row].split(",")
+        cells[0] = damage
+        lines[row] = ",".join(cells)
+    path = tmp_path / "damaged.csv"
+    path.write_text("\n".join(lines) + "\n")
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    assert "3 rows with a time more than a day" in " ".join(flight.source.warnings)
+    whole = read_flight(open_log(clean), choose_signals(open_log(clean), {}))
+    assert flight.signals["force"].t_ns[-1] == pytest.approx(whole.signals["force"].t_ns[-1], abs=2e7)
+    vehicle = tmp_path / "vehicle.toml"
+    vehicle.write_text("[vehicle]\nmass_kg = 2.0\ntool_stiffness_n_per_m = 50000.0\n")
+    result = cli("analyze", str(path), "--vehicle", str(vehicle), "--format", "json")
+    assert result.returncode == 0 and "internal error" not in result.stderr, result.stderr
