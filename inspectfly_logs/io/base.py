@@ -6,7 +6,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
 
+import numpy as np
+
 from ..flight import Flight, LogFormat, TopicInfo
+
+#: no measurement in SI units is this large: a value beyond it is damage, like a NaN
+#: (1e300 m/s in a damaged CSV's velocity overflowed the fits' sums of squares, and
+#: LAPACK wrote its complaint into the JSON report on stdout)
+MAX_MAGNITUDE = 1e100
+
+
+def usable(values: np.ndarray) -> np.ndarray:
+    """The samples a signal keeps: finite, and within MAX_MAGNITUDE."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(values) & (np.abs(values) <= MAX_MAGNITUDE)
 
 
 @dataclass(frozen=True)

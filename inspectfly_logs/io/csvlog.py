@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import STATE_CODES, STATE_NAMES, Flight, LogFormat, Signal, SourceInfo, TopicInfo, median_rate_hz
 from .atomic import atomic_write
-from .base import Choice, Selector
+from .base import Choice, Selector, usable
 
 SIM_COLUMNS = {  # role -> column of the simulator's CSV
     "force": "force_n", "velocity": "velocity_mps", "position": "position_m",
@@ -172,9 +172,9 @@ class CsvLog:
             keep = codes >= 0
             return Signal(t_ns[keep], codes[keep].astype(np.uint8), "", str(selector))
         values = pd.to_numeric(column[present], errors="coerce").to_numpy(dtype=np.float64)
-        finite = np.isfinite(values)
+        finite = usable(values)
         if not finite.all():
-            self.warnings.append(f"{int((~finite).sum())} non-finite or non-numeric {role} samples "
+            self.warnings.append(f"{int((~finite).sum())} non-finite, absurd or non-numeric {role} samples "
                                  f"in '{selector.path}' were dropped")
         t_ns, values = t_ns[finite], values[finite]
         if selector.negate:

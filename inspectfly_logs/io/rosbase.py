@@ -9,7 +9,7 @@ import numpy as np
 
 from ..errors import MissingSignal
 from ..flight import STATE_CODES, STATE_NAMES, Signal
-from .base import Choice, Selector
+from .base import Choice, Selector, usable
 from .clock import regular_ticks
 from .rosmsg import COMMAND_WORDS, ROLE_TYPES, SENSOR_WORDS, STATE_WORDS, short_type
 
@@ -370,9 +370,9 @@ class Collector:
                     raise MissingSignal(f"{self.where}: {selector} is not a number") from None
             if selector.negate:
                 vals = -vals
-            finite = np.isfinite(vals)
+            finite = usable(vals)
             if not finite.all():
-                warnings.append(f"{int((~finite).sum())} non-finite {role} samples were dropped")
+                warnings.append(f"{int((~finite).sum())} non-finite or absurd {role} samples were dropped")
                 t, vals = t[finite], vals[finite]
             out[role] = Signal(t, vals, UNITS.get(role, ""), sel)
         for role, sig in list(out.items()):

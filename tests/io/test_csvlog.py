@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from analysis_helpers import simulated as simulate_spec
@@ -61,7 +63,7 @@ def test_a_written_nan_is_a_dropped_sample_not_a_missing_one(tmp_path, written):
     flight = read_flight(reader, choose_signals(reader, {}))
     assert flight.signals["force"].values.tolist() == [1.0, 2.0, 3.0]
     assert flight.signals["velocity"].values.tolist() == [0.1, 0.2]
-    assert any(w.startswith("1 non-finite or non-numeric force samples") for w in flight.source.warnings)
+    assert any(w.startswith("1 non-finite, absurd or non-numeric force samples") for w in flight.source.warnings)
     assert not any("velocity samples" in w for w in flight.source.warnings)
 
 
@@ -121,3 +123,32 @@ def test_a_time_far_from_the_rest_is_a_dropped_row(simulated, tmp_path, cli, dam
     vehicle.write_text("[vehicle]\nmass_kg = 2.0\ntool_stiffness_n_per_m = 50000.0\n")
     result = cli("analyze", str(path), "--vehicle", str(vehicle), "--format", "json")
     assert result.returncode == 0 and "internal error" not in result.stderr, result.stderr
+
+
+def test_an_absurd_value_is_a_dropped_sample(simulated, tmp_path, cli):
+    """1e300 m/s in a damaged CSV's velocity cells overflowed the fits' sums of squares,
+    and LAPACK wrote "On entry to DLASCL parameter number 4 had an illegal value" into
+    the JSON report on stdout. No measurement is that large: dropped, like a NaN."""
+    clean = tmp_path / "clean.csv"
+    write_flight(simulated.flight, clean)
+    lines = clean.read_text().splitlines()
+    column = lines[0].split(",").index("velocity_mps")
+    damaged = 0
+    for row in range(1, len(lines), 7):
+        cells = lines[row].split(",")
+        if cells[column]:
+            cells[column] = "1e300" if row % 2 else "-1e300"
+            lines[row] = ",".join(cells)
+            damaged += 1
+    path = tmp_path / "damaged.csv"
+    path.write_text("\n".join(lines) + "\n")
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    assert np.abs(flight.signals["velocity"].values).max() < 10.0
+    assert any(w.startswith(f"{damaged} non-finite, absurd") for w in flight.source.warnings)
+    vehicle = tmp_path / "vehicle.toml"
+    vehicle.write_text("[vehicle]\nmass_kg = 2.0\ntool_stiffness_n_per_m = 50000.0\n")
+    result = cli("analyze", str(path), "--vehicle", str(vehicle), "--format", "json")
+    assert result.returncode == 0, result.stderr
+    json.loads(result.stdout)  # the report alone on stdout
+    assert "RuntimeWarning" not in result.stderr
