@@ -5,12 +5,12 @@ Formats are recognised by their content (magic bytes), not only the extension.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from ..errors import MissingSignal, UnreadableLog, UsageError
 from ..flight import ROLES, Flight
-from .base import Choice, LogReader, Selector
+from .base import FAR_S, Choice, LogReader, Selector, far_times
 from .csvlog import CsvLog, looks_like_csv, write_csv
 
 MAGIC = {  # read through rosbags
@@ -133,9 +133,38 @@ def read_flight(reader: LogReader, reports: dict[str, RoleReport]) -> Flight:
             topics = "; ".join(["nothing", *reader.warnings[:1]])
         raise MissingSignal(f"{reader.path}: no force signal (found: {topics}); name one with --force")
     flight = reader.read({r: rep.choice for r, rep in reports.items() if rep.choice is not None})
+    _drop_far_times(flight)
     if len(flight.signals["force"]) == 0:
         raise MissingSignal(f"{reader.path}: the force signal {force.choice.selector} has no valid samples")
     return flight
+
+
+def _drop_far_times(flight: Flight) -> None:
+    """Samples stamped more than a day from their signal's median are damage (a damaged
+    bag's stamps): dropped, said, and the origin moved to the first sample left where
+    it was one of them."""
+    import numpy as np
+
+    moved = False
+    for role, sig in list(flight.signals.items()):
+        far = far_times(sig.t_ns)
+        if far.any():
+            flight.signals[role] = replace(sig, t_ns=sig.t_ns[~far], values=sig.values[~far])
+            flight.source.warnings.append(f"{int(far.sum())} {role} samples stamped more than a day from the "
+                                          "others were dropped")
+            moved = True
+    kept = [s.t_ns for s in flight.signals.values() if len(s)]
+    if not moved or not kept:
+        return
+    first, last = min(int(t[0]) for t in kept), max(int(t[-1]) for t in kept)
+    if abs(first) > FAR_S * 1e9:
+        flight.signals = {r: replace(s, t_ns=s.t_ns - np.int64(first)) for r, s in flight.signals.items()}
+        if flight.source.start_time_ns is not None:
+            flight.source.start_time_ns += first
+        last -= first
+        first = 0
+    if flight.source.duration_s > FAR_S:
+        flight.source.duration_s = (last - min(first, 0)) * 1e-9
 
 
 __all__ = ["Choice", "LogReader", "RoleReport", "Selector", "choose_signals", "open_log",

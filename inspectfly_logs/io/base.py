@@ -16,6 +16,18 @@ from ..flight import Flight, LogFormat, TopicInfo
 MAX_MAGNITUDE = 1e100
 
 
+#: a time this far from a signal's median is damage, not a sample: one log is one outing
+#: (a damaged ROS 2 bag's stamps, ~1e18 ns apart, asked the analysis for 87 GiB of bins)
+FAR_S = 86_400.0
+
+
+def far_times(t_ns: np.ndarray) -> np.ndarray:
+    """The samples more than FAR_S from the signal's median time."""
+    if t_ns.size == 0:
+        return np.zeros(0, dtype=bool)
+    return np.abs(t_ns.astype(np.float64) - float(np.median(t_ns))) > FAR_S * 1e9
+
+
 def usable(values: np.ndarray) -> np.ndarray:
     """The samples a signal keeps: finite, and within MAX_MAGNITUDE."""
     with np.errstate(invalid="ignore"):

@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import MissingSignal, UnreadableLog
 from ..flight import STATE_CODES, STATE_NAMES, Flight, LogFormat, Signal, SourceInfo, TopicInfo, median_rate_hz
 from .atomic import atomic_write
-from .base import Choice, Selector, usable
+from .base import FAR_S, Choice, Selector, usable
 
 SIM_COLUMNS = {  # role -> column of the simulator's CSV
     "force": "force_n", "velocity": "velocity_mps", "position": "position_m",
@@ -64,13 +64,11 @@ def times_ns(values: np.ndarray) -> tuple[np.ndarray, str]:
     return whole.astype(np.int64) * scale + np.rint((v - whole) * scale).astype(np.int64), unit
 
 
-FAR_S = 86_400.0  # a time this far from a log's median is damage, not a sample: one log is one outing
-
-
-def far_times(t: np.ndarray) -> np.ndarray:
+def far_cells(t: np.ndarray) -> np.ndarray:
     """The finite times more than FAR_S from the median, in the unit the median's
-    magnitude says (`EPOCH_UNITS`). A damaged cell (1e300 in a column of seconds) made
-    the whole column read as ns since the epoch, and its span overflowed."""
+    magnitude says (`EPOCH_UNITS`); before they are made ns, which a damaged cell
+    (1e300 in a column of seconds) overflowed, the whole column read as ns since the
+    epoch by its magnitude."""
     finite = np.isfinite(t)
     med = float(np.median(t[finite]))
     per_s = next((1e9 / k for limit, _, k in EPOCH_UNITS if abs(med) >= limit), 1.0)
@@ -107,7 +105,7 @@ class CsvLog:
             raise UnreadableLog(f"{path}: column '{self.time_column}' holds no times")
         if not good.all():
             self.warnings.append(f"{int((~good).sum())} rows without a valid time were dropped")
-        far = good & far_times(t)
+        far = good & far_cells(t)
         if far.any():
             good &= ~far
             self.warnings.append(f"{int(far.sum())} rows with a time more than a day from the log's others "

@@ -158,3 +158,24 @@ def test_a_metadata_topic_without_its_type_is_not_trusted(tmp_path, cli):
         assert result.returncode in (0, 3, 4), result.stderr
         assert "Traceback" not in result.stderr and "internal error" not in result.stderr
         assert len(result.stderr.strip().splitlines()) <= 3
+
+
+def test_a_sample_stamped_far_from_the_rest_is_dropped(tmp_path, cli):
+    """A damaged bag's stamps (a fuzzed copy of fixtures/wood_bounce_ros2: 1e18 ns apart)
+    asked the analysis for 87 GiB of bins. A sample more than a day from its signal's
+    median is damage: dropped, and said; the origin stays the log's."""
+    import sqlite3
+
+    bag = tmp_path / "bag"
+    _write_bag(bag, n=700)
+    whole = _read(bag, {})
+    db = next(bag.glob("*.db3"))
+    with sqlite3.connect(db) as con:
+        (first,) = con.execute("SELECT MIN(id) FROM messages").fetchone()
+        con.execute("UPDATE messages SET timestamp = ? WHERE id = ?", (9_000_000_000_000_000_000, first + 50))
+    flight = _read(bag, {})
+    assert any("stamped more than a day from the others were dropped" in w for w in flight.source.warnings)
+    for role, sig in flight.signals.items():
+        assert sig.t_ns.max() - sig.t_ns.min() < 10**10, role
+    assert flight.source.start_time_ns == whole.source.start_time_ns
+    assert len(flight.signals["force"]) >= len(whole.signals["force"]) - 1
