@@ -3,11 +3,13 @@ exit code here, in one place; heavy packages are imported only inside commands."
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import inspect
 import json
+import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any
@@ -95,6 +97,26 @@ def _check_rrd(path: Path | None, option: str) -> None:
 
 _SELECTORS = {"force": ForceOpt, "velocity": VelocityOpt, "position": PositionOpt, "state": StateOpt,
               "command": CommandOpt, "pose": PoseOpt, "imu": ImuOpt}
+
+
+@contextlib.contextmanager
+def stdout_for_the_output_only() -> Iterator[None]:
+    """While it runs, what C libraries write to file descriptor 1 goes to stderr: stdout
+    is the report's (LAPACK's argument checks print there, and one NaN made
+    `--format json` output no JSON)."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no stdout to keep
+        yield
+        return
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def reads_log(*, analysis: bool = True, bounce_gap: bool = True, vehicle: Any = VehicleOpt,
@@ -231,7 +253,8 @@ def analyze(
     _check_rrd(rerun, "--rerun")
     _check_output(log, out, "--out")
     _check_output(log, rerun, "--rerun")
-    analysis, signals, vehicle_from = analyze_log(log, opts)
+    with stdout_for_the_output_only():
+        analysis, signals, vehicle_from = analyze_log(log, opts)
     # The report imports the analysis: only now, so that a damaged log is told at once.
     from .report.analysis import build_report, render_markdown, render_text, to_json, write_report_dir
 
@@ -289,7 +312,8 @@ def replay(
     _check_rrd(rerun, "--rerun")
     _check_output(log, out, "--out")
     _check_output(log, rerun, "--rerun")
-    analysis, _, vehicle_from = analyze_log(log, opts)
+    with stdout_for_the_output_only():
+        analysis, _, vehicle_from = analyze_log(log, opts)
     # Imported only now, like analyze's report, so that a damaged log is told at once.
     from .replay.replay import replay as run_replay
     from .replay.replay import what_if as run_what_if

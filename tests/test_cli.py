@@ -193,3 +193,18 @@ def test_commands_that_read_a_log_share_one_set_of_options():
     helps = {name: {p.opts[0]: p.help for p in commands[name].params} for name in expected}
     assert len({helps[name]["--force"] for name in expected}) == 1
     assert helps["batch"]["--vehicle"] != helps["analyze"]["--vehicle"]  # a batch's own wording
+
+
+def test_what_c_libraries_print_while_analysing_goes_to_stderr(capfd):
+    """LAPACK's argument checks write to file descriptor 1: on a damaged CSV (velocity
+    cells of 1e300) "On entry to DLASCL parameter number 4 had an illegal value" landed
+    in the `--format json` report. While the analysis runs, fd 1 is stderr's."""
+    import os
+
+    from inspectfly_logs.cli import stdout_for_the_output_only
+
+    with stdout_for_the_output_only():
+        os.write(1, b"a C library's complaint\n")
+    os.write(1, b"the report\n")
+    out, err = capfd.readouterr()
+    assert out == "the report\n" and err == "a C library's complaint\n"
