@@ -60,3 +60,26 @@ def test_a_sweep_flight_without_a_vehicle_file_gets_the_defaults_as_a_user_does(
         assert getattr(vehicle.controller, name) == getattr(defaults.controller, name) != getattr(
             scenario.vehicle.controller, name)
     assert vehicle.source == "flags"
+
+
+def test_the_fuzzer_finds_a_crash_and_passes_the_fixtures(tmp_path, monkeypatch):
+    """benchmarks/fuzz.py: a damaged copy that makes the CLI fail the contract is a
+    failure, kept with what failed; the shipped CLI passes a few runs."""
+    import subprocess
+
+    spec = importlib.util.spec_from_file_location("fuzz", Path(__file__).parents[1] / "benchmarks" / "fuzz.py")
+    fuzz = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fuzz)
+    for run in range(3):
+        result = fuzz._one((run, 7, tmp_path))
+        assert result["problems"] == [], result
+    real = subprocess.run
+
+    def crashing(argv, **kwargs):  # the CLI as it was before a fix: an internal error
+        done = real(argv, **kwargs)
+        return subprocess.CompletedProcess(argv, 1, done.stdout, "inspectfly: internal error: MemoryError\n")
+
+    monkeypatch.setattr(fuzz.subprocess, "run", crashing)
+    result = fuzz._one((0, 7, tmp_path))
+    assert "exit 1" in result["problems"] and "traceback / internal error" in result["problems"]
+    assert any((tmp_path / d.name / "FAILED.txt").is_file() for d in tmp_path.iterdir())
