@@ -1,6 +1,6 @@
 """Damage the shipped fixtures at random and hold `inspectfly` to the contract on each.
 
-    python benchmarks/fuzz.py [--runs 200] [--seed 0] [--jobs 2] [--keep DIR]
+    python benchmarks/fuzz.py [--runs 200] [--seed 0] [--jobs 2] [--keep DIR] [--corpus DIR]
 
 Two kinds of damage: to the bytes (flipped bits, overwritten or zeroed runs, a cut,
 a duplicated stretch) of every format in `fixtures/` (MCAP, ROS 1 bag, ROS 2 bag
@@ -16,6 +16,8 @@ force, a handful of rows, text in a number column). Each damaged copy is run thr
 - the input was written to (its bytes' hash changed);
 - `--out` left a folder on an exit other than 0, or one without its report.
 
+`--corpus ../shared/corpus/thirdparty` damages the other tools' logs listed in its
+`expect.json` too (those under 5 MB; analysed with a mass and a tool spring given).
 Failing copies are kept (under `--keep`, default a temporary folder) with the command
 that failed, to reproduce. Takes about 1 s a run on 2 cores. Found so far: a ROS 2
 bag whose SQLite3 storage rosbags met damaged part-way (apsw's error), a metadata.yaml
@@ -44,11 +46,26 @@ CSV_DAMAGE = ("nan", "inf", "absurd", "backwards", "far", "duplicate_rows", "shu
               "few_rows", "text")
 
 
-def _vehicle(name: str) -> Path:
-    return FIXTURES / f"{name.split('.')[0]}.vehicle.toml"
+def _vehicle_args(source: Path) -> list[str]:
+    vehicle = FIXTURES / f"{source.name.split('.')[0]}.vehicle.toml"
+    if source.parent == FIXTURES and vehicle.is_file():
+        return ["--vehicle", str(vehicle)]
+    return ["--mass", "2.0", "--tool-stiffness", "5e4"]
+
+
+def corpus_logs(corpus: Path) -> list[Path]:
+    """The logs `expect.json` lists under `corpus`, under 5 MB each."""
+    listed = json.loads((corpus / "expect.json").read_text())["logs"]
+
+    def size(p: Path) -> int:
+        return sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) if p.is_dir() else p.stat().st_size
+
+    return [corpus / name for name in sorted(listed) if (corpus / name).exists() and size(corpus / name) < 5e6]
 
 
 def _damage_bytes(rng: random.Random, data: bytearray, how: str) -> bytearray:
+    if not data:  # an empty file stays one
+        return data
     i = rng.randrange(len(data))
     if how == "flip":
         for _ in range(rng.randint(1, 5)):
@@ -109,20 +126,20 @@ def _digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def _one(args: tuple[int, int, Path]) -> dict:
-    run, seed, keep = args
+def _one(args: tuple[int, int, Path, list[Path]]) -> dict:
+    run, seed, keep, sources = args
     rng = random.Random(seed * 1_000_003 + run)
-    name = rng.choice(LOGS)
+    source = rng.choice(sources)
+    name = source.name
     work = Path(tempfile.mkdtemp(prefix=f"fuzz{run:04d}_"))
     log = work / name
-    source = FIXTURES / name
     if source.is_dir():
         shutil.copytree(source, log)
-        target = rng.choice(sorted(log.iterdir()))
+        target = rng.choice(sorted(f for f in log.rglob("*") if f.is_file()))
     else:
         shutil.copy(source, log)
         target = log
-    if name.endswith(".csv") and rng.random() < 0.5:
+    if name.endswith(".csv") and source.parent == FIXTURES and rng.random() < 0.5:
         how = rng.choice(CSV_DAMAGE)
         _damage_csv(rng, target, how)
     else:
@@ -130,7 +147,8 @@ def _one(args: tuple[int, int, Path]) -> dict:
         target.write_bytes(bytes(_damage_bytes(rng, bytearray(target.read_bytes()), how)))
     command = rng.choice(["analyze", "analyze", "info"])
     out = work / "out"
-    argv = [sys.executable, "-m", "inspectfly_logs", command, str(log), "--vehicle", str(_vehicle(name))]
+    argv = [sys.executable, "-m", "inspectfly_logs", command, str(log)]
+    argv += _vehicle_args(source) if command == "analyze" else []
     as_json = rng.random() < 0.6
     if command == "analyze" and not as_json and rng.random() < 0.5:
         argv += ["--out", str(out), "--no-figures"]
@@ -176,13 +194,15 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--keep", type=Path, default=None, help="where failing copies are kept")
+    ap.add_argument("--corpus", type=Path, default=None, help="also the logs a corpus' expect.json lists")
     a = ap.parse_args()
+    sources = [FIXTURES / name for name in LOGS] + (corpus_logs(a.corpus) if a.corpus else [])
     keep = a.keep or Path(tempfile.mkdtemp(prefix="inspectfly_fuzz_"))
     keep.mkdir(parents=True, exist_ok=True)
     failed = 0
     exits: dict[int, int] = {}
     with ThreadPoolExecutor(a.jobs) as pool:
-        for r in pool.map(_one, [(i, a.seed, keep) for i in range(a.runs)]):
+        for r in pool.map(_one, [(i, a.seed, keep, sources) for i in range(a.runs)]):
             exits[r["exit"]] = exits.get(r["exit"], 0) + 1
             if r["problems"]:
                 failed += 1

@@ -70,8 +70,9 @@ def test_the_fuzzer_finds_a_crash_and_passes_the_fixtures(tmp_path, monkeypatch)
     spec = importlib.util.spec_from_file_location("fuzz", Path(__file__).parents[1] / "benchmarks" / "fuzz.py")
     fuzz = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(fuzz)
+    sources = [fuzz.FIXTURES / name for name in fuzz.LOGS]
     for run in range(3):
-        result = fuzz._one((run, 7, tmp_path))
+        result = fuzz._one((run, 7, tmp_path, sources))
         assert result["problems"] == [], result
     real = subprocess.run
 
@@ -80,6 +81,6 @@ def test_the_fuzzer_finds_a_crash_and_passes_the_fixtures(tmp_path, monkeypatch)
         return subprocess.CompletedProcess(argv, 1, done.stdout, "inspectfly: internal error: MemoryError\n")
 
     monkeypatch.setattr(fuzz.subprocess, "run", crashing)
-    result = fuzz._one((0, 7, tmp_path))
+    result = fuzz._one((0, 7, tmp_path, sources))
     assert "exit 1" in result["problems"] and "traceback / internal error" in result["problems"]
     assert any((tmp_path / d.name / "FAILED.txt").is_file() for d in tmp_path.iterdir())
