@@ -145,26 +145,25 @@ def _drop_far_times(flight: Flight) -> None:
     it was one of them."""
     import numpy as np
 
-    moved = False
+    dropped = False
     for role, sig in list(flight.signals.items()):
         far = far_times(sig.t_ns)
         if far.any():
             flight.signals[role] = replace(sig, t_ns=sig.t_ns[~far], values=sig.values[~far])
             flight.source.warnings.append(f"{int(far.sum())} {role} samples stamped more than a day from the "
                                           "others were dropped")
-            moved = True
+            dropped = True
     kept = [s.t_ns for s in flight.signals.values() if len(s)]
-    if not moved or not kept:
+    if not dropped or not kept:
         return
     first, last = min(int(t[0]) for t in kept), max(int(t[-1]) for t in kept)
-    if abs(first) > FAR_S * 1e9:
+    if abs(first) > FAR_S * 1e9:  # the origin was a damaged stamp
         flight.signals = {r: replace(s, t_ns=s.t_ns - np.int64(first)) for r, s in flight.signals.items()}
         if flight.source.start_time_ns is not None:
             flight.source.start_time_ns += first
         last -= first
-        first = 0
-    if flight.source.duration_s > FAR_S:
-        flight.source.duration_s = (last - min(first, 0)) * 1e-9
+    if flight.source.duration_s > FAR_S:  # ... or its end was
+        flight.source.duration_s = max(last, 0) * 1e-9
 
 
 __all__ = ["Choice", "LogReader", "RoleReport", "Selector", "choose_signals", "open_log",

@@ -144,7 +144,7 @@ def test_damage_rosbags_meets_part_way_is_damage(tmp_path, monkeypatch):
     assert "CorruptError: database disk image is malformed" in flight.source.recovered["stopped_at"]
 
 
-def test_a_metadata_topic_without_its_type_is_not_trusted(tmp_path, cli):
+def test_a_metadata_topic_without_its_type_is_left_out(tmp_path, cli):
     """A damaged metadata.yaml whose topic lost its type (`type:` and nothing after)
     gave an internal error (None has no rsplit); the bag is opened without it."""
     bag = tmp_path / "bag"
