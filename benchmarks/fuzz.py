@@ -7,7 +7,8 @@ a duplicated stretch) of every format in `fixtures/` (MCAP, ROS 1 bag, ROS 2 bag
 directory, CSV), and to a CSV's meaning (NaN, ±inf and absurd cells, time going
 backwards or far off, duplicated and shuffled rows, a dropped column, a constant
 force, a handful of rows, text in a number column). Each damaged copy is run through
-`analyze` (JSON to stdout, or `--out`) or `info`, and a run fails when:
+`analyze` or `replay` (JSON to stdout, or `--out`; now and then `--time header` or
+`receive`) or `info`, and a run fails when:
 
 - it exits with a code the contract does not give (0, 3 or 4 here) or prints a
   traceback or "internal error";
@@ -145,13 +146,15 @@ def _one(args: tuple[int, int, Path, list[Path]]) -> dict:
     else:
         how = rng.choice(BYTE_DAMAGE)
         target.write_bytes(bytes(_damage_bytes(rng, bytearray(target.read_bytes()), how)))
-    command = rng.choice(["analyze", "analyze", "info"])
+    command = rng.choice(["analyze", "analyze", "analyze", "info", "replay"])
     out = work / "out"
     argv = [sys.executable, "-m", "inspectfly_logs", command, str(log)]
-    argv += _vehicle_args(source) if command == "analyze" else []
+    argv += _vehicle_args(source) if command in ("analyze", "replay") else []
+    if rng.random() < 0.2:
+        argv += ["--time", rng.choice(["header", "receive"])]
     as_json = rng.random() < 0.6
-    if command == "analyze" and not as_json and rng.random() < 0.5:
-        argv += ["--out", str(out), "--no-figures"]
+    if command != "info" and not as_json and rng.random() < 0.5:
+        argv += ["--out", str(out)] + (["--no-figures"] if command == "analyze" else [])
     elif as_json:
         argv += ["--format", "json"]
     before = _digest(log)
@@ -176,8 +179,9 @@ def _one(args: tuple[int, int, Path, list[Path]]) -> dict:
     if "--out" in argv:
         if p.returncode != 0 and out.exists():
             problems.append(f"--out left a folder on exit {p.returncode}")
-        if p.returncode == 0 and not (out / "report.json").is_file():
-            problems.append("--out without its report.json")
+        report_file = out / ("replay.json" if command == "replay" else "report.json")
+        if p.returncode == 0 and not report_file.is_file():
+            problems.append(f"--out without its {report_file.name}")
     result = {"run": run, "log": name, "damage": how, "command": " ".join(argv[3:]), "exit": p.returncode,
               "problems": problems, "said": (p.stderr.strip().splitlines() or [""])[-1][:160]}
     if problems:
