@@ -22,7 +22,8 @@ force, a handful of rows, text in a number column). Each damaged copy is run thr
 Failing copies are kept (under `--keep`, default a temporary folder) with the command
 that failed, to reproduce. Takes about 1 s a run on 2 cores. Found so far: a ROS 2
 bag whose SQLite3 storage rosbags met damaged part-way (apsw's error), a metadata.yaml
-topic without a type, a CSV time of 1e300, velocity cells of 1e300.
+topic without a type, a CSV time of 1e300, a `.db3`'s stamps ~1e18 ns apart, velocity
+cells of 1e300, a ROS 1 state String cut short before its length.
 """
 
 from __future__ import annotations

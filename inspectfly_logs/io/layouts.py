@@ -121,6 +121,7 @@ def _states(buffer: np.ndarray, starts: np.ndarray, lengths: np.ndarray, type_na
     if short_type(type_name) == "UInt8":
         _check(lengths >= (5 if encoding == "cdr" else 1), "too short for a UInt8")
         return buffer[body].astype(np.float64)
+    _check(body + 4 <= starts + lengths, "too short for a String")  # (one cut short at a chunk's end read past it)
     n = _u32(buffer, body)
     _check(body + 4 + n <= starts + lengths, "a string runs past its message")
     codes = np.full(starts.size, -1.0)

@@ -175,3 +175,16 @@ def test_fast_path_equals_the_library_in_every_container(tmp_path, monkeypatch, 
         np.testing.assert_array_equal(fast.signals[role].t_ns, slow.signals[role].t_ns, err_msg=role)
         np.testing.assert_array_equal(fast.signals[role].values, slow.signals[role].values, err_msg=role)
     assert 0 < len(fast.signals["state"]) < 120  # names that are no state were dropped, as by the library
+
+
+@pytest.mark.parametrize("encoding, payload", [("ros1", b"\x05\x00"), ("cdr", b"\x00\x01\x00\x00\x05\x00")])
+def test_a_state_string_too_short_for_its_length_is_no_layout(encoding, payload):
+    """A String payload cut short before its length's four bytes (a fuzzed ROS 1 bag's,
+    at its chunk's end) was read past the buffer: an IndexError, an internal error.
+    It does not fit the layout: the library's path reads it instead, or says so."""
+    good = layouts.decode_payloads("std_msgs/msg/String", [b"\x08\x00\x00\x00approach" if encoding == "ros1"
+                                                             else b"\x00\x01\x00\x00\x09\x00\x00\x00approach\x00"],
+                                   ["data"], encoding)
+    assert good["data"][0] == STATE_NAMES.index("approach")
+    with pytest.raises(layouts.LayoutError, match="too short"):
+        layouts.decode_payloads("std_msgs/msg/String", [payload], ["data"], encoding)
