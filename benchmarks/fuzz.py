@@ -2,20 +2,25 @@
 
     python benchmarks/fuzz.py [--runs 200] [--seed 0] [--jobs 2] [--keep DIR] [--corpus DIR]
 
-Two kinds of damage: to the bytes (flipped bits, overwritten or zeroed runs, a cut,
+Three kinds of damage: to the bytes (flipped bits, overwritten or zeroed runs, a cut,
 a duplicated stretch) of every format in `fixtures/` (MCAP, ROS 1 bag, ROS 2 bag
-directory, CSV), and to a CSV's meaning (NaN, ±inf and absurd cells, time going
+directory, CSV); to a CSV's meaning (NaN, ±inf and absurd cells, time going
 backwards or far off, duplicated and shuffled rows, a dropped column, a constant
-force, a handful of rows, text in a number column). Each damaged copy is run through
+force, a handful of rows, text in a number column); and to a bag's or an MCAP's
+messages in a container written whole again (payloads cut, overlong, zeroed or
+garbage, header stamps damaged, log times backwards or far off, messages duplicated
+or reordered, a topic gone, empty, or declared as another type; MCAP chunked or not,
+compressed or not, with or without summary offsets). Each damaged copy is run through
 `analyze` or `replay` (JSON to stdout, or `--out`; now and then `--time header` or
-`receive`) or `info`, and a run fails when:
+`receive`), `info`, or `batch` on its folder, and a run fails when:
 
-- it exits with a code the contract does not give (0, 3 or 4 here) or prints a
-  traceback or "internal error";
+- it exits with a code the contract does not give (0, 3 or 4 here; 2 for a replay
+  whose velocity the damage took) or prints a traceback or "internal error";
 - `--format json` leaves anything but one JSON document on stdout;
 - a CoR outside [0, 1.2] is reported as a number;
 - the input was written to (its bytes' hash changed);
-- `--out` left a folder on an exit other than 0, or one without its report.
+- `--out` left a folder on an exit other than 0, or one without its report;
+- `batch` exits other than 0 or 5, or leaves no `summary.json`.
 
 `--corpus ../shared/corpus/thirdparty` damages the other tools' logs listed in its
 `expect.json` too (those under 5 MB; analysed with a mass and a tool spring given).
@@ -23,7 +28,8 @@ Failing copies are kept (under `--keep`, default a temporary folder) with the co
 that failed, to reproduce. Takes about 1 s a run on 2 cores. Found so far: a ROS 2
 bag whose SQLite3 storage rosbags met damaged part-way (apsw's error), a metadata.yaml
 topic without a type, a CSV time of 1e300, a `.db3`'s stamps ~1e18 ns apart, velocity
-cells of 1e300, a ROS 1 state String cut short before its length.
+cells of 1e300, a ROS 1 state String cut short before its length, an MCAP schema
+whose text its ROS decoder could not parse (and genpy's DeserializationError).
 """
 
 from __future__ import annotations
@@ -46,6 +52,10 @@ LOGS = ["wood_bounce.mcap", "wood_bounce.bag", "wood_bounce_ros2", "wood_bounce.
 BYTE_DAMAGE = ("flip", "overwrite", "zero", "cut", "duplicate")
 CSV_DAMAGE = ("nan", "inf", "absurd", "backwards", "far", "duplicate_rows", "shuffle", "drop_column", "constant",
               "few_rows", "text")
+MESSAGE_DAMAGE = ("payload_cut", "payload_garbage", "payload_zero", "payload_long", "stamp", "times_backwards",
+                  "times_far", "duplicate", "drop_topic", "empty_topic", "retype", "reorder")
+OTHER_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/String", "geometry_msgs/msg/Vector3Stamped",
+               "geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/TwistStamped", "nav_msgs/msg/Odometry")
 
 
 def _vehicle_args(source: Path) -> list[str]:
@@ -120,6 +130,109 @@ def _damage_csv(rng: random.Random, path: Path, how: str) -> None:
     df.to_csv(path, index=False)
 
 
+Message = tuple[str, str, int, bytes | None]  # topic, type, log time (ns), serialized payload (None: none)
+
+
+def _read_messages(log: Path) -> list[Message]:
+    if log.suffix == ".mcap":
+        from mcap.reader import make_reader
+
+        with log.open("rb") as f:
+            return [(ch.topic, sc.name, m.log_time, bytes(m.data)) for sc, ch, m in make_reader(f).iter_messages()]
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([log]) as reader:
+        return [(c.topic, c.msgtype, t, bytes(d)) for c, t, d in reader.messages()]
+
+
+def _write_messages(log: Path, messages: list[Message], rng: random.Random) -> None:
+    """The messages as a log of the same format, written again (MCAP: chunked or not)."""
+    if log.suffix == ".mcap":
+        from mcap.writer import CompressionType, Writer
+
+        compression = rng.choice([CompressionType.NONE, CompressionType.ZSTD, CompressionType.LZ4])
+        with log.open("wb") as f:
+            w = Writer(f, compression=compression, use_chunking=rng.random() < 0.8,
+                       use_summary_offsets=rng.random() < 0.8)
+            w.start("ros2", "fuzz")
+            channels: dict[tuple[str, str], int] = {}
+            for topic, msgtype, t, data in messages:
+                if (topic, msgtype) not in channels:
+                    schema = w.register_schema(msgtype, "ros2msg", b"")
+                    channels[topic, msgtype] = w.register_channel(topic, "cdr", schema)
+                if data is not None:
+                    w.add_message(channels[topic, msgtype], t, data, t)
+            w.finish()
+        return
+    from rosbags.typesys import Stores, get_typestore
+
+    if log.is_dir():
+        from rosbags.rosbag2 import Writer as Writer2
+
+        shutil.rmtree(log)
+        store, writer = get_typestore(Stores.ROS2_HUMBLE), Writer2(log, version=9)
+    else:
+        from rosbags.rosbag1 import Writer as Writer1
+
+        log.unlink()
+        store, writer = get_typestore(Stores.ROS1_NOETIC), Writer1(log)
+    with writer:
+        conns = {}
+        for topic, msgtype, t, data in messages:
+            if (topic, msgtype) not in conns:
+                conns[topic, msgtype] = writer.add_connection(topic, msgtype, typestore=store)
+            if data is not None:
+                writer.write(conns[topic, msgtype], t, data)
+
+
+def _damage_messages(rng: random.Random, log: Path, how: str) -> None:
+    """A log whose container is whole but whose messages are not: cut, garbage or
+    overlong payloads, damaged header stamps, log times backwards or far off,
+    duplicated or reordered messages, a topic gone or empty, a topic of another type."""
+    messages = _read_messages(log)
+    topics = sorted({m[0] for m in messages})
+    topic = rng.choice(topics)
+    mine = [i for i, m in enumerate(messages) if m[0] == topic]
+    some = rng.sample(mine, rng.randint(1, max(1, len(mine) // rng.choice([1, 3, 20]))))
+    for i in some if how.startswith("payload") or how in ("stamp", "times_far") else []:
+        name, msgtype, t, data = messages[i]
+        if how == "payload_cut":
+            data = data[: rng.randrange(len(data) + 1)]
+        elif how == "payload_garbage":
+            data = rng.randbytes(len(data))
+        elif how == "payload_zero":
+            data = bytes(len(data))
+        elif how == "payload_long":
+            data = data + rng.randbytes(rng.randint(1, 64))
+        elif how == "stamp" and len(data) >= 12:  # the header's stamp: after CDR's 4-byte head, or ROS 1's seq
+            at = 4
+            stamp = rng.choice([b"\xff" * 8, bytes(8), rng.randbytes(8)])
+            data = data[:at] + stamp + data[at + 8 :]
+        elif how == "times_far":
+            t = rng.choice([0, 1, 4 * 10**18, t + 10**15])  # (ROS 1 stamps: u32 seconds)
+        messages[i] = (name, msgtype, t, data)
+    if how == "times_backwards":
+        cut = rng.randrange(len(messages))
+        shift = rng.randint(1, 5 * 10**9)
+        messages = messages[:cut] + [(a, b, max(t - shift, 0), d) for a, b, t, d in messages[cut:]]
+    elif how == "duplicate":
+        messages = messages + [messages[i] for i in some]
+        messages.sort(key=lambda m: m[2])
+    elif how == "reorder":
+        i, n = rng.randrange(len(messages)), rng.randint(2, 200)
+        block = messages[i : i + n]
+        rng.shuffle(block)
+        messages[i : i + n] = [(a, b, t, d) for (a, b, _, d), (_, _, t, _) in zip(block, messages[i : i + n])]
+    elif how == "drop_topic":
+        messages = [m for m in messages if m[0] != topic]
+    elif how == "empty_topic":
+        messages = [m for m in messages if m[0] != topic] + [(topic, messages[mine[0]][1], 0, None)]
+    elif how == "retype":
+        other = rng.choice([x for x in OTHER_TYPES if x != messages[mine[0]][1]])
+        messages = [(a, other if a == topic else b, t, d) for a, b, t, d in messages]
+    _write_messages(log, messages, rng)
+
+
 def _digest(path: Path) -> str:
     files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
     h = hashlib.sha256()
@@ -134,7 +247,8 @@ def _one(args: tuple[int, int, Path, list[Path]]) -> dict:
     source = rng.choice(sources)
     name = source.name
     work = Path(tempfile.mkdtemp(prefix=f"fuzz{run:04d}_"))
-    log = work / name
+    (work / "logs").mkdir()
+    log = work / "logs" / name  # a folder of its own: `batch` is given the folder
     if source.is_dir():
         shutil.copytree(source, log)
         target = rng.choice(sorted(f for f in log.rglob("*") if f.is_file()))
@@ -144,28 +258,43 @@ def _one(args: tuple[int, int, Path, list[Path]]) -> dict:
     if name.endswith(".csv") and source.parent == FIXTURES and rng.random() < 0.5:
         how = rng.choice(CSV_DAMAGE)
         _damage_csv(rng, target, how)
+    elif not name.endswith(".csv") and source.parent == FIXTURES and rng.random() < 0.5:
+        how = rng.choice(MESSAGE_DAMAGE)
+        _damage_messages(rng, log, how)
     else:
         how = rng.choice(BYTE_DAMAGE)
         target.write_bytes(bytes(_damage_bytes(rng, bytearray(target.read_bytes()), how)))
-    command = rng.choice(["analyze", "analyze", "analyze", "info", "replay"])
+    command = rng.choice(["analyze", "analyze", "analyze", "info", "replay", "batch"])
     out = work / "out"
-    argv = [sys.executable, "-m", "inspectfly_logs", command, str(log)]
-    argv += _vehicle_args(source) if command in ("analyze", "replay") else []
-    if rng.random() < 0.2:
-        argv += ["--time", rng.choice(["header", "receive"])]
-    as_json = rng.random() < 0.6
-    if command != "info" and not as_json and rng.random() < 0.5:
-        argv += ["--out", str(out)] + (["--no-figures"] if command == "analyze" else [])
-    elif as_json:
-        argv += ["--format", "json"]
+    if command == "batch":  # the folder, as a season's logs are run: a summary whatever each log does
+        argv = [sys.executable, "-m", "inspectfly_logs", "batch", str(log.parent), "--out", str(out),
+                "--no-figures", "--jobs", "1", "--format", "json", *_vehicle_args(source)]
+        as_json = True
+    else:
+        argv = [sys.executable, "-m", "inspectfly_logs", command, str(log)]
+        argv += _vehicle_args(source) if command in ("analyze", "replay") else []
+        if rng.random() < 0.2:
+            argv += ["--time", rng.choice(["header", "receive"])]
+        as_json = rng.random() < 0.6
+        if command != "info" and not as_json and rng.random() < 0.5:
+            argv += ["--out", str(out)] + (["--no-figures"] if command == "analyze" else [])
+        elif as_json:
+            argv += ["--format", "json"]
     before = _digest(log)
     p = subprocess.run(argv, capture_output=True, text=True, timeout=600, cwd=work)
     problems = []
-    if p.returncode not in (0, 3, 4):
+    # replay on a log whose velocity is gone: exit 2, the user must name one (README: exit codes);
+    # a batch finishes (0), or finishes with a log failed (5), its summary written either way
+    allowed = (0, 3, 4) + ((2,) if command == "replay" and "replay needs a velocity signal" in p.stderr else ())
+    if command == "batch":
+        allowed = (0, 5)
+        if not (out / "summary.json").is_file():
+            problems.append("batch without its summary.json")
+    if p.returncode not in allowed:
         problems.append(f"exit {p.returncode}")
     if "Traceback" in p.stderr or "internal error" in p.stderr:
         problems.append("traceback / internal error")
-    if as_json and p.returncode == 0:
+    if as_json and p.returncode in (0, 5):
         try:
             report = json.loads(p.stdout)
         except ValueError as exc:
@@ -177,7 +306,7 @@ def _one(args: tuple[int, int, Path, list[Path]]) -> dict:
                 problems.append(f"CoR {cor} reported as a number")
     if _digest(log) != before:
         problems.append("the input was written to")
-    if "--out" in argv:
+    if "--out" in argv and command != "batch":
         if p.returncode != 0 and out.exists():
             problems.append(f"--out left a folder on exit {p.returncode}")
         report_file = out / ("replay.json" if command == "replay" else "report.json")

@@ -62,6 +62,33 @@ def test_a_sweep_flight_without_a_vehicle_file_gets_the_defaults_as_a_user_does(
     assert vehicle.source == "flags"
 
 
+@pytest.mark.parametrize("name", ["wood_bounce.mcap", "wood_bounce.bag", "wood_bounce_ros2"])
+def test_the_fuzzers_message_damage_writes_a_whole_container(tmp_path, name):
+    """benchmarks/fuzz.py's damage to a log's messages: the container reads back whole,
+    with the messages as damaged (cut payloads, a topic gone, a topic of another type)."""
+    import random
+    import shutil
+
+    spec = importlib.util.spec_from_file_location("fuzz", Path(__file__).parents[1] / "benchmarks" / "fuzz.py")
+    fuzz = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(fuzz)
+    source = fuzz.FIXTURES / name
+    original = fuzz._read_messages(source)
+    for how in ("payload_cut", "drop_topic", "retype"):
+        log = tmp_path / how / name
+        log.parent.mkdir()
+        (shutil.copytree if source.is_dir() else shutil.copy)(source, log)
+        fuzz._damage_messages(random.Random(3), log, how)
+        back = fuzz._read_messages(log)
+        if how == "payload_cut":
+            assert len(back) == len(original)
+            assert sum(len(b[3]) < len(o[3]) for b, o in zip(back, original)) >= 1
+        elif how == "drop_topic":
+            assert 0 < len(back) < len(original) and len({m[0] for m in back}) == len({m[0] for m in original}) - 1
+        else:
+            assert {(m[0], m[1]) for m in back} != {(m[0], m[1]) for m in original}
+
+
 def test_the_fuzzer_finds_a_crash_and_passes_the_fixtures(tmp_path, monkeypatch):
     """benchmarks/fuzz.py: a damaged copy that makes the CLI fail the contract is a
     failure, kept with what failed; the shipped CLI passes a few runs."""

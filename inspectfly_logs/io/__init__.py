@@ -136,13 +136,19 @@ def read_flight(reader: LogReader, reports: dict[str, RoleReport]) -> Flight:
     _drop_far_times(flight)
     if len(flight.signals["force"]) == 0:
         raise MissingSignal(f"{reader.path}: the force signal {force.choice.selector} has no valid samples")
+    for role, sig in list(flight.signals.items()):
+        if len(sig) == 0:  # none decodable (a schema its library cannot parse) or none valid: as if not logged
+            del flight.signals[role]
+            flight.source.warnings.append(f"the {role} signal {sig.selector} has no valid samples: left out")
     return flight
 
 
 def _drop_far_times(flight: Flight) -> None:
     """Samples stamped more than a day from their signal's median are damage (a damaged
     bag's stamps): dropped, said, and the origin moved to the first sample left where
-    it was one of them."""
+    it was one of them. So is a whole signal more than a day from the force's span (most
+    of a fuzzed bag's velocity stamped 11.6 days late: the replay's controller ticks
+    from the first to the last of them asked for 3.7 GiB)."""
     import numpy as np
 
     dropped = False
@@ -153,6 +159,17 @@ def _drop_far_times(flight: Flight) -> None:
             flight.source.warnings.append(f"{int(far.sum())} {role} samples stamped more than a day from the "
                                           "others were dropped")
             dropped = True
+    force = flight.signals["force"]
+    if len(force):
+        lo, hi = int(force.t_ns[0]) - FAR_S * 10**9, int(force.t_ns[-1]) + FAR_S * 10**9
+        for role, sig in list(flight.signals.items()):
+            if role != "force" and len(sig) and not lo <= int(np.median(sig.t_ns)) <= hi:
+                del flight.signals[role]
+                days = min(abs(int(np.median(sig.t_ns)) - int(force.t_ns[0])), abs(
+                    int(np.median(sig.t_ns)) - int(force.t_ns[-1]))) / 86400e9
+                flight.source.warnings.append(f"the {role} signal {sig.selector} lies {days:.3g} days from the "
+                                              "force's: not on this flight's clock, left out")
+                dropped = True
     kept = [s.t_ns for s in flight.signals.values() if len(s)]
     if not dropped or not kept:
         return

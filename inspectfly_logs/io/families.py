@@ -10,6 +10,8 @@ CLI as itself, never as "damage".
 
 from __future__ import annotations
 
+import functools
+import importlib
 import sqlite3
 import struct
 import zlib
@@ -27,7 +29,31 @@ def mcap_errors() -> tuple[type[Exception], ...]:
     from mcap.exceptions import McapError
     from zstandard import ZstdError
 
-    return (*DECODE, *FILE, McapError, ZstdError)
+    return (*DECODE, *FILE, McapError, ZstdError, *_ros_decoder_errors())
+
+
+@functools.cache
+def _ros_decoder_errors() -> tuple[type[Exception], ...]:
+    """mcap's ROS support packages build a decoder by parsing the schema's text (ROS 2:
+    a vendored rosidl parser; ROS 1: genmsg, then genpy's generated Python, exec'd) and
+    decode with it: a damaged schema raised their parsers' own exceptions (an
+    InvalidFieldDefinition from a flipped byte: an internal error), a damaged ROS 1
+    payload genpy's DeserializationError. Looked up where they live, vendored or (genpy
+    first, as mcap_ros1 does) a ROS 1 install's; SyntaxError for the generated code."""
+    found: list[type[Exception]] = [SyntaxError]
+    for module, names in (("mcap_ros2._vendor.rosidl_adapter.parser", ("InvalidSpecification", "InvalidValue")),
+                          ("genmsg", ("InvalidMsgSpec", "MsgGenerationException")),
+                          ("genmsg.msg_loader", ("MsgNotFound",)),
+                          ("genpy", ("MessageException",)),
+                          ("mcap_ros1._vendor.genmsg", ("InvalidMsgSpec", "MsgGenerationException")),
+                          ("mcap_ros1._vendor.genmsg.msg_loader", ("MsgNotFound",)),
+                          ("mcap_ros1._vendor.genpy.message", ("MessageException",))):
+        try:
+            where = importlib.import_module(module)
+        except ImportError:  # not installed, or moved in another version: its errors are not raised from there
+            continue
+        found += [cls for name in names if isinstance(cls := getattr(where, name, None), type)]
+    return tuple(found)
 
 
 def rosbags_errors() -> tuple[type[Exception], ...]:

@@ -8,6 +8,8 @@ are decoded with the library's ROS decoders (mcap-ros2-support, mcap-ros1-suppor
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -288,8 +290,9 @@ class McapLog:
             except ValueError:
                 return None
         if channel.id not in decoders:
-            try:
-                decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+            try:  # (the ROS 2 parser prints its complaint to stderr: the report's warning says it)
+                with contextlib.redirect_stderr(io.StringIO()):
+                    decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
             except mcap_errors():  # a schema the library cannot parse: skip its messages
                 decoders[channel.id] = None
         decoder = decoders[channel.id]

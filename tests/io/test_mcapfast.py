@@ -89,8 +89,9 @@ def test_layout_mismatch_is_refused():
         layouts.decode_payloads("geometry_msgs/msg/WrenchStamped", [b"\x00\x01\x00\x00" + b"\x00" * 20], ["sec"])
 
 
-def _write_ros1(path, n=300):
-    """An MCAP with ROS 1 channels (`ros1msg` schemas, `ros1` messages), serialised by rosbags."""
+def _write_ros1(path, n=300, damage=None):
+    """An MCAP with ROS 1 channels (`ros1msg` schemas, `ros1` messages), serialised by
+    rosbags; `damage(i, payload)` gives the i-th step's payloads as written."""
     from mcap.writer import Writer as McapWriter
     from rosbags.typesys import Stores, get_typestore
 
@@ -123,7 +124,8 @@ def _write_ros1(path, n=300):
                 msgs["/controller/force_cmd"] = T["std_msgs/msg/Float64"](data=float(v[0]))
             for topic, msg in msgs.items():
                 cid, msgtype = chans[topic]
-                w.add_message(cid, log_time=t, publish_time=t, data=bytes(ts.serialize_ros1(msg, msgtype)))
+                data = bytes(ts.serialize_ros1(msg, msgtype))
+                w.add_message(cid, log_time=t, publish_time=t, data=damage(i, data) if damage else data)
         w.finish()
 
 
@@ -143,6 +145,22 @@ def test_ros1_channels_fast_and_library_agree(tmp_path, monkeypatch):
         np.testing.assert_array_equal(fast.signals[role].t_ns, slow.signals[role].t_ns)
         np.testing.assert_array_equal(fast.signals[role].values, slow.signals[role].values)
     assert len(fast.signals["force"]) == 300 and np.ptp(fast.signals["force"].values) > 20
+
+
+def test_a_ros1_payload_cut_short_is_skipped_by_either_path(tmp_path, monkeypatch):
+    """genpy (mcap-ros1-support's decoder) raises its own DeserializationError on a
+    payload cut short, not struct.error: it was an internal error on the library's path."""
+    from inspectfly_logs.io import mcaplog
+
+    path = tmp_path / "cut.mcap"
+    _write_ros1(path, damage=lambda i, data: data[: len(data) // 2] if i % 50 == 8 else data)
+    for fast in (True, False):
+        if not fast:
+            monkeypatch.setattr(mcaplog.McapLog, "_decode_fast", lambda self, collector: set(collector.wanted))
+        reader = open_log(path)
+        flight = read_flight(reader, choose_signals(reader, {}))
+        assert len(flight.signals["force"]) == 300 - 6 and len(flight.signals["velocity"]) == 75 - 3, fast
+        assert any("could not be decoded" in w for w in flight.source.warnings), flight.source.warnings
 
 
 def test_ros1_layout_checks_its_length():

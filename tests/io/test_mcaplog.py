@@ -239,6 +239,34 @@ def test_reading_goes_on_past_a_bad_chunk(simulated, mcap_path, tmp_path, summar
     assert flight.signals["state"].t_ns[-1] > t_bad[1]
 
 
+def test_a_schema_its_decoder_cannot_parse_loses_its_topic_alone(mcap_path, tmp_path, monkeypatch):
+    """mcap-ros2-support parses a schema's text to decode its messages; a damaged one
+    (the fuzzer's flipped byte in a separator line) raised its parser's own
+    InvalidFieldDefinition, an internal error. Now that channel's messages are skipped."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    from inspectfly_logs.io import mcaplog
+
+    path = tmp_path / "bad_schema.mcap"
+    with mcap_path.open("rb") as src, path.open("wb") as dst:
+        w = Writer(dst)
+        w.start("ros2", "test")
+        ids: dict[int, int] = {}
+        for schema, channel, message in make_reader(src).iter_messages():
+            if channel.id not in ids:
+                text = schema.data.replace(b"=====\n", b"==<==\n", 1) if "Twist" in schema.name else schema.data
+                ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                     w.register_schema(schema.name, schema.encoding, text))
+            w.add_message(ids[channel.id], message.log_time, message.data, message.publish_time)
+        w.finish()
+    monkeypatch.setattr(mcaplog.McapLog, "_decode_fast", lambda self, collector: set(collector.wanted))
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    assert "velocity" not in flight.signals and len(flight.signals["force"]) > 1000
+    assert any("velocity signal /state_estimator/twist" in w and "left out" in w for w in flight.source.warnings)
+
+
 def test_receive_times_that_lag_their_stamps_are_put_back_on_the_stamps(simulated, tmp_path):
     """A recorder logs each topic a few ms after its stamps, with jitter (a fraction of a
     force sample): in receive time a pulse is distorted and the force and the velocity

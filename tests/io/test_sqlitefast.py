@@ -179,3 +179,27 @@ def test_a_sample_stamped_far_from_the_rest_is_dropped(tmp_path, cli):
         assert sig.t_ns.max() - sig.t_ns.min() < 10**10, role
     assert flight.source.start_time_ns == whole.source.start_time_ns
     assert len(flight.signals["force"]) >= len(whole.signals["force"]) - 1
+
+
+def test_a_signal_stamped_days_from_the_force_is_left_out(tmp_path):
+    """A fuzzed bag's velocity, most of it stamped 11.6 days late: each signal agreed with
+    itself, so no sample was far from its own median, and the replay's controller ticked
+    from the first sample to the last (3.7 GiB). A signal more than a day from the
+    force's span is not on the flight's clock: left out, and said."""
+    import sqlite3
+
+    bag = tmp_path / "bag"
+    _write_bag(bag, n=700)
+    whole = _read(bag, {})
+    db = next(bag.glob("*.db3"))
+    with sqlite3.connect(db) as con:
+        (topic,) = con.execute("SELECT id FROM topics WHERE name = '/state_estimator/twist'").fetchone()
+        con.execute("UPDATE messages SET timestamp = timestamp + 1000000000000000 WHERE topic_id = ? AND id % 7 != 0",
+                    (topic,))
+    flight = _read(bag, {})
+    assert "velocity" not in flight.signals
+    assert any("velocity signal /state_estimator/twist" in w and "11.6 days from the force's" in w
+               for w in flight.source.warnings), flight.source.warnings
+    assert flight.source.duration_s == pytest.approx(whole.source.duration_s, abs=0.01)
+    for role in ("force", "command"):
+        np.testing.assert_array_equal(flight.signals[role].values, whole.signals[role].values)
