@@ -312,20 +312,21 @@ def replay(
     _check_rrd(rerun, "--rerun")
     _check_output(log, out, "--out")
     _check_output(log, rerun, "--rerun")
-    with stdout_for_the_output_only():
+    with stdout_for_the_output_only():  # the replay's and the what-if's numerics too
         analysis, _, vehicle_from = analyze_log(log, opts)
-    # Imported only now, like analyze's report, so that a damaged log is told at once.
-    from .replay.replay import replay as run_replay
-    from .replay.replay import what_if as run_what_if
+        # Imported only now, like analyze's report, so that a damaged log is told at once.
+        from .replay.replay import replay as run_replay
+        from .replay.replay import what_if as run_what_if
+
+        rp = run_replay(analysis.flight, analysis.vehicle, analysis.segmentation.sign)
+        wi = None
+        if what_if:
+            from .config.materials import load_library
+
+            wi = run_what_if(analysis.flight, analysis, overrides, load_library(opts.materials))
     from .report.analysis import to_json
     from .report.replay import build_replay_report, render_replay_text, write_replay_dir
 
-    rp = run_replay(analysis.flight, analysis.vehicle, analysis.segmentation.sign)
-    wi = None
-    if what_if:
-        from .config.materials import load_library
-
-        wi = run_what_if(analysis.flight, analysis, overrides, load_library(opts.materials))
     report = build_replay_report(analysis, rp, wi.report if wi is not None else None, vehicle_from)
     if out is not None:
         write_replay_dir(report, analysis, rp, out)

@@ -208,3 +208,22 @@ def test_what_c_libraries_print_while_analysing_goes_to_stderr(capfd):
     os.write(1, b"the report\n")
     out, err = capfd.readouterr()
     assert out == "the report\n" and err == "a C library's complaint\n"
+
+
+def test_the_replays_numerics_print_nothing_into_its_json(capfd, monkeypatch):
+    """The replay's own controller run and the what-if's flight ran outside that guard:
+    what a C library wrote there would have landed in `replay --format json`."""
+
+    from inspectfly_logs.cli import app
+    from inspectfly_logs.replay import replay as replay_module
+
+    real = replay_module.replay
+
+    def noisy(*args, **kwargs):
+        os.write(1, b"a C library's complaint\n")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(replay_module, "replay", noisy)
+    app(["replay", str(FIXTURES / "wood_bounce.csv"), "--format", "json"], standalone_mode=False)
+    out, err = capfd.readouterr()
+    assert json.loads(out)["agreement"] is not None and "a C library's complaint" in err
