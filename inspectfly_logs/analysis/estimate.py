@@ -1821,7 +1821,16 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             # flight 37: `K_t` 23% high, outside its interval).
             free = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
                             vm, thrust, None, True, None, prior)
-            fit = (free or fit) if prior is not None else _better(fit, free, seg.noise_n)
+            # Fitted whether or not the samples ask: this soon after a touch the push is
+            # the controller's, not yet settled (physics.md §4's approach law catching up
+            # after a bounce, then the impact's feed-forward), and the steady approach's
+            # drag·v⁻ is no default for it. Where the velocity cannot tell it (a 50 Hz
+            # estimator: too few samples since the bounce) the samples alone seldom passed
+            # the likelihood-ratio test, and the fit held at drag·v⁻ had the push's step
+            # the wrong way (validation log_008's slow touches after each bounce: the
+            # approach law's 0.8 N falling to a 0.1 N feed-forward, fitted as 0.015 N
+            # rising to 0.3 N; K_t 13% high, e_s 0.346 for 0.312 at z = −4.1).
+            fit = free or fit
         if fit is not None and thrust is None and fit.t_switch is not None and (
                 fit.t_switch + vm.impact_window
                 < (fit.t_separation if fit.t_separation is not None else float(t[min(hi, pulse.i1)]))):

@@ -163,10 +163,10 @@ def _drop_far_times(flight: Flight) -> None:
     if len(force):
         lo, hi = int(force.t_ns[0]) - FAR_S * 10**9, int(force.t_ns[-1]) + FAR_S * 10**9
         for role, sig in list(flight.signals.items()):
-            if role != "force" and len(sig) and not lo <= int(np.median(sig.t_ns)) <= hi:
+            mid = int(np.median(sig.t_ns)) if role != "force" and len(sig) else lo
+            if not lo <= mid <= hi:
                 del flight.signals[role]
-                days = min(abs(int(np.median(sig.t_ns)) - int(force.t_ns[0])), abs(
-                    int(np.median(sig.t_ns)) - int(force.t_ns[-1]))) / 86400e9
+                days = min(abs(mid - int(force.t_ns[0])), abs(mid - int(force.t_ns[-1]))) / 86400e9
                 flight.source.warnings.append(f"the {role} signal {sig.selector} lies {days:.3g} days from the "
                                               "force's: not on this flight's clock, left out")
                 dropped = True

@@ -422,6 +422,26 @@ def test_a_second_hit_without_a_command_takes_its_push_from_the_velocity_before(
     assert second.cor.value == pytest.approx(truth["cor"], abs=0.008)
 
 
+def test_a_quick_second_hit_fits_its_push_where_the_velocity_cannot_tell_it():
+    """The second hit 64 ms after the bounce, with a 50 Hz velocity: too few samples
+    since the bounce to read the push off (`thrust_before` gives none). The approach
+    law is still catching up, yet the samples alone did not pass the likelihood-ratio
+    test for a₀, and held to drag·v⁻ (0.03 N) the hit's `e_s` came out 0.549 ±
+    0.024 for 0.490 (validation log_008's slow touches after each bounce the same: K_t
+    13% high). Fitted always this soon after a touch: its intervals hold the truth."""
+    spec = {"surface": {"material": "drywall"}, "flight": {"seed": 12},
+            "controller": {"hits_per_approach": 2, "kp_velocity": 30.0}, "sensors": {"velocity_rate_hz": 50.0}}
+    res = simulated(spec)
+    del res.flight.signals["command"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    second, surface = an.pulses[1], res.truth["surface"]
+    assert second.t_onset - an.pulses[0].t_separation < 0.07 and second.fit.a0_prior is None
+    assert second.fit.before_free
+    for value, truth in ((second.k_contact, surface["contact_stiffness_n_per_m"]),
+                         (second.cor_surface, surface["cor_surface"])):
+        assert value.ci[0] <= truth <= value.ci[1]
+
+
 def _velocity(t: np.ndarray, push, mass: float):
     """A velocity signal from rest at t[0], the push integrated finely (no drag)."""
     from inspectfly_logs.flight import Signal
