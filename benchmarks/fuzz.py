@@ -20,7 +20,8 @@ compressed or not, with or without summary offsets). Each damaged copy is run th
 - a CoR outside [0, 1.2] is reported as a number;
 - the input was written to (its bytes' hash changed);
 - `--out` left a folder on an exit other than 0, or one without its report;
-- `batch` exits other than 0 or 5, or leaves no `summary.json`.
+- `batch` exits other than 0 or 5 (2 where its folder holds no log it reads), or
+  leaves no `summary.json`.
 
 `--corpus ../shared/corpus/thirdparty` damages the other tools' logs listed in its
 `expect.json` too (those under 5 MB; analysed with a mass and a tool spring given).
@@ -286,9 +287,9 @@ def _one(args: tuple[int, int, Path, list[Path]]) -> dict:
     # replay on a log whose velocity is gone: exit 2, the user must name one (README: exit codes);
     # a batch finishes (0), or finishes with a log failed (5), its summary written either way
     allowed = (0, 3, 4) + ((2,) if command == "replay" and "replay needs a velocity signal" in p.stderr else ())
-    if command == "batch":
-        allowed = (0, 5)
-        if not (out / "summary.json").is_file():
+    if command == "batch":  # (a folder of a format we do not read, such as PX4's .ulg, holds no log: exit 2)
+        allowed = (0, 5, 2) if "no log found" in p.stderr else (0, 5)
+        if p.returncode in (0, 5) and not (out / "summary.json").is_file():
             problems.append("batch without its summary.json")
     if p.returncode not in allowed:
         problems.append(f"exit {p.returncode}")

@@ -1636,10 +1636,11 @@ def _held_to_velocity(fit: PulseFit, vel: Signal, velocity_lag: VelocityLag | No
     return held
 
 
-def _better(fit: PulseFit, free: PulseFit | None, sigma: float) -> PulseFit:
+def _better(fit: PulseFit, free: PulseFit | None, sigma: float, keep_free: bool = False) -> PulseFit:
     """`free` (one more thrust level fitted) where the samples ask for it (a
     likelihood-ratio test at 95%, scaled by the fit's own χ² per degree of freedom),
-    its uncertainty widened by the other's where the samples hardly choose.
+    or always with `keep_free` (where physics says the level is there), its
+    uncertainty widened by the other's where the samples hardly choose.
 
     The choice is not knowledge: the controller does change its law (physics.md §4),
     and a held push fitted without the change kept K_t 13% off at a 2% interval (sweep
@@ -1649,7 +1650,7 @@ def _better(fit: PulseFit, free: PulseFit | None, sigma: float) -> PulseFit:
         return fit
     scale = max(_chi2(free, sigma) / max(free.n - free.params.size, 1), 1.0)
     gain = (_chi2(fit, sigma) - _chi2(free, sigma)) / scale
-    chosen, other = (free, fit) if gain > CHI2_95_ONE else (fit, free)
+    chosen, other = (free, fit) if keep_free or gain > CHI2_95_ONE else (fit, free)
     aic = (-gain if chosen is fit else gain) + 2.0 * (other.params.size - chosen.params.size)  # other's less chosen's
     weight = 1.0 / (1.0 + math.exp(min(aic / 2.0, 700.0)))
     if weight < 1e-6:
@@ -1821,7 +1822,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             # flight 37: `K_t` 23% high, outside its interval).
             free = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
                             vm, thrust, None, True, None, prior)
-            # Fitted whether or not the samples ask: this soon after a touch the push is
+            # Kept whether or not the samples ask: this soon after a touch the push is
             # the controller's, not yet settled (physics.md §4's approach law catching up
             # after a bounce, then the impact's feed-forward), and the steady approach's
             # drag·v⁻ is no default for it. Where the velocity cannot tell it (a 50 Hz
@@ -1829,8 +1830,11 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             # the likelihood-ratio test, and the fit held at drag·v⁻ had the push's step
             # the wrong way (validation log_008's slow touches after each bounce: the
             # approach law's 0.8 N falling to a 0.1 N feed-forward, fitted as 0.015 N
-            # rising to 0.3 N; K_t 13% high, e_s 0.346 for 0.312 at z = −4.1).
-            fit = free or fit
+            # rising to 0.3 N; K_t 13% high, e_s 0.346 for 0.312 at z = −4.1). The fit
+            # at drag·v⁻ still weighs in by its Akaike weight: where the push is not
+            # told the two can part widely (drawn sweep flight 215's concrete chatter: e_s
+            # 0.50 ± 0.04 for 0.92 free, the other at ζ's bound).
+            fit = free or fit if prior is not None else _better(fit, free, seg.noise_n, keep_free=True)
         if fit is not None and thrust is None and fit.t_switch is not None and (
                 fit.t_switch + vm.impact_window
                 < (fit.t_separation if fit.t_separation is not None else float(t[min(hi, pulse.i1)]))):

@@ -442,6 +442,23 @@ def test_a_quick_second_hit_fits_its_push_where_the_velocity_cannot_tell_it():
         assert value.ci[0] <= truth <= value.ci[1]
 
 
+def test_a_quick_touch_whose_push_is_untold_weighs_in_the_fit_without_it():
+    """The push of a touch soon after another is fitted always, and the fit held at
+    drag·v⁻ weighs in by its Akaike weight: where the samples tell neither, the two can
+    part widely. Drawn-window sweep flight 215's concrete chatter without a command: the
+    free fit alone gave `e_s` 0.50 ± 0.04 for 0.92 (the other at ζ's bound, rejected
+    before the push was kept)."""
+    res = simulated(SWEEP_FLIGHTS["215-drawn"])
+    del res.flight.signals["command"]
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=True)
+    est = next(p for p in an.pulses if abs(p.t_onset - 3.741) < 0.002)
+    surface = res.truth["surface"]
+    assert est.fit.before_free and est.fit.a0_prior is None and est.fit.alternative is not None
+    for value, truth in ((est.k_contact, surface["contact_stiffness_n_per_m"]),
+                         (est.cor_surface, surface["cor_surface"])):
+        assert value.ci[0] <= truth <= value.ci[1]
+
+
 def _velocity(t: np.ndarray, push, mass: float):
     """A velocity signal from rest at t[0], the push integrated finely (no drag)."""
     from inspectfly_logs.flight import Signal
@@ -828,6 +845,7 @@ def test_a_push_is_tried_once_from_the_best_start(monkeypatch):
 
     monkeypatch.setattr(estimate, "fit_pulse", fit_pulse)
     monkeypatch.setattr(estimate, "least_squares", least_squares)
+    monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
     res = simulated(SWEEP_FLIGHTS["248"])
     del res.flight.signals["command"]
     vehicle = res.scenario.vehicle
@@ -1000,6 +1018,7 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
         return res
 
     monkeypatch.setattr(estimate, "least_squares", comparing)
+    monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
     res = simulated(SWEEP_FLIGHTS[flight])
     if not command:
         res.flight.signals.pop("command")
@@ -1065,6 +1084,7 @@ def test_a_fits_residuals_have_no_kink_where_its_separation_passes_a_filter_node
         return res
 
     monkeypatch.setattr(estimate, "least_squares", probing)
+    monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
     res = simulated(SWEEP_FLIGHTS["215-drawn"])
     del res.flight.signals["command"]
     analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=True)
