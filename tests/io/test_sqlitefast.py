@@ -160,20 +160,24 @@ def test_a_metadata_topic_without_its_type_is_left_out(tmp_path, cli):
         assert len(result.stderr.strip().splitlines()) <= 3
 
 
-def test_a_sample_stamped_far_from_the_rest_is_dropped(tmp_path, cli):
-    """A damaged bag's stamps (a fuzzed copy of fixtures/wood_bounce_ros2: 1e18 ns apart)
-    asked the analysis for 87 GiB of bins. A sample more than a day from its signal's
-    median is damage: dropped, and said; the origin stays the log's."""
+def _read_with_stamps_changed(tmp_path, update: str):
+    """A bag read whole, and read again after `update` ran on its messages table."""
     import sqlite3
 
     bag = tmp_path / "bag"
     _write_bag(bag, n=700)
     whole = _read(bag, {})
-    db = next(bag.glob("*.db3"))
-    with sqlite3.connect(db) as con:
-        (first,) = con.execute("SELECT MIN(id) FROM messages").fetchone()
-        con.execute("UPDATE messages SET timestamp = ? WHERE id = ?", (9_000_000_000_000_000_000, first + 50))
-    flight = _read(bag, {})
+    with sqlite3.connect(next(bag.glob("*.db3"))) as con:
+        con.execute(update)
+    return whole, _read(bag, {})
+
+
+def test_a_sample_stamped_far_from_the_rest_is_dropped(tmp_path, cli):
+    """A damaged bag's stamps (a fuzzed copy of fixtures/wood_bounce_ros2: 1e18 ns apart)
+    asked the analysis for 87 GiB of bins. A sample more than a day from its signal's
+    median is damage: dropped, and said; the origin stays the log's."""
+    whole, flight = _read_with_stamps_changed(
+        tmp_path, "UPDATE messages SET timestamp = 9000000000000000000 WHERE id = (SELECT MIN(id) FROM messages) + 50")
     assert any("stamped more than a day from the others were dropped" in w for w in flight.source.warnings)
     for role, sig in flight.signals.items():
         assert sig.t_ns.max() - sig.t_ns.min() < 10**10, role
@@ -186,17 +190,9 @@ def test_a_signal_stamped_days_from_the_force_is_left_out(tmp_path):
     itself, so no sample was far from its own median, and the replay's controller ticked
     from the first sample to the last (3.7 GiB). A signal more than a day from the
     force's span is not on the flight's clock: left out, and said."""
-    import sqlite3
-
-    bag = tmp_path / "bag"
-    _write_bag(bag, n=700)
-    whole = _read(bag, {})
-    db = next(bag.glob("*.db3"))
-    with sqlite3.connect(db) as con:
-        (topic,) = con.execute("SELECT id FROM topics WHERE name = '/state_estimator/twist'").fetchone()
-        con.execute("UPDATE messages SET timestamp = timestamp + 1000000000000000 WHERE topic_id = ? AND id % 7 != 0",
-                    (topic,))
-    flight = _read(bag, {})
+    whole, flight = _read_with_stamps_changed(
+        tmp_path, "UPDATE messages SET timestamp = timestamp + 1000000000000000 WHERE id % 7 != 0 AND topic_id = "
+        "(SELECT id FROM topics WHERE name = '/state_estimator/twist')")
     assert "velocity" not in flight.signals
     assert any("velocity signal /state_estimator/twist" in w and "11.6 days from the force's" in w
                for w in flight.source.warnings), flight.source.warnings
