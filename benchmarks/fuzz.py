@@ -30,7 +30,8 @@ that failed, to reproduce. Takes about 1 s a run on 2 cores. Found so far: a ROS
 bag whose SQLite3 storage rosbags met damaged part-way (apsw's error), a metadata.yaml
 topic without a type, a CSV time of 1e300, a `.db3`'s stamps ~1e18 ns apart, velocity
 cells of 1e300, a ROS 1 state String cut short before its length, an MCAP schema
-whose text its ROS decoder could not parse (and genpy's DeserializationError).
+whose text its ROS decoder could not parse (and genpy's DeserializationError), a
+velocity stamped days from the force (the replay's controller ticked through them).
 """
 
 from __future__ import annotations
@@ -146,8 +147,19 @@ def _read_messages(log: Path) -> list[Message]:
         return [(c.topic, c.msgtype, t, bytes(d)) for c, t, d in reader.messages()]
 
 
-def _write_messages(log: Path, messages: list[Message], rng: random.Random) -> None:
-    """The messages as a log of the same format, written again (MCAP: chunked or not)."""
+def _mcap_schemas(log: Path) -> dict[str, bytes]:
+    """An MCAP's schema texts by type name (written back with the messages)."""
+    from mcap.reader import make_reader
+
+    with log.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    return {sc.name: sc.data for sc in summary.schemas.values()} if summary else {}
+
+
+def _write_messages(log: Path, messages: list[Message], rng: random.Random,
+                    schemas: dict[str, bytes] | None = None) -> None:
+    """The messages as a log of the same format, written again (MCAP: chunked or not,
+    each type with its `schemas` text where it has one)."""
     if log.suffix == ".mcap":
         from mcap.writer import CompressionType, Writer
 
@@ -159,7 +171,7 @@ def _write_messages(log: Path, messages: list[Message], rng: random.Random) -> N
             channels: dict[tuple[str, str], int] = {}
             for topic, msgtype, t, data in messages:
                 if (topic, msgtype) not in channels:
-                    schema = w.register_schema(msgtype, "ros2msg", b"")
+                    schema = w.register_schema(msgtype, "ros2msg", (schemas or {}).get(msgtype, b""))
                     channels[topic, msgtype] = w.register_channel(topic, "cdr", schema)
                 if data is not None:
                     w.add_message(channels[topic, msgtype], t, data, t)
@@ -191,6 +203,7 @@ def _damage_messages(rng: random.Random, log: Path, how: str) -> None:
     overlong payloads, damaged header stamps, log times backwards or far off,
     duplicated or reordered messages, a topic gone or empty, a topic of another type."""
     messages = _read_messages(log)
+    schemas = _mcap_schemas(log) if log.suffix == ".mcap" else None
     topics = sorted({m[0] for m in messages})
     topic = rng.choice(topics)
     mine = [i for i, m in enumerate(messages) if m[0] == topic]
@@ -231,7 +244,7 @@ def _damage_messages(rng: random.Random, log: Path, how: str) -> None:
     elif how == "retype":
         other = rng.choice([x for x in OTHER_TYPES if x != messages[mine[0]][1]])
         messages = [(a, other if a == topic else b, t, d) for a, b, t, d in messages]
-    _write_messages(log, messages, rng)
+    _write_messages(log, messages, rng, schemas)
 
 
 def _digest(path: Path) -> str:

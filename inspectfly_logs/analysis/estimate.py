@@ -1834,7 +1834,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             # at drag·v⁻ still weighs in by its Akaike weight: where the push is not
             # told the two can part widely (drawn sweep flight 215's concrete chatter: e_s
             # 0.50 ± 0.04 for 0.92 free, the other at ζ's bound).
-            fit = free or fit if prior is not None else _better(fit, free, seg.noise_n, keep_free=True)
+            fit = (free or fit) if prior is not None else _better(fit, free, seg.noise_n, keep_free=True)
         if fit is not None and thrust is None and fit.t_switch is not None and (
                 fit.t_switch + vm.impact_window
                 < (fit.t_separation if fit.t_separation is not None else float(t[min(hi, pulse.i1)]))):
