@@ -163,13 +163,16 @@ def _drop_far_times(flight: Flight) -> None:
     if len(force):
         lo, hi = int(force.t_ns[0]) - FAR_S * 10**9, int(force.t_ns[-1]) + FAR_S * 10**9
         for role, sig in list(flight.signals.items()):
-            mid = int(np.median(sig.t_ns)) if role != "force" and len(sig) else lo
-            if not lo <= mid <= hi:
-                del flight.signals[role]
-                days = min(abs(mid - int(force.t_ns[0])), abs(mid - int(force.t_ns[-1]))) / 86400e9
-                flight.source.warnings.append(f"the {role} signal {sig.selector} lies {days:.3g} days from the "
-                                              "force's: not on this flight's clock, left out")
-                dropped = True
+            if role == "force" or not len(sig):
+                continue
+            mid = int(np.median(sig.t_ns))
+            if lo <= mid <= hi:
+                continue
+            del flight.signals[role]
+            days = min(abs(mid - int(force.t_ns[0])), abs(mid - int(force.t_ns[-1]))) / 86400e9
+            flight.source.warnings.append(f"the {role} signal {sig.selector} lies {days:.3g} days from the "
+                                          "force's: not on this flight's clock, left out")
+            dropped = True
     kept = [s.t_ns for s in flight.signals.values() if len(s)]
     if not dropped or not kept:
         return
