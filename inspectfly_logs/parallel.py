@@ -100,17 +100,21 @@ def fork_map(func: Callable[[Any, Any], Any], items: list[Any], shared: Any, min
     """`[func(shared, item) for item in items]`, in order, in worker processes when worth it.
 
     `probe` (for items whose cost is not known beforehand: a pulse's fits take 10 ms to
-    3 s): in place of `min_items`, the first runs here, timed, and the rest go to workers
-    where it forecasts FORK_WORTH_S of work for them, as many as there were cores free
-    while it ran."""
+    3 s): in place of `min_items`, the first runs here, its CPU time measured, and the
+    rest go to workers where it forecasts FORK_WORTH_S of work for them, as many as
+    there were cores free while it ran. CPU time, not wall time: on a loaded machine a
+    cheap item's wall time is mostly waiting, and forecast as work it forked forty
+    items of a millisecond each (a test of this saw it with four processes on two
+    cores). This thread's (the item runs in it, its BLAS held to one thread), not the
+    process's, which counts other threads' too (a test runner's)."""
     cores = None
     if probe and len(items) >= 2:
         from threadpoolctl import threadpool_limits
 
         with threadpool_limits(1):
-            t0, ticks = time.perf_counter(), cpu_ticks()
+            t0, ticks = time.thread_time(), cpu_ticks()
             first = func(shared, items[0])
-            worth = (time.perf_counter() - t0) * (len(items) - 1) >= FORK_WORTH_S
+            worth = (time.thread_time() - t0) * (len(items) - 1) >= FORK_WORTH_S
             cores = cores_free(ticks, cpu_ticks())
         items, done, min_items = items[1:], [first], 2 if worth else len(items)
     else:

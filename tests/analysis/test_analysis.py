@@ -54,6 +54,15 @@ def _machine(idle: float):
 
 
 def _pid(shared: float, item: int) -> tuple[int, int]:
+    """An item that works (burns CPU) for `shared` s, and says where it ran."""
+    end = time.thread_time() + shared
+    while time.thread_time() < end:
+        pass
+    return item, os.getpid()
+
+
+def _waits(shared: float, item: int) -> tuple[int, int]:
+    """An item that waits `shared` s (asleep, no CPU), and says where it ran."""
     time.sleep(shared)
     return item, os.getpid()
 
@@ -68,6 +77,9 @@ def test_pulses_go_to_workers_only_where_the_first_forecasts_the_work(monkeypatc
     cheap = parallel.fork_map(_pid, list(range(40)), 0.0, 2, probe=True)
     assert [i for i, _ in cheap] == list(range(40))
     assert {pid for _, pid in cheap} == {os.getpid()}
+    # waiting is not work: the first's 10 ms asleep (a loaded machine's wall time) forecast none
+    waiting = parallel.fork_map(_waits, list(range(40)), 0.01, 2, probe=True)
+    assert {pid for _, pid in waiting} == {os.getpid()}
     costly = parallel.fork_map(_pid, list(range(4)), parallel.FORK_WORTH_S / 2, 2, probe=True)
     assert [i for i, _ in costly] == list(range(4))
     assert costly[0][1] == os.getpid()  # the probe, here
