@@ -69,7 +69,7 @@ def classify(surface: SurfaceEstimate, library: dict[str, Material]) -> Classifi
     s_k = LOG_K_SIGMA_FLOOR
     if k.value is not None and k.ci is not None:
         lk = math.log(k.value)
-        s_k = math.hypot((math.log(k.ci[1]) - math.log(k.ci[0])) / (2 * 1.96), LOG_K_SIGMA_FLOOR)
+        s_k = math.hypot((math.log(k.ci[1]) - math.log(k.ci[0])) / (2 * k.z95), LOG_K_SIGMA_FLOOR)
         basis.append("K_e")
     elif surface.k_surface_lower is not None:
         basis.append("K_e ≥ lower bound")

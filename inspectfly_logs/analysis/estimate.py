@@ -107,6 +107,35 @@ DISTURBANCE_PRIOR_N = 0.1  # a small slow force (wind, downwash): the prior on a
 MAX_DISTURBANCE_SLOPE = 20.0  # N/s: a held contact's disturbance drifting over its fit window, bounded ...
 
 
+def z95_bounded(share: float) -> float:
+    """The 95% half-width, in standard deviations, of an error that is a Gaussian plus
+    a uniform holding `share` of its standard deviation.
+
+    The actuator lag from the defaults is a range (physics.md: 5–20 ms), so its part of
+    an estimate's error is bounded: uniform over ±√3 of its σ, whose 95% half-width is
+    1.65 σ, not 1.96. Taken as Gaussian, a flight's intervals where that part dominates
+    could not miss (our sweep's pulses without a command or a vehicle file: CoR inside
+    0.994 at RMS z 0.76)."""
+    share = min(max(share, 0.0), 1.0)
+    a = math.sqrt(3.0) * share  # the uniform's half-range
+    own = math.sqrt(max(1.0 - share * share, 0.0))  # the Gaussian's σ
+    if a < 1e-6:
+        return Z95
+    if own < 1e-6:
+        return 0.95 * a
+
+    def inside(h: float) -> float:  # P(|N(0, own²) + U(−a, a)| ≤ h), by ∫Φ = xΦ(x) + φ(x)
+        def g(x: float) -> float:
+            return x * 0.5 * math.erfc(-x / math.sqrt(2.0)) + math.exp(-0.5 * x * x) / math.sqrt(2.0 * math.pi)
+        return own / (2.0 * a) * (g((h + a) / own) - g((h - a) / own) - g((a - h) / own) + g((-h - a) / own))
+
+    lo, hi = 0.95 * a, Z95  # the pure uniform's and the pure Gaussian's: the answer lies between
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if inside(mid) < 0.95 else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
 @dataclass
 class Estimate:
     """A number with its 95% interval and method, or absent with a reason."""
@@ -118,22 +147,32 @@ class Estimate:
     # The signed part of the sigma (in the interval's scale: log for K) that every pulse of
     # the flight shares (the actuator lag's): it does not average down over pulses.
     common: float = 0.0
+    bounded: bool = False  # ... and it is the defaults' τ_a range's: uniform (z95_bounded)
+    z95: float = Z95  # the interval's half-width in sigmas
 
     @classmethod
     def absent(cls, reason: str) -> Estimate:
         return cls(None, None, "", reason)
 
     @classmethod
-    def normal(cls, value: float, sigma: float, method: str, common: float = 0.0) -> Estimate:
+    def normal(cls, value: float, sigma: float, method: str, common: float = 0.0, bounded: bool = False
+               ) -> Estimate:
         if not (math.isfinite(value) and math.isfinite(sigma)):
             return cls.absent(f"{method}: not finite")
-        return cls(float(value), (float(value - Z95 * sigma), float(value + Z95 * sigma)), method, common=common)
+        z = half_sigmas(sigma, common, bounded)
+        return cls(float(value), (float(value - z * sigma), float(value + z * sigma)), method, common=common,
+                   bounded=bounded, z95=z)
 
     @property
     def sigma(self) -> float | None:
         if self.value is None or self.ci is None:
             return None
-        return (self.ci[1] - self.ci[0]) / (2 * Z95)
+        return (self.ci[1] - self.ci[0]) / (2 * self.z95)
+
+
+def half_sigmas(sigma: float, common: float, bounded: bool) -> float:
+    """A 95% interval's half-width in sigmas: Z95, or less where `common` is bounded."""
+    return z95_bounded(abs(common) / sigma) if bounded and sigma > 0 else Z95
 
 
 @dataclass(frozen=True)
@@ -267,6 +306,7 @@ class PulseFit:
     dv_noise_cov: np.ndarray  # ... from the samples' noise alone
     dv_lag: np.ndarray  # d(v_in, Δv)/d ln τ_a: the actuator lag's common part (σ: `lag_sigma`)
     lag_sigma: float  # of the fitted ln τ_a
+    lag_bounded: bool  # ... which is the defaults' range (5–20 ms), untold by the pulse: bounded, not Gaussian
     dv_gain: np.ndarray  # (v_in, Δv) moved by each unknown gain of the law after the window at 1σ (rows)
     rms_n: float
     n: int
@@ -972,6 +1012,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         if thrust is not None and thrust.logged:
             told = jac / np.where(np.arange(jac.shape[0]) < n, math.sqrt(scale), 1.0)[:, None]
             var_lag = min(float(normal_inverse(told.T @ told)[-1, -1]), var_lag)
+        lag_bounded = vm.actuator_lag_sigma == ACTUATOR_LAG_SIGMA_LN and var_lag == lag_sigma**2
         cov = np.zeros((p, p))
         cov[:-1, :-1] = cov_fit + np.outer(sens, sens) * var_lag
         cov[:-1, -1] = cov[-1, :-1] = sens * var_lag
@@ -1074,7 +1115,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                     disturbance_slope=float(xc[6]) if slope_free else None, cov=cov,
                     t_separation=t_sep, v_out=v_sep, impulse=impulse,
                     impulse_sigma=float(math.sqrt(max(full[0, 0], 0.0))), dv_cov=full[1:, 1:],
-                    dv_noise_cov=noise[1:, 1:], dv_lag=dv_lag, lag_sigma=math.sqrt(var_lag),
+                    dv_noise_cov=noise[1:, 1:], dv_lag=dv_lag, lag_sigma=math.sqrt(var_lag), lag_bounded=lag_bounded,
                     dv_gain=np.array([shift[1:] for shift in gain_shifts]).reshape(-1, 2),
                     rms_n=float(s * math.sqrt(float(res.fun[:n] @ res.fun[:n]) / n)), n=n, trajectory=traj,
                     params=xc.copy(), strain_scale=strain_scale)
@@ -1929,20 +1970,22 @@ def _stiffness_and_surface_cor(pulse: Pulse, fit: PulseFit | None, thrust: Thrus
     t_sep = None if pulse.held else (fit.t_separation if fit.separated else pulse.t_separation)
     sd = np.sqrt(np.clip(np.diag(fit.cov), 0, None))
     k = fit.k_contact
-    spread = math.exp(min(Z95 * sd[0], 50.0))
     # the actuator lag's signed part of each sigma (cov[·, L] = sensitivity · σ_lag²)
     lag_sd = math.sqrt(max(float(fit.cov[-1, -1]), 1e-300))
     k_common, z_common = float(fit.cov[0, -1]) / lag_sd, float(fit.cov[1, -1]) / lag_sd
+    k_z, zeta_z = (half_sigmas(float(sd[i]), c, fit.lag_bounded) for i, c in ((0, k_common), (1, z_common)))
+    spread = math.exp(min(k_z * sd[0], 50.0))
     k_est = Estimate(k, (k / spread, k * spread),
                      "whole-pulse least-squares fit of the no-tension Kelvin–Voigt model"
                      + (" (thrust from the logged command)" if thrust is not None else _thrust_levels(fit)),
-                     common=k_common)
-    zspread = math.exp(min(Z95 * sd[1], 50.0))
+                     common=k_common, bounded=fit.lag_bounded, z95=k_z)
+    zspread = math.exp(min(zeta_z * sd[1], 50.0))
     zl, zh = fit.zeta / zspread, fit.zeta * zspread
     e_fit = cor_from_zeta(fit.zeta)
     de_dlnz = (cor_from_zeta(fit.zeta * 1.001) - e_fit) / math.log(1.001)
     es_est = Estimate(e_fit, (cor_from_zeta(zh), cor_from_zeta(zl)),
-                      "e(ζ) of the fitted model: a free collision without preload", common=de_dlnz * z_common)
+                      "e(ζ) of the fitted model: a free collision without preload", common=de_dlnz * z_common,
+                      bounded=fit.lag_bounded, z95=zeta_z)
     # Cross-checks: duration and peak force, damping-corrected with the fitted ζ
     # (a unit-stiffness, unit-speed free collision scales as T ∝ K^-½, F_pk ∝ v·K^½).
     unit = free_collision(1.0, fit.zeta, vm.mass, 1.0)
@@ -1996,12 +2039,14 @@ def _apparent_cor(pulse: Pulse, fit: PulseFit | None, vfit: VelocityFit | None, 
     checks["approach_velocity_from_velocity_mps"] = v_vel
     checks["approach_velocity_from_force_fit_mps"] = v_fit
     v_in_est = Estimate.normal(float(v_in), math.sqrt(post[0, 0] + lag_in**2 * var_lag + float(law_in @ law_in)),
-                               "velocity signal (lag-corrected) and force fit combined")
+                               "velocity signal (lag-corrected) and force fit combined",
+                               common=float(lag_in) * fit.lag_sigma, bounded=fit.lag_bounded)
     if fit.separated and fit.v_out is not None and not pulse.held:
         var_out = post[0, 0] + post[1, 1] - 2.0 * post[0, 1]
         v_out_est = Estimate.normal(float(v_in - dv), math.sqrt(max(var_out, 0.0) + (lag_in - lag_dv) ** 2 * var_lag
                                                             + float(np.sum((law_in - law_dv) ** 2))),
-                                    "v⁻ less the fitted change of velocity (force impulse and thrust)")
+                                    "v⁻ less the fitted change of velocity (force impulse and thrust)",
+                                    common=float(lag_in - lag_dv) * fit.lag_sigma, bounded=fit.lag_bounded)
         if v_in <= 0:  # the surface, still coming back, caught up with the tool (surface_relaxing)
             cor_est = Estimate.absent(f"v⁻ is {v_in:.4f} m/s: the surface, still coming back from the touch "
                                       "before, met a tool that was not approaching it; no CoR")
@@ -2013,7 +2058,8 @@ def _apparent_cor(pulse: Pulse, fit: PulseFit | None, vfit: VelocityFit | None, 
             cor_est = Estimate.normal(float(e), math.sqrt(max(var_e, 0.0)),
                                       "−v⁺/v⁻ at the fitted onset and separation: v⁻ from the velocity "
                                       "signal and the force fit, Δv from the force impulse and the thrust",
-                                      common=float(grad @ (lag_in, lag_dv)) * fit.lag_sigma)
+                                      common=float(grad @ (lag_in, lag_dv)) * fit.lag_sigma,
+                                      bounded=fit.lag_bounded)
     checks["velocity_lag_s"] = vfit.lag
     if vfit.v_out is not None:
         checks["cor_velocity_level"] = -vfit.v_out / vfit.v_in
@@ -2042,15 +2088,16 @@ def _combine(estimates: list[Estimate], log: bool, method: str) -> Estimate:
             assert e.ci is not None  # a sigma comes from an interval
             lo, hi = e.ci
             vals.append(math.log(e.value))
-            sig.append(max((math.log(hi) - math.log(max(lo, 1e-300))) / (2 * Z95), 1e-6))
+            sig.append(max((math.log(hi) - math.log(max(lo, 1e-300))) / (2 * e.z95), 1e-6))
         else:
             vals.append(e.value)
             sig.append(s)
     if not vals:
         return Estimate.absent("no impact gave this estimate")
     v, sd = np.array(vals), np.array(sig)
-    common = np.array([e.common for e in estimates if e.value is not None and e.sigma and e.sigma > 0
-                       and not (log and e.value <= 0)])
+    used = [e for e in estimates if e.value is not None and e.sigma and e.sigma > 0 and not (log and e.value <= 0)]
+    common = np.array([e.common for e in used])
+    bounded = all(e.bounded for e in used)  # one flight, one τ_a: all or none
     # Weighed by their own (independent) errors; the shared part is added back whole.
     own = np.sqrt(np.maximum(sd**2 - common**2, (0.05 * sd) ** 2))
     w = 1 / own**2
@@ -2062,9 +2109,10 @@ def _combine(estimates: list[Estimate], log: bool, method: str) -> Estimate:
     shared = float(np.sum(w * common) / np.sum(w))
     se = math.hypot(se, shared)
     if log:
-        return Estimate(math.exp(mean), (math.exp(mean - Z95 * se), math.exp(mean + Z95 * se)), method,
-                        common=shared)
-    return Estimate.normal(mean, se, method, common=shared)
+        z = half_sigmas(se, shared, bounded)
+        return Estimate(math.exp(mean), (math.exp(mean - z * se), math.exp(mean + z * se)), method,
+                        common=shared, bounded=bounded, z95=z)
+    return Estimate.normal(mean, se, method, common=shared, bounded=bounded)
 
 
 def combine_surface(pulses: list[PulseEstimate], k_tool: float) -> SurfaceEstimate:

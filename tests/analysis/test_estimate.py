@@ -682,6 +682,42 @@ def test_a_pulse_fits_the_actuator_lag_held_to_the_vehicles():
     assert est.cor_surface.value == pytest.approx(surface["cor_surface"], abs=0.01)
 
 
+def test_the_defaults_actuator_lag_range_bounds_its_share_of_an_interval():
+    """The defaults' τ_a is a range (5–20 ms): its share of an error is uniform, whose
+    95% half-width is 1.65 of its σ, not 1.96. Mixed with a Gaussian, the interval
+    holds 95% of the sum's draws."""
+    from inspectfly_logs.analysis.estimate import Z95, Estimate, z95_bounded
+
+    assert z95_bounded(0.0) == Z95
+    assert z95_bounded(1.0) == pytest.approx(0.95 * np.sqrt(3.0), rel=1e-6)
+    rng = np.random.default_rng(5)
+    for share in (0.5, 0.8, 0.95):
+        draws = (rng.normal(0.0, np.sqrt(1 - share**2), 400_000)
+                 + rng.uniform(-np.sqrt(3.0) * share, np.sqrt(3.0) * share, 400_000))
+        assert np.mean(np.abs(draws) <= z95_bounded(share)) == pytest.approx(0.95, abs=0.002)
+    est = Estimate.normal(0.0, 2.0, "m", common=-1.6, bounded=True)
+    assert est.ci[1] == pytest.approx(2.0 * z95_bounded(0.8)) and est.sigma == pytest.approx(2.0)
+    assert Estimate.normal(0.0, 2.0, "m", common=-1.6).ci[1] == pytest.approx(2.0 * Z95)
+
+
+def test_an_interval_takes_the_actuator_lag_as_bounded_only_from_the_defaults():
+    """Sweep flight 128 (cardboard, no command): with the defaults' τ_a its K_t and
+    e_s intervals, and the surface's over the pulses, take its share as the range's
+    (narrower than Gaussian); from a vehicle file (±15%, a specification) as Gaussian."""
+    from inspectfly_logs.analysis.estimate import Z95
+
+    res = simulated(SWEEP_FLIGHTS["128"])
+    del res.flight.signals["command"]
+    defaults = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=False)
+    est = defaults.pulses[0]
+    assert est.fit.lag_bounded and est.k_contact.bounded and est.cor_surface.bounded
+    assert est.k_contact.z95 < Z95 and est.cor_surface.z95 <= Z95
+    assert defaults.surface.k_contact.bounded and defaults.surface.k_contact.z95 < Z95
+    from_file = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    est = from_file.pulses[0]
+    assert not est.fit.lag_bounded and est.k_contact.z95 == Z95 and from_file.surface.k_contact.z95 == Z95
+
+
 def test_a_pulse_just_past_the_impact_window_fits_the_thrust_after_it():
     """A concrete wall behind a soft tool (K_t ≈ K_u = 22 kN/m): 50 ms pulses, the
     impact window 30 ms, no command, the defaults' τ_a. The next law's thrust was tried
