@@ -83,9 +83,28 @@ def draw_scenario(i: int, seed: int, drawn_window: bool = False) -> dict:
                     "force_bias_walk_n": float(rng.uniform(0.0, 0.02)) if rng.random() < 0.5 else 0.0},
         "disturbance": {"sigma_n": float(rng.uniform(0.0, 0.15)), "tau_s": float(rng.uniform(0.3, 1.5))},
     }
+    spec["controller"].update(draw_gains(i, seed))
     if drawn_window:
         spec["controller"]["impact_window_s"] = draw_impact_window(spec, i, seed)
     return spec
+
+
+GAIN_FACTORS = (0.5, 2.0)  # a rig's tuning about the reference controller's
+
+
+def draw_gains(i: int, seed: int) -> dict:
+    """The controller's gains as a rig's tuning sets them: each of the approach law's
+    K_pv and the contact law's K_pf, K_if log-uniform within a factor of two of the
+    reference's. With the reference's own gains in every flight, a pulse fitted from
+    the defaults carried their uncertainty (±100%) where the truth had none: the
+    sweep's intervals there could not miss (foam at ±120% in K_t, error 2%). Its own
+    random stream: the flights' other draws stay as they were."""
+    from inspectfly_logs.config.params import ControllerParams
+
+    rng = np.random.default_rng([seed, i, 13])
+    ref = ControllerParams()
+    return {name: float(getattr(ref, name) * np.exp(rng.uniform(*np.log(GAIN_FACTORS))))
+            for name in ("kp_velocity", "kp_force", "ki_force")}
 
 
 def draw_impact_window(spec: dict, i: int, seed: int) -> float:

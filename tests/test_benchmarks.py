@@ -62,6 +62,38 @@ def test_a_sweep_flight_without_a_vehicle_file_gets_the_defaults_as_a_user_does(
     assert vehicle.source == "flags"
 
 
+def test_a_sweep_flight_flies_a_rigs_gains_the_defaults_do_not_know(accuracy, monkeypatch):
+    """Each flight's controller gains are a rig's tuning (within a factor of two of the
+    reference's), flown by the simulator, in the vehicle file where there is one, and
+    not in the defaults a flight without one is analysed with. Before, every flight
+    flew the reference's gains, so the defaults' ±100% on them could never miss."""
+    from types import SimpleNamespace
+
+    from inspectfly_logs.config.params import ControllerParams
+    from inspectfly_logs.sim import scenario_from_dict
+
+    ref = ControllerParams()
+    drawn = {name: [] for name in ("kp_velocity", "kp_force", "ki_force")}
+    for i in range(40):
+        spec = accuracy.draw_scenario(i, 2026)
+        scenario = scenario_from_dict(spec)
+        for name, values in drawn.items():
+            value = getattr(scenario.vehicle.controller, name)
+            assert 0.5 <= value / getattr(ref, name) <= 2.0
+            values.append(value / getattr(ref, name))
+        res = SimpleNamespace(flight=SimpleNamespace(signals={}), scenario=scenario)
+        _, defaults = accuracy.delivered(res, {"command": True, "receive_lag": False, "lag_known": False}, i)
+        assert defaults.controller.kp_force == ref.kp_force
+    for values in drawn.values():  # spread over the range, not one value
+        assert min(values) < 0.7 and max(values) > 1.4
+    # their own random stream: the flights' other draws are as without them
+    spec = accuracy.draw_scenario(3, 2026)
+    for name in drawn:
+        del spec["controller"][name]
+    monkeypatch.setattr(accuracy, "draw_gains", lambda i, seed: {})
+    assert spec == accuracy.draw_scenario(3, 2026)
+
+
 @pytest.mark.parametrize("name", ["wood_bounce.mcap", "wood_bounce.bag", "wood_bounce_ros2"])
 def test_the_fuzzers_message_damage_writes_a_whole_container(tmp_path, name):
     """benchmarks/fuzz.py's damage to a log's messages: the container reads back whole,
