@@ -113,9 +113,9 @@ def z95_bounded(share: float) -> float:
 
     The actuator lag from the defaults is a range (physics.md: 5–20 ms), so its part of
     an estimate's error is bounded: uniform over ±√3 of its σ, whose 95% half-width is
-    1.65 σ, not 1.96. Taken as Gaussian, a flight's intervals where that part dominates
-    could not miss (our sweep's pulses without a command or a vehicle file: CoR inside
-    0.994 at RMS z 0.76)."""
+    1.65 σ, not 1.96. Taken as Gaussian, an interval where that part dominates could not
+    miss (on our sweep's flights with neither a command nor a vehicle file the truth lay
+    within 1.67 σ of the defaults' τ_a in 102 of 102)."""
     share = min(max(share, 0.0), 1.0)
     a = math.sqrt(3.0) * share  # the uniform's half-range
     own = math.sqrt(max(1.0 - share * share, 0.0))  # the Gaussian's σ
@@ -124,9 +124,10 @@ def z95_bounded(share: float) -> float:
     if own < 1e-6:
         return 0.95 * a
 
-    def inside(h: float) -> float:  # P(|N(0, own²) + U(−a, a)| ≤ h), by ∫Φ = xΦ(x) + φ(x)
-        def g(x: float) -> float:
-            return x * 0.5 * math.erfc(-x / math.sqrt(2.0)) + math.exp(-0.5 * x * x) / math.sqrt(2.0 * math.pi)
+    def g(x: float) -> float:  # ∫Φ = xΦ(x) + φ(x)
+        return x * 0.5 * math.erfc(-x / math.sqrt(2.0)) + math.exp(-0.5 * x * x) / math.sqrt(2.0 * math.pi)
+
+    def inside(h: float) -> float:  # P(|N(0, own²) + U(−a, a)| ≤ h)
         return own / (2.0 * a) * (g((h + a) / own) - g((h - a) / own) - g((a - h) / own) + g((-h - a) / own))
 
     lo, hi = 0.95 * a, Z95  # the pure uniform's and the pure Gaussian's: the answer lies between
