@@ -1332,6 +1332,7 @@ class VelocityFit:
     rms: float
     n: int
     chi2: np.ndarray | None = None  # the fit's χ² at each of VELOCITY_LAGS (rss over the best's variance): pooled
+    beta: float = 0.0  # v⁻'s move per unit of the force fit's Δv, its known input (fit_velocity)
 
 
 def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | None,
@@ -1428,6 +1429,21 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     k0 = n_back
     g_in = basis[k0]
     v_in = float(g_in @ coef + w[k0])
+    # The fitted contact force is this fit's known input, so its v⁻ is not independent
+    # of the force fit's: an impulse fitted too large lowers the velocity the samples
+    # after the pulse are given, and the level that meets them rises. beta: v⁻'s move
+    # per unit of the force fit's Δv (its contact force scaled), for `_apparent_cor`.
+    # Only under a known thrust (logged or replayed): without one the fitted thrust's
+    # levels are an input too, traded against the force, and the force's scale alone
+    # does not say how v⁻ leans on the fit (with it there, the drawn sweep's CoR p95
+    # with neither a command nor a vehicle file 0.039 → 0.049).
+    w_force = np.concatenate([[0.0], first_order(-force, rho, gain)])  # the force's part of w
+    dv_force = -float(np.interp(t1, grid, w_force))
+    beta = 0.0
+    if dv_force > 0 and thrust is not None:
+        xs, _ = design(lag)
+        dcoef = np.linalg.lstsq(normal, xs.T @ -np.interp(tv - lag, grid, w_force), rcond=None)[0]
+        beta = float(g_in @ dcoef) / dv_force
     if separated and thrust is not None:
         g_out = np.array([np.interp(t1, grid, basis[:, j]) for j in range(basis.shape[1])])
         v_out = float(g_out @ coef + np.interp(t1, grid, w))
@@ -1447,7 +1463,7 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
             moved.append(G @ cs + (np.array([w[k0], np.interp(t1, grid, w)])[: G.shape[0]]))
         shift = 0.5 * (moved[1] - moved[0])
         cov = cov + np.outer(shift, shift)
-    return VelocityFit(v_in, v_out, cov, lag, float(coef[1]), math.sqrt(s2), int(tv.size), chi2)
+    return VelocityFit(v_in, v_out, cov, lag, float(coef[1]), math.sqrt(s2), int(tv.size), chi2, beta)
 
 
 # The estimator's lags searched, s. Below zero too: against a force on its receive times
@@ -2016,26 +2032,34 @@ def _apparent_cor(pulse: Pulse, fit: PulseFit | None, vfit: VelocityFit | None, 
     if fit is None or vfit is None:
         return v_in_est, v_out_est, cor_est
     # The fit gives v⁻ and Δv together, and often their ratio far better than either (a
-    # free thrust trades the pulse's scale against its shape): the velocity signal's v⁻,
-    # independent of the force, updates both (a Gaussian update of the pair), so Δv moves
-    # with the v⁻ it belongs to. The actuator lag moves the fit's v⁻ and Δv together
-    # (`dv_lag`, the velocity not at all): its common part is carried through with its signs.
+    # free thrust trades the pulse's scale against its shape): the velocity signal's v⁻
+    # updates both (a Gaussian update of the pair), so Δv moves with the v⁻ it belongs
+    # to. That v⁻ leans on the fit's Δv by vfit.beta (its known input is the fitted
+    # force): it measures v⁻ − β·Δv (h_vel). Taken as v⁻ itself, it confirmed an impulse
+    # fitted too large (a damped touch's force steps at the touch, whose place in its
+    # sample interval moves the impulse): drawn sweep flight 203's cardboard v⁻ 2% high
+    # at 5.6σ, the CoR at 3σ. The actuator lag moves the fit's v⁻ and Δv together
+    # (`dv_lag`): its common part is carried through with its signs.
     prior = np.asarray(fit.dv_noise_cov, dtype=float)
     v_fit, v_vel, var_vel = fit.v_in, vfit.v_in, max(float(vfit.cov[0, 0]), 1e-12)
-    gain = prior[:, 0] / (max(float(prior[0, 0]), 1e-12) + var_vel)
+    h_vel = np.array([1.0, -vfit.beta])
+    gain = prior @ h_vel / (max(float(h_vel @ prior @ h_vel), 1e-12) + var_vel)
     if fit.v_prior is not None:  # the fit holds the velocity's v⁻ already: not counted twice
         gain = np.zeros(2)
     dv_fit = fit.v_in - fit.v_out if fit.v_out is not None else 0.0
     v_in, dv = np.array([v_fit, dv_fit]) + gain * (v_vel - v_fit)
-    post = prior - np.outer(gain, prior[0])
-    birge = (v_fit - v_vel) ** 2 / (float(fit.dv_cov[0, 0]) + var_vel) if fit.v_prior is None else 1.0
+    post = prior - np.outer(gain, h_vel @ prior)
+    birge = ((v_fit - v_vel) ** 2 / (float(h_vel @ np.asarray(fit.dv_cov, dtype=float) @ h_vel) + var_vel)
+             if fit.v_prior is None else 1.0)
     post *= max(birge, 1.0)
-    lag_in, lag_dv = np.asarray(fit.dv_lag, dtype=float) - gain * float(fit.dv_lag[0])
+    # A nuisance moving the fit's (v⁻, Δv) by d moves the velocity's v⁻ by β·Δv's part
+    # of d, and the update's innovation by −(H·d)
+    lag_in, lag_dv = np.asarray(fit.dv_lag, dtype=float) - gain * float(h_vel @ fit.dv_lag)
     var_lag = fit.lag_sigma**2
     # The law after the window moves the fit's v⁻ and Δv the velocity's v⁻ does not see:
     # carried through the update like the lag, its own part (not shared by the pulses).
     law = np.asarray(fit.dv_gain, dtype=float).reshape(-1, 2)
-    law = law - np.outer(law[:, 0], gain)  # rows: (v⁻, Δv) at each gain's 1σ
+    law = law - np.outer(law @ h_vel, gain)  # rows: (v⁻, Δv) at each gain's 1σ
     law_in, law_dv = law[:, 0], law[:, 1]
     checks["approach_velocity_from_velocity_mps"] = v_vel
     checks["approach_velocity_from_force_fit_mps"] = v_fit

@@ -1261,3 +1261,25 @@ def test_a_held_push_that_fits_a_damper_at_the_noise_tries_the_softer_starts():
         assert held.fit is not None and held.fit.zeta < OVERDAMPED_ZETA
         assert held.cor_surface.ci[0] <= truth <= held.cor_surface.ci[1]
 
+
+
+def test_the_velocitys_approach_speed_leans_on_the_force_fit_it_is_given():
+    """Drawn sweep flight 203 (cardboard, ζ 0.49, 281 Hz force, 82 Hz velocity, its
+    vehicle file's controller replayed for the missing command). The damped touch's
+    force steps to 43 N between two samples, and the fit put the touch 0.7 ms early, its
+    impulse 3% high. The velocity fit takes that force as its known input, so the
+    samples after the pulse gave a v⁻ 2% high too; counted as a measure independent of
+    the force fit, it confirmed the fit's: v⁻ 5.6σ off, the CoR 3σ."""
+    from inspectfly_logs.replay.replay import replayed_command
+
+    res = simulated(SWEEP_FLIGHTS["203-drawn"])
+    del res.flight.signals["command"]
+    command, _ = replayed_command(res.flight, res.scenario.vehicle)
+    res.flight.signals["replayed_command"] = command
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    est, tp = an.pulses[0], res.truth["pulses"][0]
+    lo, hi = est.approach_velocity.ci
+    assert lo <= tp["approach_velocity_mps"] <= hi
+    lo, hi = est.cor.ci
+    assert lo <= tp["cor"] <= hi and hi - lo < 0.05
+    assert est.velocity_fit.beta > 0.3  # half the fit's Δv error reaches the velocity's v⁻
