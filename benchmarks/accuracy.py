@@ -107,6 +107,22 @@ def draw_gains(i: int, seed: int) -> dict:
             for name in ("kp_velocity", "kp_force", "ki_force")}
 
 
+def vehicle_file(vehicle, i: int, seed: int):
+    """The vehicle file a rig's user writes: the controller's settings as its config
+    holds them (F_d and the gains are set, not measured), but the actuator lag as a
+    specification gives it, off the flight's by the spread the analysis trusts a file's
+    lag to (ln τ_a σ 0.15). Given the flight's own lag, a file's share of an interval
+    could not miss (the sweep's rows with one held the CoR 0.975 of the time). Its own
+    random stream."""
+    import dataclasses
+
+    from inspectfly_logs.analysis.estimate import ACTUATOR_LAG_SIGMA_LN_FILE
+
+    rng = np.random.default_rng([seed, i, 17])
+    lag = vehicle.vehicle.actuator_lag_s * math.exp(rng.normal(0.0, ACTUATOR_LAG_SIGMA_LN_FILE))
+    return dataclasses.replace(vehicle, vehicle=dataclasses.replace(vehicle.vehicle, actuator_lag_s=lag))
+
+
 def draw_impact_window(spec: dict, i: int, seed: int) -> float:
     """`--drawn-impact-window`: the controller's impact window T_imp as a designer might
     set it, to cover the impact expected of the surface (physics.md §4: the
@@ -175,7 +191,7 @@ def draw_kind(i: int, seed: int) -> dict:
     return kind
 
 
-def delivered(res, kind: dict, i: int):
+def delivered(res, kind: dict, i: int, seed: int = 2026):
     """The flight as the analysis gets it, and the vehicle it is told of."""
     import dataclasses
     import tempfile
@@ -208,7 +224,9 @@ def delivered(res, kind: dict, i: int):
 
         given = {"mass_kg": vehicle.vehicle.mass_kg, "tool_stiffness_n_per_m": vehicle.vehicle.tool_stiffness_n_per_m}
         vehicle = vehicle_from_dict({"vehicle": given}, source="flags", base=Vehicle())
-    elif not kind["command"]:  # the vehicle file's controller stands in for the command, as in the pipeline
+        return flight, vehicle
+    vehicle = vehicle_file(vehicle, i, seed)
+    if not kind["command"]:  # the vehicle file's controller stands in for the command, as in the pipeline
         from inspectfly_logs.replay.replay import replayed_command
 
         replayed, _ = replayed_command(flight, vehicle)
@@ -227,7 +245,7 @@ def _run_one(args: tuple[int, int, bool]) -> dict:
     library = load_library()
     truth = res.truth
     t0 = time.perf_counter()
-    flight, vehicle = delivered(res, kind, i)
+    flight, vehicle = delivered(res, kind, i, seed)
     an = analyze_flight(flight, vehicle, library, vehicle_from_file=kind["lag_known"])
     t_an = time.perf_counter() - t0
     rate = spec["sensors"]["force_rate_hz"]

@@ -6,6 +6,7 @@ import importlib.util
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from inspectfly_logs.parallel import BLAS_THREADS
@@ -92,6 +93,28 @@ def test_a_sweep_flight_flies_a_rigs_gains_the_defaults_do_not_know(accuracy, mo
         del spec["controller"][name]
     monkeypatch.setattr(accuracy, "draw_gains", lambda i, seed: {})
     assert spec == accuracy.draw_scenario(3, 2026)
+
+
+def test_a_sweep_flights_vehicle_file_states_the_lag_as_a_specification_would(accuracy):
+    """A rig's vehicle file states its actuator lag to the ±15% the analysis trusts a
+    file's lag to, not as the flight flew it: given the flight's own, a file's share of
+    an interval could never miss. The controller's settings are the flight's (a config's)."""
+    import math
+    from types import SimpleNamespace
+
+    from inspectfly_logs.sim import scenario_from_dict
+
+    kind = {"command": True, "receive_lag": False, "lag_known": True}
+    off = []
+    for i in range(120):
+        scenario = scenario_from_dict(accuracy.draw_scenario(i, 2026))
+        res = SimpleNamespace(flight=SimpleNamespace(signals={}), scenario=scenario)
+        _, told = accuracy.delivered(res, kind, i)
+        flown = scenario.vehicle
+        off.append(math.log(told.vehicle.actuator_lag_s / flown.vehicle.actuator_lag_s))
+        assert told.controller == flown.controller and told.given == flown.given
+        assert told.vehicle.mass_kg == flown.vehicle.mass_kg
+    assert 0.11 < float(np.std(off)) < 0.19 and abs(float(np.mean(off))) < 0.05
 
 
 @pytest.mark.parametrize("name", ["wood_bounce.mcap", "wood_bounce.bag", "wood_bounce_ros2"])
