@@ -1419,12 +1419,12 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     # 3.3σ from the truth, RMS, with a command logged (1.8σ with it).
     drift = np.diag([0.0, 0.0, s2 * (float(grid[-1] - grid[0]) / DISTURBANCE_PRIOR_N) ** 2])
 
-    def solve(at: float) -> tuple[np.ndarray, np.ndarray]:
+    def solve(at: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         Xs, ys = design(at)
         normal = Xs.T @ Xs + drift
-        return np.linalg.lstsq(normal, Xs.T @ ys, rcond=None)[0], normal
+        return np.linalg.lstsq(normal, Xs.T @ ys, rcond=None)[0], normal, Xs
 
-    coef, normal = solve(lag)
+    coef, normal, xs = solve(lag)
     cov_p = normal_inverse(normal) * s2
     k0 = n_back
     g_in = basis[k0]
@@ -1441,7 +1441,6 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     dv_force = -float(np.interp(t1, grid, w_force))
     beta = 0.0
     if dv_force > 0 and thrust is not None:
-        xs, _ = design(lag)
         dcoef = np.linalg.lstsq(normal, xs.T @ -np.interp(tv - lag, grid, w_force), rcond=None)[0]
         beta = float(g_in @ dcoef) / dv_force
     if separated and thrust is not None:
@@ -1459,7 +1458,7 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         # (inside the lags searched: a flat χ² curve's σ can reach past them, where the
         # velocity's samples fall off the grid and tell nothing)
         for shifted in np.clip((lag - lag_sigma, lag + lag_sigma), VELOCITY_LAGS[0], VELOCITY_LAGS[-1]):
-            cs, _ = solve(float(shifted))
+            cs, _, _ = solve(float(shifted))
             moved.append(G @ cs + (np.array([w[k0], np.interp(t1, grid, w)])[: G.shape[0]]))
         shift = 0.5 * (moved[1] - moved[0])
         cov = cov + np.outer(shift, shift)
