@@ -90,6 +90,7 @@ def draw_scenario(i: int, seed: int, drawn_window: bool = False) -> dict:
 
 
 GAIN_FACTORS = (0.5, 2.0)  # a rig's tuning about the reference controller's
+SEED = 2026  # the sweep's, unless --seed
 
 
 def draw_gains(i: int, seed: int) -> dict:
@@ -191,7 +192,7 @@ def draw_kind(i: int, seed: int) -> dict:
     return kind
 
 
-def delivered(res, kind: dict, i: int, seed: int = 2026):
+def delivered(res, kind: dict, i: int, seed: int = SEED):
     """The flight as the analysis gets it, and the vehicle it is told of."""
     import dataclasses
     import tempfile
@@ -525,7 +526,7 @@ def _one_process_a_flight() -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", type=int, default=300)
-    ap.add_argument("--seed", type=int, default=2026)
+    ap.add_argument("--seed", type=int, default=SEED)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--drawn-impact-window", action="store_true",
                     help="draw the controller's T_imp from the surface's pulse (0.7–3×) instead of its 30 ms")

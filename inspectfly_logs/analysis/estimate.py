@@ -1437,12 +1437,13 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
     # levels are an input too, traded against the force, and the force's scale alone
     # does not say how v⁻ leans on the fit (with it there, the drawn sweep's CoR p95
     # with neither a command nor a vehicle file 0.039 → 0.049).
-    w_force = np.concatenate([[0.0], first_order(-force, rho, gain)])  # the force's part of w
-    dv_force = -float(np.interp(t1, grid, w_force))
     beta = 0.0
-    if dv_force > 0 and thrust is not None:
-        dcoef = np.linalg.lstsq(normal, xs.T @ -np.interp(tv - lag, grid, w_force), rcond=None)[0]
-        beta = float(g_in @ dcoef) / dv_force
+    if thrust is not None:
+        w_force = np.concatenate([[0.0], first_order(-force, rho, gain)])  # the force's part of w
+        dv_force = -float(np.interp(t1, grid, w_force))
+        if dv_force > 0:
+            dcoef = np.linalg.lstsq(normal, xs.T @ -np.interp(tv - lag, grid, w_force), rcond=None)[0]
+            beta = float(g_in @ dcoef) / dv_force
     if separated and thrust is not None:
         g_out = np.array([np.interp(t1, grid, basis[:, j]) for j in range(basis.shape[1])])
         v_out = float(g_out @ coef + np.interp(t1, grid, w))
