@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import Any
@@ -104,7 +104,7 @@ def lowpass_substeps(samples: int, peak_n: float, sigma_n: float) -> int:
     need = math.pi / max(samples, 1) * math.sqrt(max(peak_n, 0.0) / (0.8 * max(sigma_n, 1e-3)))
     return int(min(max(math.ceil(need), LOWPASS_SUBSTEPS[0]), LOWPASS_SUBSTEPS[1]))
 DISTURBANCE_PRIOR_N = 0.1  # a small slow force (wind, downwash): the prior on a pulse's disturbance
-MAX_DISTURBANCE_SLOPE = 20.0  # N/s: a held contact's disturbance drifting over its fit window, bounded ...
+MAX_DISTURBANCE_SLOPE = 20.0  # N/s: the disturbance drifting over a pulse's fit, bounded ...
 
 
 def z95_bounded(share: float) -> float:
@@ -297,7 +297,7 @@ class PulseFit:
     a0_prior: tuple[float, float] | None  # ... held to this (mean, sigma)
     v_prior: tuple[float, float] | None  # v⁻ held to the velocity's level (mean, sigma): it is in v_in already
     actuator_lag_s: float  # τ_a as the pulse fitted it, held to the vehicle's (its prior)
-    disturbance_slope: float | None  # a held contact with a command: the disturbance's drift over the window, N/s
+    disturbance_slope: float | None  # with the thrust known: the disturbance's drift over the pulse, N/s
     cov: np.ndarray  # of `params`, ln τ_a last
     t_separation: float | None
     v_out: float | None
@@ -447,12 +447,12 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             if t0 < at < t_end:
                 breaks = np.sort(np.append(breaks, at))
         breaks = breaks[breaks < t_end]
-    slope, drifting = 0.0, thrust is not None and len(theta) > BEFORE_PARAM  # a held contact's drift fitted
+    slope, drifting = 0.0, thrust is not None and len(theta) > BEFORE_PARAM  # the disturbance's drift, fitted
     if thrust is not None:
         z[D] = theta[5]  # the fitted disturbance at the touch ...
         if 5 in col:
             dz[D, col[5]] = 1.0
-        slope = float(theta[BEFORE_PARAM]) if len(theta) > BEFORE_PARAM else 0.0  # ... drifting (held, N/s)
+        slope = float(theta[BEFORE_PARAM]) if len(theta) > BEFORE_PARAM else 0.0  # ... drifting (N/s)
     points = np.concatenate([[t0], breaks, [t_end]])
     dcommands = np.zeros((points.size, len(tangents)))  # the commands' derivatives
     if thrust is not None:
@@ -778,11 +778,14 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     t_exit = t_switch + window if thrust is None and t_switch is not None and window is not None else None
     after_free = t_exit is not None
     n_fit = 6 + before_free + after_free
-    # A held contact with a command: its disturbance, a slow random process, drifts over
-    # the 0.15 s window; fitted as a constant there, e_s and K_t came out tight and off
-    # (our sweep's held pulses with a command held the truth 0.90 of the time, 0.98 with
-    # the disturbance switched off). Its slope is fitted too.
-    slope_free = thrust is not None and pulse.held
+    # With the thrust known, the disturbance, a slow random process, drifts over a long
+    # pulse; fitted as a constant, e_s and K_t came out tight and off: a held contact
+    # over its 0.15 s window (our sweep's held pulses with a command held the truth 0.90
+    # of the time, 0.98 with the disturbance switched off), and a soft surface's slow
+    # bounce (drawn sweep flight 294's foam, 270 ms: K_t 416 in [387, 447] for 530). Its
+    # slope is fitted too, held to the prior's change over HELD_FIT_WINDOW_S, which a
+    # short stiff pulse hardly sees.
+    slope_free = thrust is not None
     # a₂'s start: the contact law's F_d where the force is still on at the window's end
     on_at_exit = t_exit is not None and vm.contact_time > 0 and (
         float(f[min(int(np.searchsorted(t, t_exit)), f.size - 1)]) > vm.force_off)
@@ -826,6 +829,11 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         return np.array(priors)
 
     flown: dict[str, Any] = {}  # resid's last x, its flight and residuals
+
+    def weighted_residuals(x: np.ndarray, scale: float) -> np.ndarray:
+        """The covariance's residuals at x: the samples' over their Birge scale, the priors' but τ_a's."""
+        r = resid(x, tangents=False)
+        return np.concatenate([r[: tt.size] / math.sqrt(scale), r[tt.size + 1 :]])
 
     def jacobian(x: np.ndarray, lb: np.ndarray, ub: np.ndarray) -> np.ndarray:
         """resid's Jacobian. The tangent parameters' columns (ln K_t, ln ζ, v⁻, t0, the
@@ -975,6 +983,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             continue
         if best is None or res.cost < best[0]:
             best, best_start = (res.cost, res.x, res), (k_back, zeta0, k_start, v_start)
+            bounds = (np.array(lb), np.array(ub))
         # A fit at the noise needs no other starting point; but a held contact's that ran
         # to a damper still tries the softer ones (`softer`): a damper fits a held push
         # within the noise too (drawn-window sweep flight 269, foam: ζ at its bound of 8,
@@ -1007,7 +1016,12 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         rows[n] = False  # τ_a's prior (resid's first prior row)
         weighted = jac[rows] / np.where(np.arange(rows.sum()) < n, math.sqrt(scale), 1.0)[:, None]
         bread = normal_inverse(weighted[:, :-1].T @ weighted[:, :-1])
-        cov_fit = _widened_for_correlation(bread, jac[rows][:, :-1], res.fun[rows], n)
+        # the filter's line as far as the samples allow it (`filter_reach`), in the
+        # sandwich's inverse too (cut in one and not the other, it widened by their ratio)
+        others = [i for i in range(p - 1) if i != FILTER_X]
+        kept = filter_reach(bread, xc, *bounds, lambda x: weighted_residuals(x, scale), weighted[:, others])
+        bread = cut_filter_line(bread, kept)
+        cov_fit = _widened_for_correlation(bread, jac[rows][:, :-1], res.fun[rows], n, kept)
         sens = -bread @ (weighted[:, :-1].T @ weighted[:, -1])
         var_lag = lag_sigma**2
         if thrust is not None and thrust.logged:
@@ -1146,7 +1160,76 @@ def normal_inverse(normal: np.ndarray) -> np.ndarray:
     return np.linalg.pinv(normal / outer, hermitian=True) / outer
 
 
-def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray, n: int) -> np.ndarray:
+def filter_reach(bread: np.ndarray, xc: np.ndarray, lb: np.ndarray, ub: np.ndarray,
+                 residuals: Callable[[np.ndarray], np.ndarray], others: np.ndarray) -> float:
+    """The share of the sensor filter's linearised σ the samples allow (1: all of it).
+
+    At a small constant the filter's first-order effect is a delay, the touch's own: the
+    two trade along a line on which the linearised χ² is nearly flat, and its inverse
+    let the filter (and K_t, ζ and the touch with it) reach hundreds of samples (sweep
+    flight 12's drywall at 267 Hz with no filter: σ 745 samples, `K_t` [1e-17, 3e26]
+    N/m; a validation foam at 250 Hz: 57 samples, `K_t`'s variance 12 times its variance
+    at the filter held). The filter and a delay differ at second order (τ²·f″/2), and
+    the touch's force step crosses sample times, which the samples do see. Along the line
+    (the others moved with the filter as `bread` moves them) the χ² is evaluated as
+    flown, each way the bound τ ≥ 0 allows, less what the other parameters take up to
+    first order (`others`: their weighted Jacobian columns; a profile to Gauss–Newton
+    order); where it rises by 1 before the linearised 1σ, the reach is where it does.
+    `residuals`: the weighted residuals at x (`bread`'s rows)."""
+    var = float(bread[FILTER_X, FILTER_X])
+    if not var > 0 or not math.isfinite(var):
+        return 1.0
+    sd = math.sqrt(var)
+    if 1.96 * sd <= xc[FILTER_X]:  # the interval stays off the bound: the linear picture holds
+        return 1.0
+    line = np.append(bread[:, FILTER_X] / var, 0.0)  # per unit of the filter's constant; τ_a held
+    basis, _ = np.linalg.qr(others)
+    # The touch is not held to its sample interval here: that bound is the fit's start
+    # (one interval a start), not the model's, and the line moves the touch with the filter.
+    lb, ub = lb.copy(), ub.copy()
+    lb[T0_PARAM], ub[T0_PARAM] = -np.inf, np.inf
+
+    def left(x: np.ndarray) -> float:
+        """The χ² at x less what the others take up; a flight that fails there is excluded."""
+        try:
+            with np.errstate(all="ignore"):
+                r = residuals(x)
+                out = float(r @ r - (basis.T @ r) @ (basis.T @ r))
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            return math.inf
+        return out if math.isfinite(out) else math.inf
+
+    c0 = left(xc)
+
+    def rise(step: float) -> float:
+        return left(np.clip(xc + step * line, lb, ub)) - c0
+
+    def reach(sign: float, most: float) -> float:
+        """How far the line goes (up to `most`) before the χ² rises by 1."""
+        if most <= 0.0 or rise(sign * most) <= 1.0:
+            return most
+        hi, lo = most, most / 4.0
+        while lo > 1e-4 * most and rise(sign * lo) > 1.0:
+            hi, lo = lo, lo / 4.0
+        for _ in range(4):
+            mid = math.sqrt(lo * hi)
+            lo, hi = (mid, hi) if rise(sign * mid) <= 1.0 else (lo, mid)
+        return lo
+
+    return min(max(reach(1.0, sd), reach(-1.0, min(sd, float(xc[FILTER_X])))) / sd, 1.0)
+
+
+def cut_filter_line(inverse: np.ndarray, kept: float) -> np.ndarray:
+    """`inverse` with the variance along the filter's line scaled by kept² (`filter_reach`)."""
+    var = float(inverse[FILTER_X, FILTER_X])
+    if kept >= 1.0 or not var > 0:
+        return inverse
+    col = inverse[:, FILTER_X]
+    return inverse - np.outer(col, col) / var * (1.0 - kept**2)
+
+
+def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray, n: int,
+                             kept: float = 1.0) -> np.ndarray:
     """The fit's covariance, widened where its residuals are correlated in time.
 
     `(JᵀJ)⁻¹·χ²_ν` assumes independent residuals. A sensor's low-pass makes its noise
@@ -1155,7 +1238,8 @@ def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray
     autocorrelation-consistent (Newey–West) sandwich `A·S·A`, A = (JᵀJ)⁻¹ and S the
     Bartlett-weighted sum of the residual-weighted Jacobian rows' products up to lag L,
     estimates it without that assumption. Each parameter's variance is the larger of
-    the two (the correlations between parameters kept)."""
+    the two (the correlations between parameters kept). `kept`: the filter line's share
+    (`filter_reach`), cut in the sandwich's inverse as in `cov`."""
     rows = jac[:n] * resid[:n, None]
     lags = max(1, int(round(1.5 * n ** (1 / 3))))
     meat = rows.T @ rows
@@ -1165,7 +1249,7 @@ def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray
     if jac.shape[0] > n:  # the priors' rows: independent
         prior = jac[n:] * resid[n:, None]
         meat += prior.T @ prior
-    bread = normal_inverse(jac.T @ jac)
+    bread = cut_filter_line(normal_inverse(jac.T @ jac), kept)
     hac = bread @ meat @ bread
     naive = np.diag(cov)
     ratio = np.where(naive > 0, np.diag(hac) / np.where(naive > 0, naive, 1.0), 1.0)
@@ -1660,24 +1744,29 @@ V_LEVEL_FLOOR = 0.1  # ... trusted to this fraction of itself (the approach's ow
 V_HELD_SIGMAS = 3.0  # a no-command fit's v⁻ this far from that level is refitted, held to it
 
 
-def _velocity_level(vel: Signal, t_onset: float, lag: float) -> tuple[float, float] | None:
+def _velocity_level(vel: Signal, t_onset: float, lag: float, since: float) -> tuple[float, float] | None:
     """The velocity at the onset from a line through its samples over V_LEVEL_S before
-    it (taken `lag` back), and its sigma."""
-    sel = (vel.t - lag > t_onset - V_LEVEL_S) & (vel.t - lag <= t_onset)
-    return _line_at(vel.t[sel] - lag, vel.values[sel], t_onset)
+    it (taken `lag` back), and its sigma; None with fewer than 3. Not from before
+    `since`: soon after another touch, the push that touch's law change set going (the
+    velocity fit's start). A line across that change missed the touch's speed: sweep
+    flight 198's third touch, 28 ms after the second's window ended, read 0.005 ± 0.002
+    m/s for 0.026, and the fit held to it ran its damping to the bound."""
+    tv = vel.t - lag
+    sel = (tv > max(t_onset - V_LEVEL_S, since)) & (tv <= t_onset)
+    return _line_at(tv[sel], vel.values[sel], t_onset) if int(sel.sum()) >= 3 else None
 
 
-def _held_to_velocity(fit: PulseFit, vel: Signal, velocity_lag: VelocityLag | None, t: np.ndarray,
+def _held_to_velocity(fit: PulseFit, vel: Signal, lag: float, t: np.ndarray,
                       f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int, vm: VehicleModel,
-                      notes: list[str]) -> PulseFit:
+                      notes: list[str], since: float) -> PulseFit:
     """Without a command the thrust's levels are free, and where the feed-forward is
     large (contact mode: saturated at u_max) a pulse's force is fitted as well by a
     faster touch under a weaker push, K_t an eighth of the truth's at a tight interval
     on our flights. The velocity before the touch tells v⁻ apart: where the fit's v⁻ is
     more than V_HELD_SIGMAS from it, the pulse is fitted again with v⁻ held to it (a
-    prior row), and that fit's v⁻ carries the velocity already."""
-    lag = velocity_lag.lag if velocity_lag is not None else 0.0
-    level = _velocity_level(vel, pulse.t_onset, lag)
+    prior row), and that fit's v⁻ carries the velocity already. `lag`: the velocity's;
+    `since`: the level's line starts no earlier (`_velocity_level`)."""
+    level = _velocity_level(vel, pulse.t_onset, lag, since)
     if level is None or not level[0] > 0:
         return fit
     prior = (level[0], math.hypot(level[1], V_LEVEL_FLOOR * level[0]))
@@ -1755,11 +1844,12 @@ def failed_estimate(pulse: Pulse, reason: str) -> PulseEstimate:
 
 def _velocity_checks(vel: Signal, vfit: VelocityFit | None, fit: PulseFit | None, thrust: Thrust | None,
                      vm: VehicleModel, t_onset: float, t_sep: float | None,
-                     checks: dict[str, float | None]) -> tuple[float, float] | None:
+                     checks: dict[str, float | None], since: float) -> tuple[float, float] | None:
     """The cross-checks from the velocity's level before and after the pulse (added to
-    `checks`); the level before the onset and its sigma, when it is an approach."""
+    `checks`); the level before the onset and its sigma, when it is an approach.
+    `since`: the level's line starts no earlier (`_velocity_level`)."""
     lag = vfit.lag if vfit is not None else 0.0
-    before = _velocity_level(vel, t_onset, lag)
+    before = _velocity_level(vel, t_onset, lag, since)
     if before is not None and before[0] > 0:
         if t_sep is not None:
             after_sel = (vel.t - lag >= t_sep) & (vel.t - lag < t_sep + 0.05)
@@ -1861,6 +1951,17 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         fit = with_alternative(fit, warm.alternative) if fit is not None else None
     else:
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
+
+        def lag_here(fit: PulseFit) -> float:
+            """The velocity's lag: the log's, or this pulse's own (read at lag 0, a 19 ms
+            estimator's level after a bounce was its speed of 19 ms before: sweep flight
+            198's second touch, 0.005 m/s for 0.022)."""
+            if velocity_lag is not None:
+                return velocity_lag.lag
+            own = _guarded("velocity fit", pulse, [], fit_velocity, vel, fit, vm, thrust, t_vel_lo, t_win_hi,
+                           VELOCITY_LAGS)
+            return own.lag if own is not None else 0.0
+
         follows = index > 0 and pulse.t_onset - seg.pulses[index - 1].t_separation <= AFTER_TOUCH_S
         if fit is not None and thrust is None and follows:
             # Soon after another touch the controller may still push (that touch's impact
@@ -1868,13 +1969,9 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             # switch, fitted too, held to what the velocity before says, or else where
             # the samples ask for it.
             prior = None
-            if vel is not None and len(vel) >= 4:  # the velocity's lag: the log's, or this pulse's own
-                lag_here = velocity_lag.lag if velocity_lag is not None else None
-                if lag_here is None:
-                    own = _guarded("velocity fit", pulse, [], fit_velocity, vel, fit, vm, thrust, t_vel_lo, t_win_hi,
-                                   VELOCITY_LAGS)
-                    lag_here = own.lag if own is not None else 0.0
-                prior = thrust_before(vel, pulse.t_onset, seg.pulses[index - 1].t_separation, vm, lag_here, t_law)
+            if vel is not None and len(vel) >= 4:
+                prior = thrust_before(vel, pulse.t_onset, seg.pulses[index - 1].t_separation, vm, lag_here(fit),
+                                      t_law)
             # From every start, not from the fit without the push (its nested optimum):
             # from there held contacts after a bounce stopped in another minimum (sweep
             # flight 37: `K_t` 23% high, outside its interval).
@@ -1904,7 +2001,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                                         vm, thrust, fit, fit.before_free, vm.impact_window, fit.a0_prior),
                           seg.noise_n)
         if fit is not None and thrust is None and vel is not None and len(vel) >= 4:
-            fit = _held_to_velocity(fit, vel, velocity_lag, t, f, seg.noise_n, pulse, lo, hi, vm, notes)
+            fit = _held_to_velocity(fit, vel, lag_here(fit), t, f, seg.noise_n, pulse, lo, hi, vm, notes, t_vel_lo)
     checks: dict[str, float | None] = {}
     vfit = None
     if fit is not None and vel is not None and len(vel) >= 4:
@@ -1930,7 +2027,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     v_in_est, v_out_est, cor_est = _apparent_cor(pulse, fit, vfit, vel, checks)
     if vel is not None and len(vel) >= 4:
         before = _guarded("velocity-level check", pulse, notes, _velocity_checks, vel, vfit, fit, thrust, vm,
-                          t_onset, t_sep, checks)
+                          t_onset, t_sep, checks, t_vel_lo)
         if before is not None and v_in_est is None:
             v_in_est = Estimate.normal(before[0], before[1], "line fit to the velocity before the onset")
     if v_in_est is None:
