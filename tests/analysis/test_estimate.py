@@ -529,20 +529,25 @@ def test_a_third_bounce_takes_its_push_at_the_logs_velocity_lag():
     assert third.cor_surface.ci[0] <= es <= third.cor_surface.ci[1]
 
 
+def _second_approach_of_198():
+    """Sweep flight 198 without its command, the defaults' τ_a and no vehicle file, from
+    7.5 s (its second approach alone: the first ends in a held contact, slow to fit)."""
+    res = simulated(SWEEP_FLIGHTS["198"])
+    del res.flight.signals["command"]
+    later = {role: replace(s, t_ns=s.t_ns[s.t_ns >= 7.5e9], values=s.values[s.t_ns >= 7.5e9])
+             for role, s in res.flight.signals.items()}
+    vehicle = res.scenario.vehicle
+    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
+    return res, analyze_flight(replace(res.flight, signals=later), vehicle, load_library(), vehicle_from_file=False)
+
+
 def test_a_touch_soon_after_another_fits_the_velocity_from_when_its_push_set_in():
     """Sweep flight 198 (cardboard, contact mode, a 212 ms impact window), no command or
     vehicle file: the third touch of an approach came 28 ms after the second's window
     ended, the thrust 0.15 N (its feed-forward) until then and 3 N (the approach law)
     from there. The velocity was fitted back to the touch before under the fit's one
     push before the touch: v⁻ came out 0.060 for 0.026, and the CoR 0.14 for 0.41."""
-    res = simulated(SWEEP_FLIGHTS["198"])
-    del res.flight.signals["command"]
-    # The second approach alone (from 7.5 s): the first ends in a held contact, slow to fit
-    later = {role: replace(s, t_ns=s.t_ns[s.t_ns >= 7.5e9], values=s.values[s.t_ns >= 7.5e9])
-             for role, s in res.flight.signals.items()}
-    vehicle = res.scenario.vehicle
-    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
-    an = analyze_flight(replace(res.flight, signals=later), vehicle, load_library(), vehicle_from_file=False)
+    res, an = _second_approach_of_198()
     third = next(p for p in an.pulses if abs(p.t_onset - 8.414) < 0.003)
     truth = next(p for p in res.truth["pulses"] if abs(p["t_onset"] - 8.414) < 0.003)
     assert third.velocity_fit.v_in == pytest.approx(truth["approach_velocity_mps"], rel=0.25)
@@ -1336,13 +1341,7 @@ def test_the_level_before_a_touch_is_read_at_the_velocitys_lag_and_after_the_law
         return out
 
     monkeypatch.setattr(estimate, "_velocity_level", recorded)
-    res = simulated(SWEEP_FLIGHTS["198"])
-    del res.flight.signals["command"]
-    later = {role: replace(s, t_ns=s.t_ns[s.t_ns >= 7.5e9], values=s.values[s.t_ns >= 7.5e9])
-             for role, s in res.flight.signals.items()}
-    vehicle = res.scenario.vehicle
-    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
-    an = analyze_flight(replace(res.flight, signals=later), vehicle, load_library(), vehicle_from_file=False)
+    _, an = _second_approach_of_198()
     second = [(lag, out) for t_onset, lag, out in calls if abs(t_onset - 8.17) < 0.005]
     third = [out for t_onset, _, out in calls if abs(t_onset - 8.414) < 0.003]
     assert second and all(lag > 0.01 for lag, _ in second)
