@@ -57,7 +57,7 @@ class Analysis:
 def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
     """The vehicle as the fits see it. An actuator lag from the user's vehicle file is
     trusted to ±15%, the default's only to physics.md's range; the contact law's F_d
-    and gains from the file to ±15%, the defaults' to ±100%. Each only where the file
+    and gains and the approach law's K_pv from the file to ±15%, the defaults' to ±100%. Each only where the file
     sets it: a file of the mass and the tool spring leaves the rest the defaults'."""
     v = vehicle.vehicle
     if v.mass_kg is None:
@@ -65,13 +65,17 @@ def vehicle_model(vehicle: Vehicle, from_file: bool = True) -> VehicleModel:
     lam = operational_inertia(float(v.mass_kg), v.inertia_kg_m2, v.arm_offset_m)
     c = vehicle.controller
 
-    def spread(key: str) -> float:  # the relative σ of a contact-law value
+    def spread(key: str) -> float:  # the relative σ of a law's value
         return FORCE_GAIN_SIGMA_FILE if from_file and vehicle.gives(f"controller.{key}") else 1.0
 
     lag_given = from_file and vehicle.gives("vehicle.actuator_lag_s")
     return VehicleModel(lam, v.tool_stiffness_n_per_m, v.drag_n_s_per_m, v.actuator_lag_s, c.max_force_n,
                         force_on=c.force_on_n, controller_rate=c.rate_hz, impact_window=c.impact_window_s,
-                        velocity_gain=c.kp_velocity, force_off=c.force_off_n, contact_time=c.contact_time_s,
+                        velocity_gain=c.kp_velocity, velocity_gain_sigma=spread("kp_velocity") * c.kp_velocity,
+                        velocity_gain_d=c.kd_velocity, velocity_derivative_filter=c.derivative_filter_s,
+                        approach_velocity=c.approach_velocity_mps, retreat_velocity=c.retreat_velocity_mps,
+                        reference_velocity_sigma=max(spread("approach_velocity_mps"), spread("retreat_velocity_mps")),
+                        force_off=c.force_off_n, contact_time=c.contact_time_s,
                         desired_force=c.desired_force_n,
                         desired_force_sigma=spread("desired_force_n") * c.desired_force_n,
                         force_gains=(c.kp_force, c.ki_force),

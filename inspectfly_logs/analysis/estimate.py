@@ -12,8 +12,9 @@ Pure numerics on a Flight and its Segmentation. Per pulse:
   velocity's slope before it), a₁ for its impact window, and after it, where the
   pulse outlasts the window, the law the controller runs next: `contact`'s force PI
   toward a fitted F_d (held to the vehicle's) while the force is on and the task has a
-  contact time, else the approach or retreat law as a level a₂; the gains of either,
-  unknown, carried into the covariance. Where its v⁻ disagrees with the velocity's
+  contact time (the measured force above F_off at the window's end), else the approach
+  or retreat law, a level a₂ and its feedback −K_pv on the velocity; the gains of
+  either, uncertain, carried into the covariance. Where its v⁻ disagrees with the velocity's
   level before the touch, it is fitted again with v⁻ held to it. It gives `K_t`, the
   surface CoR `e_s = e(ζ)`, the separation and the impulse, with their covariance.
 - **apparent CoR** `−v⁺/v⁻`: the vehicle's momentum equation `m·v̇ = a + d − b·v − F`
@@ -56,7 +57,6 @@ from ..core.dynamics import (
     U,
     V,
     Y,
-    contact_force,
     mode_matrix,
     mode_matrix_derivatives,
     moved_transitions,
@@ -74,7 +74,7 @@ HELD_FIT_WINDOW_S = 0.15
 LAG_PARAM = 6  # ln τ_a's place in _fly's parameters (the fit's last: fitted, held to its prior)
 BEFORE_PARAM = 7  # without a command: the thrust before the switch, a₀ (after ln τ_a; drag·v⁻ unless fitted)
 AFTER_PARAM = 8  # ... and after the impact window, a₂ (the thrust holds a₁ to the window's end unless fitted)
-GAIN_PARAM = 9  # ... and the approach law's velocity gain there, g: u = a₂ + g·(v − v at the window's end)
+GAIN_PARAM = 9  # ... and the approach law's velocity gain's offset there, g: u = a₂ + (g − K_pv)·(v − v(exit)) + …
 FORCE_GAIN_PARAMS = (10, 11)  # ... or the contact law's gains' offsets from the vehicle's (ΔK_pf, ΔK_if)
 AFTER_TOUCH_S = 0.5  # a pulse this soon after another's end may begin under the controller's push
 CHI2_95_ONE = 3.84  # χ²(1) at 95%: one more parameter must earn its place
@@ -83,6 +83,10 @@ CHI2_95_ONE = 3.84  # χ²(1) at 95%: one more parameter must earn its place
 def _chi2(fit: PulseFit, sigma: float) -> float:
     return fit.n * (fit.rms_n / max(sigma, 1e-3)) ** 2
 ZETA_BOUNDS = (1e-3, 8.0)  # the fit's damping ratio is searched inside these
+# A pulse fit's residual this many times the noise floor: no estimate (`_rejected_fit`).
+# On the drawn sweep 4 of 858 fits (2 of them 50% and 50 times off); the validation's
+# worst is 2.1 times (a note from 2 times says the estimates are doubtful).
+MISFIT_NOISE_FACTOR = 10.0
 OVERDAMPED_ZETA = 2.0  # no library surface lies above it (e_s < 0.01): without a command, a damper
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
 STRAINED_LAG_SIGMAS = 3.0  # a fit's τ_a this many of its prior's sigmas off: the model misfits (fit_pulse)
@@ -188,6 +192,13 @@ class VehicleModel:
     controller_rate: float = 500.0  # its ticks, Hz
     impact_window: float = 0.03  # T_imp: how long it holds its impact feed-forward, s
     velocity_gain: float = 8.0  # K_pv of its approach and retreat laws, N per m/s
+    velocity_gain_sigma: float = 8.0  # ... how far it may be off (the defaults': wholly)
+    velocity_gain_d: float = 0.2  # K_dv of those laws, on the error filtered over τ_d, N·s²/m
+    velocity_derivative_filter: float = 0.02  # τ_d, s
+    approach_velocity: float = 0.2  # v_ref of the approach law, m/s ...
+    retreat_velocity: float = -0.2  # ... and of the retreat law
+    reference_velocity_sigma: float = 1.0  # ... how far either may be off, relative (the defaults': wholly)
+    next_state: ControllerState | None = None  # a pulse's: the state the log says followed its impact window
     force_off: float = 0.4  # F_off: above it at the window's end, the controller enters `contact` ...
     contact_time: float = 3.0  # ... for its task time (0: it retreats at once)
     desired_force: float = 2.0  # F_d of its contact law: without a command the fit finds it, held to this
@@ -359,7 +370,9 @@ FILTER_X = 4  # the sensor's low-pass constant's place in fit_pulse's x (τ/h), 
 def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: float,
          t_switch: float | None = None, t_exit: float | None = None,
          relaxing: tuple[float, float, float] | None = None,
-         tangents: tuple[int, ...] = ()) -> tuple[Trajectory, float | None, float | None]:
+         tangents: tuple[int, ...] = (), after_law: str = "approach",
+         seen_velocity: tuple[np.ndarray, np.ndarray] | None = None
+         ) -> tuple[Trajectory, float | None, float | None]:
     """The contact model flown from the touch; returns its trajectory and (t_sep, v_sep).
 
     `relaxing` (t_sep, |v_sep|, its σ): the touch before separated then, at that speed, and
@@ -389,6 +402,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         vm = replace(vm, actuator_lag=lag)
         thrust = thrust.with_lag(lag) if thrust is not None else None
     step = thrust.period if thrust is not None else 1e-3
+    tick = 1.0 / vm.controller_rate
     model, matrices, contact = _contact_model(vm, k, zeta)
     traj = Trajectory(model, matrices)
     col = {q: c for c, q in enumerate(tangents)}
@@ -428,10 +442,10 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         # `t_switch` (it saw the force pass F_on), then steps to a₁, reached through the
         # actuator lag.
         # With `t_exit` (the window's end, T_imp later) the controller's next law takes
-        # over, at its ticks (physics.md §4): `contact` if the force is still above F_off
-        # (and the task has a contact time), its force PI toward F_d (theta's
-        # AFTER_PARAM); otherwise the approach or retreat law, a constant a₂ there
-        # (AFTER_PARAM) with its velocity feedback g (GAIN_PARAM).
+        # over, at its ticks (physics.md §4), `after_law` (the fit's choice, by the
+        # measured force): `contact`, its force PI toward F_d (theta's AFTER_PARAM), or
+        # the approach or retreat law, a₂ there (AFTER_PARAM) and its velocity feedback
+        # −K_pv + g (GAIN_PARAM) from the velocity at the window's end.
         z[A] = z[U] = vm.drag * v_in if len(theta) <= BEFORE_PARAM else theta[BEFORE_PARAM]
         if len(theta) <= BEFORE_PARAM and 2 in col:
             dz[A, col[2]] = dz[U, col[2]] = vm.drag
@@ -439,7 +453,6 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
             dz[A, col[BEFORE_PARAM]] = dz[U, col[BEFORE_PARAM]] = 1.0
         switch = t0 if t_switch is None else max(t_switch, t0)
         exit_ = t_exit if t_exit is not None and len(theta) > AFTER_PARAM else math.inf
-        tick = 1.0 / vm.controller_rate
         breaks = np.arange(t0 + step, min(t_end, exit_), step)
         if exit_ < t_end:
             breaks = np.append(breaks, exit_ + tick * np.arange(1, int((t_end - exit_) / tick) + 1))
@@ -472,7 +485,18 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     if tangents:
         dsteps[1:] = np.any(dcommands[1:] != dcommands[:-1], axis=1)
     d_after = _unit(col, AFTER_PARAM)
-    v_exit = 0.0
+    # The approach (or retreat) law's du/dv: −K_pv (physics.md §4), the fit's g its offset.
+    # It acts on the velocity the controller saw (`seen_velocity`, the log's, held at
+    # each tick: its estimator's lag and noise as flown); none logged, on the model's.
+    feedback = gain - vm.velocity_gain if thrust is None else 0.0
+    v_exit, dv_exit = 0.0, np.zeros(len(tangents))
+
+    def seen(at: float) -> float:
+        times, values = seen_velocity
+        return float(values[max(int(np.searchsorted(times, at, side="right")) - 1, 0)])
+
+    alpha = tick / (vm.velocity_derivative_filter + tick)
+    e_f, de_f = 0.0, np.zeros(len(tangents))
     integral = 0.0
     dintegral = np.zeros(len(tangents))
     if gain or d_kp or d_ki:
@@ -486,9 +510,8 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     while i < n:  # contact: runs of steps under one command
         j = i + 1
         if points[i] >= exit_ and traj.law is None:
-            on = float(contact_force(model, z)) > vm.force_off
-            traj.law = "contact" if on and vm.contact_time > 0 else "approach"
-            v_exit = float(z[V])
+            traj.law = after_law
+            v_exit, dv_exit = (float(z[V]), dz[V].copy()) if seen_velocity is None else (seen(float(points[i])), 0.0)
         if traj.law == "contact":
             # Each tick's command from the state at its start: I ← I + e·Δt, then
             # u = F_d + K_pf·e + K_if·I with e = F_d − F.
@@ -505,9 +528,18 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
                 dintegral = dintegral + derror * float(points[j] - points[i])
                 dz[U] = d_after + k_pf * derror + k_if * dintegral if abs(raw) < vm.max_force else 0.0
                 dcommands[i] = dz[U]
-        elif traj.law == "approach" and gain:
-            z[U] = commands[i] + gain * (float(z[V]) - v_exit)  # its velocity feedback, each tick
+        elif traj.law == "approach" and feedback:
+            # Its velocity feedback, each tick, and the derivative of its filtered error
+            # (e_f restarts at the error on entering: its change from there, `e_f`).
+            err = -(seen(float(points[i])) - v_exit) if seen_velocity is not None else -(float(z[V]) - v_exit)
+            previous, e_f = e_f, e_f + alpha * (err - e_f)
+            z[U] = commands[i] - feedback * err + vm.velocity_gain_d * (e_f - previous) / tick
             commands[i] = z[U]
+            if tangents:
+                derr = -(dz[V] - dv_exit) if seen_velocity is None else np.zeros(len(tangents))
+                dprevious, de_f = de_f, de_f + alpha * (derr - de_f)
+                dz[U] = dcommands[i] - feedback * derr + vm.velocity_gain_d * (de_f - dprevious) / tick
+                dcommands[i] = dz[U]
         else:
             if not drifting:
                 after = int(np.searchsorted(ends, i, side="right"))
@@ -554,7 +586,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         seg = int(np.searchsorted(points, t_sep, side="right")) - 1
         bounds = [t_sep, *points[seg + 1 : n].tolist(), float(points[n])]
         held = commands[seg:n].tolist()
-        if traj.law == "contact" or gain:  # the free flight's commands held at the last the feedback gave
+        if traj.law == "contact" or feedback:  # the free flight's commands held at the last the feedback gave
             held = [h if p < exit_ else float(z[U]) for h, p in zip(held, points[seg:n])]
         k = 0
         while k < len(held):  # runs under one command, on a grid no coarser than a quarter step
@@ -573,6 +605,24 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         return traj, t_sep, v_sep
     traj.append(float(points[n]), Mode.CONTACT, z, dz)
     return traj, None, None
+
+
+def _approach_level(vm: VehicleModel, seen: tuple[np.ndarray, np.ndarray] | None,
+                    t_exit: float | None) -> tuple[float, float] | None:
+    """The approach or retreat law's first command after the window (mean, sigma), where
+    the log says which (`vm.next_state`) and what velocity the controller saw:
+    `K_pv·(v_ref − v)` (physics.md §4; its derivative term starts at 0), the slow
+    disturbance on it. Free, that level traded with K_t and v⁻ on soft pulses that
+    outlast the window (250 Hz foam without a command: 1 N off, the CoR 4σ off)."""
+    if seen is None or t_exit is None or vm.next_state not in (ControllerState.APPROACH, ControllerState.RETREAT):
+        return None
+    v_ref = vm.approach_velocity if vm.next_state == ControllerState.APPROACH else vm.retreat_velocity
+    times, values = seen
+    v = float(values[max(int(np.searchsorted(times, t_exit, side="right")) - 1, 0)])
+    mean = vm.velocity_gain * (v_ref - v)
+    sigma = math.sqrt((vm.velocity_gain_sigma * (v_ref - v)) ** 2
+                      + (vm.velocity_gain * vm.reference_velocity_sigma * v_ref) ** 2 + DISTURBANCE_PRIOR_N**2)
+    return mean, sigma
 
 
 def _force_law_own(moved_by: dict[int, ModalTangent], z: np.ndarray, moving: list[int], m_cols: list[int],
@@ -743,7 +793,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
               follows: bool = False, window: float | None = None,
               a0_prior: tuple[float, float] | None = None,
               v_prior: tuple[float, float] | None = None,
-              relaxing: tuple[float, float, float] | None = None) -> PulseFit | None:
+              relaxing: tuple[float, float, float] | None = None,
+              seen_velocity: Signal | None = None) -> PulseFit | None:
     """Whole-pulse least-squares fit of the contact model (module doc). `warm`: the same
     pulse's fit at another actuator lag, or with fewer thrust levels free, the one start
     (its touch's sample interval kept). `relaxing`: the surface still deformed by the
@@ -757,7 +808,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     - `window`: the controller's impact window T_imp; the thrust after it (a₂, from the
       switch plus T_imp) is fitted too. A pulse that outlasts the window is pushed by
       the contact law from there: held to a₁, soft surfaces' K_t came out 30–50% off.
-    - `v_prior` (mean, sigma): v⁻ held to the velocity's level (`_held_to_velocity`)."""
+    - `v_prior` (mean, sigma): v⁻ held to the velocity's level (`_held_to_velocity`).
+    - `seen_velocity`: the logged velocity, which the approach law after the window
+      feeds back (`_fly`)."""
     i0 = pulse.i0
     if i0 < 2:
         return None
@@ -786,10 +839,25 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     # slope is fitted too, held to the prior's change over HELD_FIT_WINDOW_S, which a
     # short stiff pulse hardly sees.
     slope_free = thrust is not None
-    # a₂'s start: the contact law's F_d where the force is still on at the window's end
+    # The law after the window, as the controller chose it: `contact` where the measured
+    # force (its last sample by then) is still above F_off. Chosen from the model's force
+    # instead, the fit's optimum could sit on the choice (a jump in the residuals), and a
+    # low-passed sensor's force, which the controller saw, is not the model's.
+    # The logged state, where there is one, says it.
     on_at_exit = t_exit is not None and vm.contact_time > 0 and (
-        float(f[min(int(np.searchsorted(t, t_exit)), f.size - 1)]) > vm.force_off)
-    a2_start = vm.desired_force if on_at_exit else 0.0
+        float(f[max(int(np.searchsorted(t, t_exit, side="right")) - 1, 0)]) > vm.force_off)
+    if vm.next_state in (ControllerState.CONTACT, ControllerState.APPROACH, ControllerState.RETREAT):
+        on_at_exit = vm.next_state == ControllerState.CONTACT
+    after_law = "contact" if on_at_exit else "approach"
+    seen = (seen_velocity.t, seen_velocity.values) if seen_velocity is not None and len(seen_velocity) else None
+    a2_prior = _approach_level(vm, seen, t_exit) if after_free and not on_at_exit else None
+
+    def fly(theta_: np.ndarray, to: float, tangents: tuple[int, ...] = (),
+            relaxing: tuple[float, float, float] | None = relaxing) -> tuple[Trajectory, float | None, float | None]:
+        """_fly to `to`, as this pulse's controller flew (its switch, window and law)."""
+        return _fly(theta_, vm, thrust, to, t_switch, t_exit, relaxing, tangents, after_law, seen)
+    # a₂'s start: the contact law's F_d, or the approach law's level
+    a2_start = vm.desired_force if on_at_exit else a2_prior[0] if a2_prior is not None else 0.0
 
     def theta(x: np.ndarray) -> np.ndarray:
         """_fly's parameters from the fit's x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, a₂][, d's slope], ln τ_a)."""
@@ -802,7 +870,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         """Residuals of x (theta's), then the priors' (`priors`). With `tangents`, the
         samples' derivatives by x's linear parameters are kept for `jacobian`."""
         linear = theta_map(x.size)[1] if tangents else ()
-        traj, _, _ = _fly(theta(x), vm, thrust, t_end, t_switch, t_exit, relaxing, linear)
+        traj, _, _ = fly(theta(x), t_end, linear)
         sensed = _sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps, tangents=True)
         out = np.append((sensed[:, 0] - ff) / s, priors(x, traj.law))
         flown.update(x=x.copy(), traj=traj, r=out, linear=linear,
@@ -823,9 +891,11 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             priors.append((x[6] - a0_prior[0]) / max(a0_prior[1], 1e-3))
         if v_prior is not None:
             priors.append((x[2] - v_prior[0]) / max(v_prior[1], 1e-6))
-        if after_free:  # the contact law's F_d, held to the vehicle's (a row of 0 under the approach law)
-            priors.append((x[n_fit - 1] - vm.desired_force) / max(vm.desired_force_sigma, 1e-3)
-                          if law == "contact" else 0.0)
+        if after_free:  # the contact law's F_d held to the vehicle's, or the approach law's level (else a row of 0)
+            if law == "contact":
+                priors.append((x[n_fit - 1] - vm.desired_force) / max(vm.desired_force_sigma, 1e-3))
+            else:
+                priors.append((x[n_fit - 1] - a2_prior[0]) / a2_prior[1] if a2_prior is not None else 0.0)
         return np.array(priors)
 
     flown: dict[str, Any] = {}  # resid's last x, its flight and residuals
@@ -1043,8 +1113,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     except np.linalg.LinAlgError:
         return None
     x = theta(xc)  # _fly's order: ln τ_a at LAG_PARAM, a₀ and a₂ after it
-    traj, t_sep, v_sep = _fly(x, vm, thrust, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])), t_switch, t_exit,
-                              relaxing)
+    traj, t_sep, v_sep = fly(x, max(t_end, float(t[min(pulse.i1 + 20, t.size - 1)])))
     impulse = _impulse(traj, x[3], t_sep if t_sep is not None else t_end)
     # Uncertainties of the impulse and of (v_in, Δv) through the fit's covariance: their
     # derivatives by xc from the state's at the separation (or at t_end) that one flight
@@ -1054,7 +1123,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     grads[1, 2] = 1.0
     far = t_end if t_sep is None else max(t_end, t_sep + 1e-3)
     dtheta, linear, _ = theta_map(p)
-    trt, tst, _ = _fly(x, vm, thrust, far, t_switch, t_exit, relaxing, linear)
+    trt, tst, _ = fly(x, far, linear)
     carried = trt.separation_tangents if tst is not None else trt.end_tangents()
     if trt.tangents_ok and (tst is None) == (t_sep is None) and carried is not None:
         by_x = carried @ dtheta[:, list(linear)].T  # the state's derivatives by xc
@@ -1062,13 +1131,13 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         if v_sep is not None:
             grads[2] = grads[1] - by_x[V]
     else:  # from flights to the same end as the one at xc (the separation's root is found on its steps' grid)
-        tr0, ts0, vs0 = _fly(x, vm, thrust, far, t_switch, t_exit, relaxing)
+        tr0, ts0, vs0 = fly(x, far)
         j0 = _impulse(tr0, x[3], ts0 if ts0 is not None else t_end)
         for i in range(p):  # steps floored at 1e-6: a push near 0 N stepped by 1e-9 N read Δv's rounding
             step = 1e-6 * max(abs(xc[i]), 1.0) if i != 3 else 1e-7
             xp = xc.copy()
             xp[i] += step
-            trp, tsp, vsp = _fly(theta(xp), vm, thrust, far, t_switch, t_exit, relaxing)
+            trp, tsp, vsp = fly(theta(xp), far)
             grads[0, i] = (_impulse(trp, xp[3], tsp if tsp is not None else t_end) - j0) / step
             if vs0 is not None and vsp is not None:
                 grads[2, i] = ((xp[2] - vsp) - (xc[2] - vs0)) / step
@@ -1076,8 +1145,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     # After the window the controller runs its next law with gains the pulse cannot tell
     # (a soft pulse at the noise either way; K_t off by half on our 250 Hz foam with the
     # approach law's held at 0): the contact law's (K_pf, K_if) about the vehicle's, or
-    # the approach law's velocity feedback g about 0 (the fit's constant a₂ is that law
-    # at g = 0). Each is carried in, g ~ N(0, σ²), linearised like τ_a's (x̂ moving by
+    # the approach law's velocity gain about its K_pv (the fit's flight is that law at
+    # g = 0). Each is carried in, g ~ N(0, σ²), linearised like τ_a's (x̂ moving by
     # dx̂/dg), by secants to ±1σ, each weighing half (a soft pulse's answer to the gain is
     # not linear: one side's secant can say half what the other does). So is the speed
     # the surface relaxes from (`relaxing`), the touch before's as its fit told it.
@@ -1085,19 +1154,19 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     gains: list[tuple[int, float]] = []
     if traj.law == "contact":
         gains = [(q, sd_q) for q, sd_q in zip(FORCE_GAIN_PARAMS, vm.force_gains_sigma) if sd_q > 0]
-    elif traj.law == "approach" and vm.velocity_gain > 0:
-        gains = [(GAIN_PARAM, vm.velocity_gain)]
+    elif traj.law == "approach" and vm.velocity_gain_sigma > 0:
+        gains = [(GAIN_PARAM, vm.velocity_gain_sigma)]
     for q, g in gains:
         for side in (g, -g):
             extra = np.zeros(len(FORCE_GAIN_PARAMS) + 1)
             extra[q - GAIN_PARAM] = side
-            nuisances.append((side, _fly(np.append(x, extra), vm, thrust, far, t_switch, t_exit, relaxing)))
+            nuisances.append((side, fly(np.append(x, extra), far)))
     if relaxing is not None and relaxing[2] > 0:
         for side in (relaxing[2], -min(relaxing[2], relaxing[1])):  # a speed, not under 0
             if side == 0.0:
                 continue
             moved = (relaxing[0], relaxing[1] + side, relaxing[2])
-            nuisances.append((side, _fly(x, vm, thrust, far, t_switch, t_exit, moved)))
+            nuisances.append((side, fly(x, far, relaxing=moved)))
     gain_shifts = []  # (J, v_in, Δv) moved by each nuisance's secant, at 1σ over √2
     for g, (trg, tsg, vsg) in nuisances:
         dr = np.zeros(int(rows.sum()))
@@ -1258,9 +1327,9 @@ def _widened_for_correlation(cov: np.ndarray, jac: np.ndarray, resid: np.ndarray
 
 
 def _fitted_step(fit: PulseFit, t: np.ndarray) -> np.ndarray:
-    """The no-command thrust the pulse fit found: a₀, then toward a₁ from `t_switch`
-    (and toward a₂ from `t_exit`, or the contact law as the fit flew it), each through
-    the actuator lag."""
+    """The no-command thrust the pulse fit found: a₀, then toward a₁ from `t_switch`,
+    each through the actuator lag, and from `t_exit` the law after the window as the fit
+    flew it (its last command held after the flight's end)."""
     if fit.preload is None:
         return np.zeros(t.size)
     a0, a1, a2 = fit.preload
@@ -1269,10 +1338,15 @@ def _fitted_step(fit: PulseFit, t: np.ndarray) -> np.ndarray:
     for at, change in steps:  # the lag is linear: its step responses add
         if at is not None:
             out += change * -np.expm1(-np.maximum(t - at, 0.0) / fit.actuator_lag_s)
-    if fit.trajectory.law == "contact" and fit.t_exit is not None:  # the contact law's thrust, as flown
-        flown = (t >= fit.t_exit) & (t <= fit.trajectory.t_end)
+    traj = fit.trajectory
+    if traj.law is not None and fit.t_exit is not None:  # the law after the window: its thrust as flown ...
+        flown = (t >= fit.t_exit) & (t <= traj.t_end)
         if flown.any():
-            out[flown] = fit.trajectory.state_at(t[flown])[0][:, A]
+            out[flown] = traj.state_at(t[flown])[0][:, A]
+        later = t > max(traj.t_end, fit.t_exit)  # ... then toward the last command it gave
+        if later.any():
+            end = traj.state_at(traj.t_end)[0][0]
+            out[later] = end[U] + (end[A] - end[U]) * np.exp(-(t[later] - traj.t_end) / fit.actuator_lag_s)
     return out
 
 
@@ -1283,18 +1357,30 @@ def impact_window(state: Signal | None, t_onset: float, default: float) -> float
     """How long the controller held `impact` for the pulse at `t_onset`: from the logged
     state (its exit less its entry, so the topic's own delay cancels), else `default`
     (the vehicle's T_imp)."""
+    logged = _impact_exit(state, t_onset)
+    return logged[0] if logged is not None and 0.0 < logged[0] < 1.0 else default
+
+
+def _impact_exit(state: Signal | None, t_onset: float, tick: float = 0.0
+                 ) -> tuple[float, ControllerState | None] | None:
+    """The logged `impact` that belongs to the pulse at `t_onset`: how long it lasted,
+    and the state the controller ran after it, `tick` (its period) and a half later: a
+    `contact` without a task time gives way to `retreat` at the next tick (None where
+    the log ends first)."""
     if state is None or len(state) < 2:
-        return default
-    t, impact = state.t, state.values.astype(int) == int(ControllerState.IMPACT)
+        return None
+    t, codes = state.t, state.values.astype(int)
+    impact = codes == int(ControllerState.IMPACT)
     entries = np.nonzero(impact[1:] & ~impact[:-1])[0] + 1
     near = entries[(t[entries] >= t_onset + STATE_ENTRY_S[0]) & (t[entries] <= t_onset + STATE_ENTRY_S[1])]
     if near.size == 0:
-        return default
+        return None
     after = np.nonzero(~impact[near[0]:])[0]
     if after.size == 0:
-        return default
-    window = float(t[near[0] + after[0]] - t[near[0]])
-    return window if 0.0 < window < 1.0 else default
+        return None
+    k = near[0] + after[0]
+    code = int(codes[max(int(np.searchsorted(t, t[k] + 1.5 * tick, side="right")) - 1, k)])
+    return float(t[k] - t[near[0]]), ControllerState(code) if code in iter(ControllerState) else None
 
 
 def _impact_switch(t: np.ndarray, f: np.ndarray, pulse: Pulse, vm: VehicleModel) -> float | None:
@@ -1717,9 +1803,9 @@ def _surface_stiffness(k: Estimate, k_tool: float) -> tuple[Estimate, float | No
 NUMERIC_ERRORS = (ValueError, ArithmeticError, IndexError, np.linalg.LinAlgError)
 
 
-def _guarded(what: str, pulse: Pulse, notes: list[str], func, *args):
+def _guarded(what: str, pulse: Pulse, notes: list[str], func, *args, **kwargs):
     try:
-        return func(*args)
+        return func(*args, **kwargs)
     except NUMERIC_ERRORS as exc:
         notes.append(f"pulse at {pulse.t_onset:.3f} s: the {what} failed ({type(exc).__name__}: {exc}); "
                      "the estimates that need it are null")
@@ -1774,8 +1860,17 @@ def _held_to_velocity(fit: PulseFit, vel: Signal, lag: float, t: np.ndarray,
     own = math.sqrt(max(fit.dv_cov[0, 0], 0.0) / fit.strain_scale)
     if abs(fit.v_in - prior[0]) <= V_HELD_SIGMAS * math.hypot(prior[1], own):
         return fit
-    held = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, sigma, pulse, lo, hi, vm, None, None,
-                    fit.before_free, vm.impact_window if fit.t_exit is not None else None, fit.a0_prior, prior)
+    window = vm.impact_window if fit.t_exit is not None else None
+
+    def cost(held: PulseFit) -> float:  # the samples' χ² and the prior's
+        return _chi2(held, sigma) + ((held.v_in - prior[0]) / prior[1]) ** 2
+
+    # From every start, and from the fit it replaces: the starts alone can all miss the
+    # basin that fit was in (sweep flight 288's held cardboard: K_t 3e6 at 3.3 times the
+    # noise, where from the fit 5 236 at the noise).
+    fits = [_guarded("contact-model fit", pulse, [], fit_pulse, t, f, sigma, pulse, lo, hi, vm, None, warm,
+                     fit.before_free, window, fit.a0_prior, prior, seen_velocity=vel) for warm in (None, fit)]
+    held = min((h for h in fits if h is not None), key=cost, default=None)
     if held is None:
         return fit
     notes.append(f"pulse at {pulse.t_onset:.3f} s: the contact model's v⁻ ({fit.v_in:.3f} m/s) disagreed with the "
@@ -1913,7 +2008,9 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     command, vel = flight.thrust_command(), flight.get("velocity")
     thrust, t_imp = None, vm.impact_window
     if command is None:
-        vm = replace(vm, impact_window=impact_window(flight.get("state"), pulse.t_onset, vm.impact_window))
+        logged = _impact_exit(flight.get("state"), pulse.t_onset, 1.0 / vm.controller_rate)
+        vm = replace(vm, impact_window=impact_window(flight.get("state"), pulse.t_onset, vm.impact_window),
+                     next_state=logged[1] if logged is not None else None)
     t_win_lo = seg.t[lo] if index > 0 else max(pulse.t_onset - 0.3, 0.0)
     t_win_hi = seg.t[hi] if index + 1 < len(seg.pulses) else pulse.t_separation + 0.3
     t_win_lo = max(t_win_lo, pulse.t_onset - 0.3)
@@ -1947,10 +2044,11 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                                      t_law) or a0_prior
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
                        warm, warm.before_free, vm.impact_window if warm.t_exit is not None else None, a0_prior,
-                       warm.v_prior, relaxing)
+                       warm.v_prior, relaxing, seen_velocity=vel)
         fit = with_alternative(fit, warm.alternative) if fit is not None else None
     else:
-        fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust)
+        fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
+                       seen_velocity=vel)
 
         def lag_here(fit: PulseFit) -> float:
             """The velocity's lag: the log's, or this pulse's own (read at lag 0, a 19 ms
@@ -1976,7 +2074,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             # from there held contacts after a bounce stopped in another minimum (sweep
             # flight 37: `K_t` 23% high, outside its interval).
             free = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
-                            vm, thrust, None, True, None, prior)
+                            vm, thrust, None, True, None, prior, seen_velocity=vel)
             # Kept whether or not the samples ask: this soon after a touch the push is
             # the controller's, not yet settled (physics.md §4's approach law catching up
             # after a bounce, then the impact's feed-forward), and the steady approach's
@@ -1998,7 +2096,8 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             # tried only with 2 τ_a of the pulse left, a 50 ms pulse 20 ms past the
             # window came out 40% low in K_t.
             fit = _better(fit, _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
-                                        vm, thrust, fit, fit.before_free, vm.impact_window, fit.a0_prior),
+                                        vm, thrust, fit, fit.before_free, vm.impact_window, fit.a0_prior,
+                                        seen_velocity=vel),
                           seg.noise_n)
         if fit is not None and thrust is None and vel is not None and len(vel) >= 4:
             fit = _held_to_velocity(fit, vel, lag_here(fit), t, f, seg.noise_n, pulse, lo, hi, vm, notes, t_vel_lo)
@@ -2013,7 +2112,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_vel_lo, t_vel_hi, lags,
                         velocity_lag.sigma if velocity_lag is not None else 0.0)
     unfit = "the contact model could not be fitted to this pulse"
-    rejected = _rejected_fit(fit, thrust) if fit is not None else None
+    rejected = _rejected_fit(fit, thrust, seg.noise_n) if fit is not None else None
     if rejected is not None:
         unfit = rejected
         notes.append(f"pulse at {pulse.t_onset:.3f} s: {unfit}: its K_t, e_s and CoR are left out")
@@ -2051,13 +2150,20 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                          checks=checks, fit=fit, velocity_fit=vfit, notes=notes)
 
 
-def _rejected_fit(fit: PulseFit, thrust: Thrust | None) -> str | None:
-    """Why the fit is no estimate, or None. A damping run to its bound: the model (its
-    thrust, without a command) cannot fit the pulse, and the interval of a parameter at
-    a bound means nothing. Without a command, a damper (ζ > 2, K_t of a few N/m): the
+def _rejected_fit(fit: PulseFit, thrust: Thrust | None, noise: float) -> str | None:
+    """Why the fit is no estimate, or None. A residual of MISFIT_NOISE_FACTOR times the
+    noise floor or more: the model is not what made the pulse, and scaling its
+    covariance by χ²/ν does not make it so (drawn sweep flight 248's held cardboard, no
+    command: 147 times, K_t 52 times the truth at ±50%). A damping run to its bound: the
+    model (its thrust, without a command) cannot fit the pulse, and the interval of a
+    parameter at a bound means nothing. Without a command, a damper (ζ > 2, K_t of a few N/m): the
     guessed thrust and a damper explain a soft pulse at the noise as well as a spring
     does (our 250 Hz–1 kHz foam: CoR 0.004 ± 0.0004 for 0.24). A fit whose K_t or ζ
     has no variance left."""
+    floor = max(noise, 1e-3)
+    if fit.rms_n >= MISFIT_NOISE_FACTOR * floor:
+        return (f"the contact model does not fit this pulse (residual {fit.rms_n:.3g} N RMS, "
+                f"{fit.rms_n / floor:.0f} times the noise floor of {floor:.3g} N)")
     if not ZETA_BOUNDS[0] * 1.05 < fit.zeta < ZETA_BOUNDS[1] / 1.05:
         return (f"the contact model's damping ran to its bound (ζ = {fit.zeta:.3g})"
                 + ("; no command was logged and the guessed thrust does not fit this pulse" if thrust is None else ""))
