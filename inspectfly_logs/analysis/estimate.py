@@ -492,6 +492,7 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
     v_exit, dv_exit = 0.0, np.zeros(len(tangents))
 
     def seen(at: float) -> float:
+        assert seen_velocity is not None
         times, values = seen_velocity
         return float(values[max(int(np.searchsorted(times, at, side="right")) - 1, 0)])
 
@@ -511,7 +512,10 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         j = i + 1
         if points[i] >= exit_ and traj.law is None:
             traj.law = after_law
-            v_exit, dv_exit = (float(z[V]), dz[V].copy()) if seen_velocity is None else (seen(float(points[i])), 0.0)
+            if seen_velocity is None:
+                v_exit, dv_exit = float(z[V]), dz[V].copy()
+            else:
+                v_exit = seen(float(points[i]))
         if traj.law == "contact":
             # Each tick's command from the state at its start: I ← I + e·Δt, then
             # u = F_d + K_pf·e + K_if·I with e = F_d − F.
@@ -1380,7 +1384,7 @@ def _impact_exit(state: Signal | None, t_onset: float, tick: float = 0.0
         return None
     k = near[0] + after[0]
     code = int(codes[max(int(np.searchsorted(t, t[k] + 1.5 * tick, side="right")) - 1, k)])
-    return float(t[k] - t[near[0]]), ControllerState(code) if code in iter(ControllerState) else None
+    return float(t[k] - t[near[0]]), ControllerState(code) if code in {int(c) for c in ControllerState} else None
 
 
 def _impact_switch(t: np.ndarray, f: np.ndarray, pulse: Pulse, vm: VehicleModel) -> float | None:
