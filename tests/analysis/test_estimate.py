@@ -1083,7 +1083,7 @@ def test_a_held_contact_fits_its_disturbance_drifting_over_the_window():
 
 
 @pytest.mark.parametrize("flight, command", [("248", False), ("48", True), ("9", True), ("37", False),
-                                             ("foam-250", False)])
+                                             ("foam-250", False), ("foam-250-no-velocity", False)])
 def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, command):
     """The fit's Jacobian takes its tangent parameters' columns (v⁻, the touch time t0,
     the thrust's or the disturbance's levels, the disturbance's drift) from the
@@ -1095,7 +1095,8 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
     the touch's force step through the sensor's filter, and every column moves the
     separation, a node of the filter's grid (48, 37); each of those parts, left out,
     fails a case here. After the window of a 250 Hz foam pulse the approach law feeds
-    back the logged velocity (`foam-250`): a₂'s column carries it; the law itself is
+    back the logged velocity (`foam-250`): a₂'s column carries it; with no velocity
+    logged, the model's, whose derivatives it carries too (`foam-250-no-velocity`); the law itself is
     chosen by the measured force (by the model's, flight 37's fit sat on the choice:
     its residuals jumped between x and x + 1e-8·v⁻)."""
     from scipy.optimize._numdiff import approx_derivative
@@ -1119,6 +1120,8 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
     res = simulated(SWEEP_FLIGHTS[flight] if flight in SWEEP_FLIGHTS else _foam_250(3))
     if not command:
         res.flight.signals.pop("command")
+    if flight.endswith("no-velocity"):
+        res.flight.signals.pop("velocity")
     analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
     # 2e-4: the differences' own error, a step times the second derivative, is 1e-4 of
     # t0's column on one of flight 37's fits (linear in the step: 8e-6 at a tenth of it),
