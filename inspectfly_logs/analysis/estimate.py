@@ -853,7 +853,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     if vm.next_state in (ControllerState.CONTACT, ControllerState.APPROACH, ControllerState.RETREAT):
         on_at_exit = vm.next_state == ControllerState.CONTACT
     after_law = "contact" if on_at_exit else "approach"
-    seen = (seen_velocity.t, seen_velocity.values) if seen_velocity is not None and len(seen_velocity) else None
+    seen = None  # the velocity the controller saw, its finite samples
+    if seen_velocity is not None and (finite := np.isfinite(seen_velocity.values)).any():
+        seen = (seen_velocity.t[finite], seen_velocity.values[finite])
     a2_prior = _approach_level(vm, seen, t_exit) if after_free and not on_at_exit else None
 
     def fly(theta_: np.ndarray, to: float, tangents: tuple[int, ...] = (),
