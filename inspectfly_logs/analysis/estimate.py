@@ -83,10 +83,12 @@ CHI2_95_ONE = 3.84  # χ²(1) at 95%: one more parameter must earn its place
 def _chi2(fit: PulseFit, sigma: float) -> float:
     return fit.n * (fit.rms_n / max(sigma, 1e-3)) ** 2
 ZETA_BOUNDS = (1e-3, 8.0)  # the fit's damping ratio is searched inside these
-# A pulse fit's residual this many times the noise floor: no estimate (`_rejected_fit`).
-# On the drawn sweep 4 of 858 fits (2 of them 50% and 50 times off); the validation's
-# worst is 2.1 times (a note from 2 times says the estimates are doubtful).
+# A pulse fit's residual this many times the noise floor, and this part of its peak: no
+# estimate (`_rejected_fit`). On the drawn sweep 3 of 858 fits (two of them 50% and 50
+# times off); the validation's worst is 2.1 times (a note from 2 times says the
+# estimates are doubtful).
 MISFIT_NOISE_FACTOR = 10.0
+MISFIT_PEAK_FRACTION = 0.01
 OVERDAMPED_ZETA = 2.0  # no library surface lies above it (e_s < 0.01): without a command, a damper
 MIN_ACTUATOR_LAG_S, MAX_ACTUATOR_LAG_S = 1e-3, 0.05
 STRAINED_LAG_SIGMAS = 3.0  # a fit's τ_a this many of its prior's sigmas off: the model misfits (fit_pulse)
@@ -2118,7 +2120,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         vfit = _guarded("velocity fit", pulse, notes, fit_velocity, vel, fit, vm, thrust, t_vel_lo, t_vel_hi, lags,
                         velocity_lag.sigma if velocity_lag is not None else 0.0)
     unfit = "the contact model could not be fitted to this pulse"
-    rejected = _rejected_fit(fit, thrust, seg.noise_n) if fit is not None else None
+    rejected = _rejected_fit(fit, thrust, seg.noise_n, pulse.peak_force_n) if fit is not None else None
     if rejected is not None:
         unfit = rejected
         notes.append(f"pulse at {pulse.t_onset:.3f} s: {unfit}: its K_t, e_s and CoR are left out")
@@ -2156,18 +2158,21 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
                          checks=checks, fit=fit, velocity_fit=vfit, notes=notes)
 
 
-def _rejected_fit(fit: PulseFit, thrust: Thrust | None, noise: float) -> str | None:
+def _rejected_fit(fit: PulseFit, thrust: Thrust | None, noise: float, peak: float) -> str | None:
     """Why the fit is no estimate, or None. A residual of MISFIT_NOISE_FACTOR times the
-    noise floor or more: the model is not what made the pulse, and scaling its
-    covariance by χ²/ν does not make it so (drawn sweep flight 248's held cardboard, no
-    command: 147 times, K_t 52 times the truth at ±50%). A damping run to its bound: the
+    noise floor or more, and MISFIT_PEAK_FRACTION of the pulse's peak: the model is not
+    what made the pulse, and scaling its covariance by χ²/ν does not make it so (drawn
+    sweep flight 248's held cardboard, no command: 147 times, K_t 52 times the truth at
+    ±50%); a quiet sensor's strong pulse may leave a residual of many times its noise
+    that is still a small part of the force (drawn flight 22: 16 times, 0.9% of its
+    97 N, K_t 25% low inside its interval). A damping run to its bound: the
     model (its thrust, without a command) cannot fit the pulse, and the interval of a
     parameter at a bound means nothing. Without a command, a damper (ζ > 2, K_t of a few N/m): the
     guessed thrust and a damper explain a soft pulse at the noise as well as a spring
     does (our 250 Hz–1 kHz foam: CoR 0.004 ± 0.0004 for 0.24). A fit whose K_t or ζ
     has no variance left."""
     floor = max(noise, 1e-3)
-    if fit.rms_n >= MISFIT_NOISE_FACTOR * floor:
+    if fit.rms_n >= max(MISFIT_NOISE_FACTOR * floor, MISFIT_PEAK_FRACTION * peak):
         return (f"the contact model does not fit this pulse (residual {fit.rms_n:.3g} N RMS, "
                 f"{fit.rms_n / floor:.0f} times the noise floor of {floor:.3g} N)")
     if not ZETA_BOUNDS[0] * 1.05 < fit.zeta < ZETA_BOUNDS[1] / 1.05:

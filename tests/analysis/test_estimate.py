@@ -872,15 +872,21 @@ def test_with_no_contact_time_the_controller_retreats_after_the_window():
 
 def test_a_fit_without_an_uncertainty_gives_no_numbers():
     """A fit whose K_t or ζ lost its variance (pinv gives a parameter the Jacobian lost
-    none) would show a zero-width interval: it is no estimate."""
+    none) would show a zero-width interval: it is no estimate. Nor is one whose residual
+    is ten times the noise and over 1% of the pulse's peak."""
     from inspectfly_logs.analysis.estimate import _rejected_fit
 
     _, an = sim_and_analyze({"surface": {"material": "wood"}, "flight": {"seed": 1}})
     fit = an.pulses[0].fit
-    assert _rejected_fit(fit, None, an.segmentation.noise_n) is None
+    noise, peak = an.segmentation.noise_n, an.pulses[0].peak_force_n
+    assert _rejected_fit(fit, None, noise, peak) is None
     cov = fit.cov.copy()
     cov[0, :] = cov[:, 0] = 0.0
-    assert "uncertainty" in _rejected_fit(replace(fit, cov=cov), None, an.segmentation.noise_n)
+    assert "uncertainty" in _rejected_fit(replace(fit, cov=cov), None, noise, peak)
+    # a residual of 20 times the noise: no estimate, unless it is under 1% of the peak
+    misfit = replace(fit, rms_n=20.0 * max(noise, 1e-3))
+    assert "does not fit this pulse" in _rejected_fit(misfit, None, noise, 50.0 * misfit.rms_n)
+    assert _rejected_fit(misfit, None, noise, 200.0 * misfit.rms_n) is None
 
 
 def test_a_parameter_with_a_small_scale_keeps_its_variance():
