@@ -444,8 +444,8 @@ def _fly(theta: np.ndarray, vm: VehicleModel, thrust: Thrust | None, t_end: floa
         # `t_switch` (it saw the force pass F_on), then steps to a₁, reached through the
         # actuator lag.
         # With `t_exit` (the window's end, T_imp later) the controller's next law takes
-        # over, at its ticks (physics.md §4), `after_law` (the fit's choice, by the
-        # measured force): `contact`, its force PI toward F_d (theta's AFTER_PARAM), or
+        # over, at its ticks (physics.md §4), `after_law` (fit_pulse's: the logged
+        # state's, else the measured force's): `contact`, its force PI toward F_d (theta's AFTER_PARAM), or
         # the approach or retreat law, a₂ there (AFTER_PARAM) and its velocity feedback
         # −K_pv + g (GAIN_PARAM) from the velocity at the window's end.
         z[A] = z[U] = vm.drag * v_in if len(theta) <= BEFORE_PARAM else theta[BEFORE_PARAM]
@@ -859,13 +859,13 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     if seen_velocity is not None and (finite := np.isfinite(seen_velocity.values)).any():
         seen = (seen_velocity.t[finite], seen_velocity.values[finite])
     a2_prior = _approach_level(vm, seen, t_exit) if after_free and not on_at_exit else None
+    # a₂'s start: the contact law's F_d, or the approach law's level
+    a2_start = vm.desired_force if on_at_exit else a2_prior[0] if a2_prior is not None else 0.0
 
     def fly(theta_: np.ndarray, to: float, tangents: tuple[int, ...] = (),
             relaxing: tuple[float, float, float] | None = relaxing) -> tuple[Trajectory, float | None, float | None]:
         """_fly to `to`, as this pulse's controller flew (its switch, window and law)."""
         return _fly(theta_, vm, thrust, to, t_switch, t_exit, relaxing, tangents, after_law, seen)
-    # a₂'s start: the contact law's F_d, or the approach law's level
-    a2_start = vm.desired_force if on_at_exit else a2_prior[0] if a2_prior is not None else 0.0
 
     def theta(x: np.ndarray) -> np.ndarray:
         """_fly's parameters from the fit's x = (ln K, ln ζ, v⁻, t0, τ/h, a₁ or d[, a₀][, a₂][, d's slope], ln τ_a)."""
@@ -2017,8 +2017,9 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
     thrust, t_imp = None, vm.impact_window
     if command is None:
         logged = _impact_exit(flight.get("state"), pulse.t_onset, 1.0 / vm.controller_rate)
-        vm = replace(vm, impact_window=impact_window(flight.get("state"), pulse.t_onset, vm.impact_window),
-                     next_state=logged[1] if logged is not None else None)
+        if logged is not None:  # (as impact_window reads it)
+            vm = replace(vm, impact_window=logged[0] if 0.0 < logged[0] < 1.0 else vm.impact_window,
+                         next_state=logged[1])
     t_win_lo = seg.t[lo] if index > 0 else max(pulse.t_onset - 0.3, 0.0)
     t_win_hi = seg.t[hi] if index + 1 < len(seg.pulses) else pulse.t_separation + 0.3
     t_win_lo = max(t_win_lo, pulse.t_onset - 0.3)
