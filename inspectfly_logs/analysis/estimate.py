@@ -1387,6 +1387,8 @@ def _impact_exit(state: Signal | None, t_onset: float, tick: float = 0.0
     if after.size == 0:
         return None
     k = near[0] + after[0]
+    if t[-1] < t[k] + 1.5 * tick:  # the log ends before it says which state held
+        return float(t[k] - t[near[0]]), None
     code = int(codes[max(int(np.searchsorted(t, t[k] + 1.5 * tick, side="right")) - 1, k)])
     return float(t[k] - t[near[0]]), ControllerState(code) if code in {int(c) for c in ControllerState} else None
 

@@ -615,6 +615,9 @@ def test_the_state_after_the_impact_window_is_the_one_the_controller_ran():
     assert window == pytest.approx(0.03, abs=1e-9) and after == ControllerState.RETREAT
     assert _impact_exit(states(1.4), 1.0, 0.002)[1] == ControllerState.CONTACT
     assert _impact_exit(states(1.4), 0.5, 0.002) is None  # no impact near that onset
+    ended = states(1.032)
+    ended = Signal(ended.t_ns[ended.t < 1.031], ended.values[ended.t < 1.031], "", "state")
+    assert _impact_exit(ended, 1.0, 0.002)[1] is None  # the log ends on the one tick of `contact`
 
 
 def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocity():
