@@ -124,6 +124,20 @@ class Flight:
     def get(self, role: str) -> Signal | None:
         return self.signals.get(role)
 
+    def check(self) -> None:
+        """Raise ValueError where a signal breaks what every reader guarantees (times in
+        order, known state codes): a flight built in memory skips the readers' cleaning,
+        and the analysis would otherwise fail deep inside. (NaN samples it takes: each
+        estimate they reach is null with its reason.)"""
+        for role, s in self.signals.items():
+            if s.t_ns.size > 1 and np.any(np.diff(s.t_ns) < 0):
+                raise ValueError(f"{role} ({s.selector}): its times go backwards")
+            if role == "state":
+                codes = s.values
+                if np.any((codes < 0) | (codes >= len(STATE_NAMES)) | (codes != np.floor(codes))):
+                    raise ValueError(f"state ({s.selector}): codes outside 0–{len(STATE_NAMES) - 1} "
+                                     f"({', '.join(STATE_NAMES)})")
+
     def thrust_command(self) -> Signal | None:
         """The controller's force command: the logged one, else the one replayed from the
         vehicle file's controller (role `replayed_command`, replay/replay.py)."""

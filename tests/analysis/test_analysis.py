@@ -147,3 +147,26 @@ def test_a_vehicle_file_is_trusted_only_for_the_values_it_sets():
     vm = analysis.vehicle_model(scenario, from_file=True)
     assert vm.actuator_lag_sigma == ACTUATOR_LAG_SIGMA_LN_FILE
     assert vm.force_gains_sigma == pytest.approx([FORCE_GAIN_SIGMA_FILE * g for g in vm.force_gains])
+
+
+@pytest.mark.parametrize("broken, says", [("state code", "codes outside"), ("backwards force", "go backwards")])
+def test_a_flight_built_in_memory_that_no_reader_would_give_is_refused_in_one_line(broken, says):
+    from dataclasses import replace
+
+    import numpy as np
+
+    from inspectfly_logs.flight import Signal
+
+    reader = open_log(FIXTURES / "wood_multi.csv")
+    flight = read_flight(reader, choose_signals(reader, {}))
+    role = {"state code": "state", "backwards force": "force"}[broken]
+    s = flight.get(role)
+    assert s is not None
+    values, t_ns = s.values.astype(np.float64), s.t_ns.copy()
+    if broken == "state code":
+        values[len(values) // 2] = 7
+    else:
+        t_ns[10], t_ns[11] = t_ns[11], t_ns[10]
+    bad = replace(flight, signals={**flight.signals, role: Signal(t_ns, values, s.unit, s.selector)})
+    with pytest.raises(ValueError, match=says):
+        analysis.analyze_flight(bad, load_vehicle(FIXTURES / "wood_multi.vehicle.toml"), load_library())

@@ -28,8 +28,33 @@ def test_the_ticks_come_back_through_the_jitter(period_ms, jitter_ms):
     assert abs(np.median(found - received)) < 0.05 * jitter_ms * 1e6  # the topic's lag kept
 
 
+@pytest.mark.parametrize("period_ms, jitter_ms, lost", [(1.0, 0.05, 0.002), (0.5, 0.1, 0.01), (1.0, 0.3, 0.03),
+                                                        (4.0, 0.8, 0.01)])
+def test_lost_samples_skip_ticks_found_from_the_clocks_phase(period_ms, jitter_ms, lost):
+    ticks, received = _received(period_ms, jitter_ms, lost=lost)
+    assert ticks.size < 20000 - 10
+    found = regular_ticks(received)
+    assert found is not None
+    err = (found - ticks) - np.median(found - ticks)
+    assert np.std(err) < 0.25 * np.std(received - ticks)
+    assert np.mean(np.abs(err) > 0.25 * period_ms * 1e6) < 0.003  # a few late samples near a loss, at most
+
+
+def test_lost_samples_under_a_recorders_uniform_jitter():
+    """A recorder's receive times within ±0.1 ms of a 2 kHz sensor's stamps, 0.2% lost."""
+    rng = np.random.default_rng(4)
+    ticks = np.arange(30000) * 0.5e6
+    ticks = ticks[rng.random(ticks.size) >= 0.002]
+    received = np.rint(ticks + 4.7e6 + rng.uniform(-1e5, 1e5, ticks.size)).astype(np.int64)
+    found = regular_ticks(received)
+    assert found is not None
+    err = (found - ticks) - np.median(found - ticks)
+    assert np.max(np.abs(err)) < 2e4  # 20 µs, against 100 µs of jitter
+
+
 def test_a_lost_sample_or_no_clock_leaves_the_times_alone():
-    assert regular_ticks(_received(1.0, 0.4, lost=0.005)[1]) is None  # which tick was lost is not certain
+    assert regular_ticks(_received(1.0, 0.4, lost=0.005)[1]) is None  # jitter hides which tick was lost
+    assert regular_ticks(_received(0.66, 0.6, lost=0.01)[1]) is None
     events = np.cumsum(np.random.default_rng(2).exponential(1e6, 5000)).astype(np.int64)
     assert regular_ticks(events) is None
 
