@@ -6,7 +6,7 @@ SI units; nothing here knows which file format a flight came from.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum, StrEnum
 
 import numpy as np
@@ -124,19 +124,29 @@ class Flight:
     def get(self, role: str) -> Signal | None:
         return self.signals.get(role)
 
-    def check(self) -> None:
-        """Raise ValueError where a signal breaks what every reader guarantees (times in
-        order, known state codes): a flight built in memory skips the readers' cleaning,
-        and the analysis would otherwise fail deep inside. (NaN samples it takes: each
-        estimate they reach is null with its reason.)"""
+    def checked(self) -> Flight:
+        """The flight as a reader would give it: a flight built in memory skips the
+        readers' cleaning. Non-finite samples are dropped, with a warning, as the readers
+        drop them; times that go backwards or unknown state codes raise ValueError (the
+        analysis would otherwise fail deep inside)."""
+        signals, warnings = {}, list(self.source.warnings)
         for role, s in self.signals.items():
             if s.t_ns.size > 1 and np.any(np.diff(s.t_ns) < 0):
                 raise ValueError(f"{role} ({s.selector}): its times go backwards")
+            finite = np.isfinite(s.values).reshape(len(s), -1).all(axis=1)
+            if not finite.all():
+                warnings.append(f"{int((~finite).sum())} non-finite {role} samples were dropped")
+                s = Signal(s.t_ns[finite], s.values[finite], s.unit, s.selector)
             if role == "state":
                 codes = s.values
                 if np.any((codes < 0) | (codes >= len(STATE_NAMES)) | (codes != np.floor(codes))):
                     raise ValueError(f"state ({s.selector}): codes outside 0–{len(STATE_NAMES) - 1} "
                                      f"({', '.join(STATE_NAMES)})")
+            if len(s) or role == "force":  # a signal with no samples left is none (the force: no flight)
+                signals[role] = s
+        if len(warnings) == len(self.source.warnings):
+            return self
+        return Flight(replace(self.source, warnings=warnings), signals)
 
     def thrust_command(self) -> Signal | None:
         """The controller's force command: the logged one, else the one replayed from the

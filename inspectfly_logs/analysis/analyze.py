@@ -169,7 +169,7 @@ def on_force_clock(flight: Flight, seg: Segmentation, model: VehicleModel
 def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material],
                    bounce_gap_s: float = BOUNCE_GAP_S, force_sign: float | None = None,
                    vehicle_from_file: bool = True) -> Analysis:
-    flight.check()
+    flight = flight.checked()
     c = vehicle.controller
     params = SegmentParams(bounce_gap_s=bounce_gap_s, force_off_n=c.force_off_n, loss_time_s=c.loss_time_s,
                            impact_window_s=c.impact_window_s)

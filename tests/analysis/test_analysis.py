@@ -170,3 +170,25 @@ def test_a_flight_built_in_memory_that_no_reader_would_give_is_refused_in_one_li
     bad = replace(flight, signals={**flight.signals, role: Signal(t_ns, values, s.unit, s.selector)})
     with pytest.raises(ValueError, match=says):
         analysis.analyze_flight(bad, load_vehicle(FIXTURES / "wood_multi.vehicle.toml"), load_library())
+
+
+def test_non_finite_samples_in_memory_are_dropped_as_a_reader_drops_them(capfd):
+    """An all-NaN velocity is no velocity: said once, and no solver's complaint on stderr."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from inspectfly_logs.flight import Signal
+
+    reader = open_log(FIXTURES / "wood_multi.csv")
+    flight = read_flight(reader, choose_signals(reader, {}))
+    s = flight.get("velocity")
+    assert s is not None
+    nan = Signal(s.t_ns, np.full(len(s), np.nan), s.unit, s.selector)
+    an = analysis.analyze_flight(replace(flight, signals={**flight.signals, "velocity": nan}),
+                                 load_vehicle(FIXTURES / "wood_multi.vehicle.toml"), load_library())
+    assert f"{len(s)} non-finite velocity samples were dropped" in an.warnings
+    assert any(w.startswith("no velocity signal") for w in an.warnings)
+    assert an.pulses and all(p.cor.value is None and p.cor.reason == "no velocity signal" for p in an.pulses)
+    assert all(p.k_contact.value is not None for p in an.pulses)  # the force alone still tells K_t
+    assert "DLASCL" not in capfd.readouterr().err
