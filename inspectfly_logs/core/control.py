@@ -25,7 +25,8 @@ Discrete-time rules, which a tick-for-tick replay must follow:
 - `hover`: `u = K_pp·(y_hold − y) − K_dp·v`, `y_hold` the first position read in
   the state. After `hover_time_s` (first) or `hover_between_s` (later) → `approach`
   while approaches are left. `retreat` → `hover` once `y ≤ y_touch − clearance_m`,
-  `y_touch` the position read when the approach first touched.
+  `y_touch` the position read when the approach first touched; with no position
+  read, at the first tick after a time the log gives (`cleared`: a replay's).
 """
 
 from __future__ import annotations
@@ -81,9 +82,11 @@ class _Memory:
 class HybridController:
     """One normal axis of the hybrid force/motion controller; see the module doc."""
 
-    def __init__(self, params: ControllerParams, inertia_normal: float, plan: list[float] | None = None) -> None:
+    def __init__(self, params: ControllerParams, inertia_normal: float, plan: list[float] | None = None,
+                 cleared: list[float] | None = None) -> None:
         self.p = params
         self.plan = plan  # leave hover at the first tick after each of these times (s); None: the mission
+        self.cleared = cleared or []  # without a position: leave retreat at the first tick after one of these
         self.inertia_normal = inertia_normal
         self.dt = 1.0 / params.rate_hz
         self.alpha = self.dt / (params.derivative_filter_s + self.dt)
@@ -159,6 +162,8 @@ class HybridController:
                 self._enter(RETREAT, t)
         elif m.state == RETREAT:
             if y is not None and m.y_touch is not None and y <= m.y_touch - p.clearance_m:
+                self._enter(HOVER, t)
+            elif y is None and any(m.t_enter < c < t for c in self.cleared):
                 self._enter(HOVER, t)
 
     def _velocity_law(self, v_ref: float, v: float) -> float:

@@ -112,13 +112,28 @@ def choose_signals(reader: LogReader, selectors: dict[str, str | None]) -> dict[
             continue
         candidates = reader.candidates(role)
         reports[role] = RoleReport(role, candidates[0] if len(candidates) == 1 else None, candidates)
-    orient, position = reports["orientation"], reports["position"]
+    orient, position, velocity = reports["orientation"], reports["position"], reports["velocity"]
+    if position.choice is None and len(position.candidates) > 1 and velocity.choice is not None:
+        # The velocity's estimator gives the position too: its topic (an Odometry), else
+        # the pose in its namespace (mavros' local_position/pose beside its odom)
+        topic = velocity.choice.selector.path.split(".")[0]
+        space = [c for c in position.candidates
+                 if c.selector.path.split(".")[0].rpartition("/")[0] == topic.rpartition("/")[0]]
+        for same in ([c for c in position.candidates if c.selector.path.split(".")[0] == topic],
+                     [c for c in space if c.reason.startswith("PoseStamped ")], space):
+            if len(same) == 1:
+                position.choice = Choice("position", same[0].selector, same[0].reason + " (the velocity's estimator)")
+                break
     if orient.choice is None and orient.candidates and position.choice is not None:
         topic = position.choice.selector.path.split(".")[0]
         same = [c for c in orient.candidates if c.selector.path.split(".")[0] == topic]
         if len(same) == 1:
             orient.choice = Choice("orientation", same[0].selector, same[0].reason + " (the position's topic)")
     return reports
+
+
+SELECTOR_FLAGS = {"velocity": "velocity", "position": "position", "orientation": "pose", "state": "state",
+                  "command": "command", "imu": "imu"}  # the roles a warning names a flag for
 
 
 def read_flight(reader: LogReader, reports: dict[str, RoleReport]) -> Flight:
@@ -133,6 +148,11 @@ def read_flight(reader: LogReader, reports: dict[str, RoleReport]) -> Flight:
             topics = "; ".join(["nothing", *reader.warnings[:1]])
         raise MissingSignal(f"{reader.path}: no force signal (found: {topics}); name one with --force")
     flight = reader.read({r: rep.choice for r, rep in reports.items() if rep.choice is not None})
+    for role, rep in reports.items():
+        if rep.choice is None and len(rep.candidates) > 1 and role in SELECTOR_FLAGS:
+            names = ", ".join(str(c.selector) for c in rep.candidates)
+            flight.source.warnings.append(f"several {role} candidates ({names}): none used; choose one with "
+                                          f"--{SELECTOR_FLAGS[role]}")
     _drop_far_times(flight)
     if len(flight.signals["force"]) == 0:
         raise MissingSignal(f"{reader.path}: the force signal {force.choice.selector} has no valid samples")

@@ -349,8 +349,8 @@ def _vector(y: float) -> dict[str, float]:
     return {"x": 0.0, "y": y, "z": 0.0}
 
 
-def _message(kind: str, t: int, v: float, frame: str) -> dict:
-    """One sample as a `kind` message (the normal along y)."""
+def _message(kind: str, t: int, v: float, frame: str, at: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict:
+    """One sample as a `kind` message (the normal along y); `at`: an Odometry's position."""
     header = {"stamp": _stamp(t), "frame_id": frame}
     if kind == "Float64":
         return {"data": v}
@@ -361,10 +361,22 @@ def _message(kind: str, t: int, v: float, frame: str) -> dict:
     if kind == "Odometry":
         zero = [0.0] * 36
         return {"header": {"stamp": _stamp(t), "frame_id": "map"}, "child_frame_id": frame,
-                "pose": {"pose": {"position": _vector(0.0), "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-                         "covariance": zero},
+                "pose": {"pose": {"position": dict(zip("xyz", at)),
+                                  "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}, "covariance": zero},
                 "twist": {"twist": {"linear": _vector(v), "angular": _vector(0.0)}, "covariance": zero}}
     return {"header": header, "twist": {"linear": _vector(v), "angular": _vector(0.0)}}  # TwistStamped
+
+
+def _odometry_positions(s: dict, t_ns: np.ndarray) -> list[tuple[float, float, float]]:
+    """The position (x, y, z) an Odometry at each of `t_ns` carries: the newest sample
+    of the position's (the estimator's own pose), or the origin before the first."""
+    if "position" not in s or not len(s["position"]):
+        return [(0.0, 0.0, 0.0)] * len(t_ns)
+    pos = s["position"]
+    j = np.searchsorted(pos.t_ns, t_ns, side="right") - 1
+    axes = [s[a].values if a in s and len(s[a]) == len(pos) else np.zeros(len(pos)) for a in ("x", "position", "z")]
+    held = np.stack([np.where(j >= 0, a[np.maximum(j, 0)], 0.0) for a in axes], axis=1)
+    return [tuple(row) for row in held.tolist()]
 
 
 def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
@@ -403,8 +415,8 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
     rows: list[tuple[int, str, dict]] = []
     for role, frame in (("force", "tool"), ("velocity", "base_link")):
         if role in s:
-            rows += [(int(t), role, _message(kinds[role], origin_ns + int(t), float(v), frame))
-                     for t, v in zip(s[role].t_ns, s[role].values)]
+            rows += [(int(t), role, _message(kinds[role], origin_ns + int(t), float(v), frame, at))
+                     for t, v, at in zip(s[role].t_ns, s[role].values, _odometry_positions(s, s[role].t_ns))]
     if "position" in s:
         pos = s["position"]
         xs = s["x"].values if "x" in s and len(s["x"]) == len(pos) else np.zeros(len(pos))

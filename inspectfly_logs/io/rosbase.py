@@ -63,6 +63,10 @@ def add_columns(collector: Collector, items: list, times: np.ndarray, values: di
                            stamps)
 
 
+BODY_WORDS = ("body",)  # a velocity in the body frame by its topic's name (mavros' velocity_body)
+SETPOINT_ROLES = ("velocity", "position", "orientation", "imu")  # never from a command's topic (mavros' setpoints)
+
+
 def candidates(topic_types: set[tuple[str, str]], role: str) -> list[Choice]:
     """Signals that could play a role, by message type; topic names break ties."""
     types = ROLE_TYPES.get(role)
@@ -76,9 +80,12 @@ def candidates(topic_types: set[tuple[str, str]], role: str) -> list[Choice]:
         is_cmd = any(w in topic.lower() for w in COMMAND_WORDS)
         if (role == "force" and is_cmd) or (role == "command" and not is_cmd):
             continue
+        if role in SETPOINT_ROLES and is_cmd:  # a setpoint is what was asked of the vehicle, not what it did
+            continue
         found.append(Choice(role, Selector(f"{topic}.{types[short]}"), f"{short} on {topic}"))
     if len(found) > 1:
-        words = {"force": SENSOR_WORDS, "command": COMMAND_WORDS, "state": STATE_WORDS}.get(role, ())
+        words = {"force": SENSOR_WORDS, "command": COMMAND_WORDS, "state": STATE_WORDS,
+                 "velocity": BODY_WORDS}.get(role, ())
         named = [c for c in found if any(w in c.selector.path.split(".")[0].lower() for w in words)]
         if len(named) == 1:
             found = [Choice(role, named[0].selector, named[0].reason + " (the topic's name breaks the tie)")]

@@ -30,7 +30,15 @@ from ..analysis.segment import noise_sigma, orient
 from ..config.materials import Material
 from ..config.params import ControllerParams, Vehicle
 from ..core.contact import surface_stiffness
-from ..core.control import APPROACH, HOVER, HybridController, allocation_matrix, operational_inertia, rotor_speeds
+from ..core.control import (
+    APPROACH,
+    HOVER,
+    RETREAT,
+    HybridController,
+    allocation_matrix,
+    operational_inertia,
+    rotor_speeds,
+)
 from ..errors import UsageError
 from ..flight import STATE_NAMES, ControllerState, Flight, Signal
 
@@ -82,6 +90,16 @@ def plan_from_state(state: Signal | None) -> list[float] | None:
     return times
 
 
+def cleared_from_state(state: Signal | None) -> list[float] | None:
+    """When the vehicle was back clear of the surface: the last logged `retreat` sample
+    before each `hover`. Without a position the replay cannot tell it (physics.md §4:
+    `d_clear` back from the touch), and stayed in `retreat` to the log's end."""
+    if state is None or len(state) < 2:
+        return None
+    v = state.values
+    return [float(state.t_ns[i]) / NS for i in np.nonzero((v[:-1] == RETREAT) & (v[1:] == HOVER))[0]]
+
+
 def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) -> Replay:
     c = vehicle.controller
     v = vehicle.vehicle
@@ -101,8 +119,9 @@ def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) ->
                 warnings.append(f"the logged {name} runs at {logged:.1f} Hz, faster than the vehicle file's "
                                 f"controller ({c.rate_hz:g} Hz): check rate_hz")
     plan = plan_from_state(state)
+    cleared = cleared_from_state(state) if pos is None else None
     lam = operational_inertia(float(v.mass_kg), v.inertia_kg_m2, v.arm_offset_m)
-    ctrl = HybridController(c, lam, plan)
+    ctrl = HybridController(c, lam, plan, cleared)
     sign = force_sign if force_sign is not None else orient(force.values)
     f_vals = sign * force.values
     for t_i, f_i in zip(force.t[force.t < 0.1], f_vals[force.t < 0.1]):
@@ -118,7 +137,7 @@ def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) ->
         states[k], commands[k] = ctrl.tick(t, fk, vk, pk)
     agreement = _agreement(ticks_ns, states, commands, state, command)
     if agreement is not None and state is not None:
-        agreement["transitions"] = _transitions(ticks_ns, states, state, plan)
+        agreement["transitions"] = _transitions(ticks_ns, states, state, plan, cleared)
     return Replay(ticks, states, commands, how, agreement, saturation(commands, ticks, vehicle), warnings)
 
 
@@ -175,10 +194,11 @@ def replayed_command(flight: Flight, vehicle: Vehicle, force_sign: float | None 
 
 
 def _transitions(ticks_ns: np.ndarray, states: np.ndarray, state: Signal,
-                 plan: list[float] | None) -> dict[str, Any]:
-    """Which transitions were taken from the log (the plan's) and which were checked
-    (every reactive one). A logged change `a → b` is matched when the replay was in `a`
-    at the logged sample before it and is in `b` at the sample that shows it (a state
+                 plan: list[float] | None, cleared: list[float] | None = None) -> dict[str, Any]:
+    """Which transitions were taken from the log (the plan's, and without a position
+    the returns to hover) and which were checked (every reactive one). A logged change
+    `a → b` is matched when the replay was in `a` at the logged sample before it and
+    is in `b` at the sample that shows it (a state
     logged slower than the controller may skip a short one: the replay may pass
     through it on the way)."""
     v, t_ns = state.values, state.t_ns
@@ -188,12 +208,14 @@ def _transitions(ticks_ns: np.ndarray, states: np.ndarray, state: Signal,
     checked, unmatched = 0, []
     for i in changed:
         a, b = int(v[i - 1]), int(v[i])
-        if (a, b) == (HOVER, APPROACH):
+        if (a, b) == (HOVER, APPROACH) or ((a, b) == (RETREAT, HOVER) and cleared is not None):
             continue
         checked += 1
         if not (started[i - 1] and replayed[i - 1] == a and replayed[i] == b):
             unmatched.append({"t": float(t_ns[i]) / NS, "transition": f"{STATE_NAMES[a]} → {STATE_NAMES[b]}"})
-    return {"taken_from_log": [{"t": t, "transition": "hover → approach"} for t in (plan or []) if math.isfinite(t)],
+    taken = sorted([(t, "hover → approach") for t in (plan or []) if math.isfinite(t)]
+                   + [(t, "retreat → hover") for t in (cleared or [])])
+    return {"taken_from_log": [{"t": t, "transition": name} for t, name in taken],
             "checked": checked, "matched": checked - len(unmatched), "unmatched": unmatched[:20]}
 
 

@@ -102,8 +102,14 @@ def test_pose_selector_and_ambiguity(tmp_path, cli):
     path = tmp_path / "f.mcap"
     _write(path, poses=("/state_estimator/pose", "/mocap/pose"))
     reader = open_log(path)
-    reports = choose_signals(reader, {})
-    assert reports["position"].choice is None and reports["orientation"].choice is None  # two pose topics
+    reports = choose_signals(reader, {})  # two pose topics: the velocity's estimator's
+    assert reports["position"].choice.selector.path == "/state_estimator/pose.pose.position.{axis}"
+    assert reports["orientation"].choice.selector.path == "/state_estimator/pose.pose.orientation.{quat}"
+    other = tmp_path / "g.mcap"
+    _write(other, poses=("/mocap/pose", "/vicon/pose"))
+    flight = _read(other)  # none is the velocity's: none used, and said
+    assert "position" not in flight.signals and "orientation" not in flight.signals
+    assert any(w.startswith("several position candidates") and "--position" in w for w in flight.source.warnings)
     flight = _read(path, pose="/mocap/pose")
     assert flight.signals["position"].values[0] == pytest.approx(1.0)  # the second pose topic's y
     assert any("rotated" in w and "/mocap/pose" in w for w in flight.source.warnings)
@@ -117,6 +123,48 @@ def test_pose_selector_and_ambiguity(tmp_path, cli):
     assert result.returncode == 0, result.stderr
     bad = cli("analyze", str(path), "--pose", "/nowhere", "--mass", "2.5")
     assert bad.returncode == 2 and "--pose" in bad.stderr
+
+
+def test_a_mavros_log_gives_its_body_velocity_and_its_pose_not_its_setpoints(tmp_path):
+    """mavros logs the estimator's state four ways, and the setpoints it was sent."""
+    path = tmp_path / "mavros.mcap"
+    types = {"/ft_sensor/wrench": "geometry_msgs/msg/WrenchStamped",
+             "/mavros/local_position/odom": "nav_msgs/msg/Odometry",
+             "/mavros/local_position/pose": "geometry_msgs/msg/PoseStamped",
+             "/mavros/local_position/velocity_body": "geometry_msgs/msg/TwistStamped",
+             "/mavros/local_position/velocity_local": "geometry_msgs/msg/TwistStamped",
+             "/mavros/setpoint_velocity/cmd_vel": "geometry_msgs/msg/TwistStamped",
+             "/mavros/setpoint_position/local": "geometry_msgs/msg/PoseStamped"}
+    zero = {"x": 0.0, "y": 0.0, "z": 0.0}
+    with path.open("wb") as fh:
+        w = Writer(fh)
+        schemas = {topic: w.register_msgdef(name, DEFINITIONS[name]) for topic, name in types.items()}
+        for i in range(300):
+            t = T0 + i * 5_000_000
+            header = {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9}, "frame_id": "map"}
+            body = {**header, "frame_id": "base_link"}
+            twist = {"linear": {"x": 0.0, "y": 0.2, "z": 0.0}, "angular": zero}
+            pose = {"position": {"x": 0.0, "y": 0.001 * i, "z": 1.5}, "orientation": _yaw_quat(0.0)}
+            f = 20.0 if 150 <= i < 155 else 0.0
+            messages = {
+                "/ft_sensor/wrench": {"header": body,
+                                      "wrench": {"force": {"x": 0.0, "y": f, "z": 0.0}, "torque": zero}},
+                "/mavros/local_position/odom": {"header": header, "child_frame_id": "base_link",
+                                                "pose": {"pose": pose, "covariance": [0.0] * 36},
+                                                "twist": {"twist": twist, "covariance": [0.0] * 36}},
+                "/mavros/local_position/pose": {"header": header, "pose": pose},
+                "/mavros/local_position/velocity_body": {"header": body, "twist": twist},
+                "/mavros/local_position/velocity_local": {"header": header, "twist": twist},
+                "/mavros/setpoint_velocity/cmd_vel": {"header": header, "twist": twist},
+                "/mavros/setpoint_position/local": {"header": header, "pose": pose}}
+            for k, (topic, msg) in enumerate(messages.items()):
+                w.write_message(topic, schemas[topic], msg, log_time=t + k, publish_time=t + k)
+        w.finish()
+    reports = choose_signals(open_log(path), {})
+    assert reports["velocity"].choice.selector.path.startswith("/mavros/local_position/velocity_body.")
+    assert "setpoint" not in " ".join(str(c.selector) for c in reports["velocity"].candidates)
+    assert reports["position"].choice.selector.path == "/mavros/local_position/pose.pose.position.{axis}"
+    assert not any(str(c.selector).startswith("/mavros/setpoint") for c in reports["position"].candidates)
 
 
 def test_quaternion_helpers():

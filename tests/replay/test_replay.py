@@ -165,6 +165,24 @@ def test_the_plan_is_taken_from_the_log_and_the_reactions_checked():
     assert bad["transitions"]["unmatched"][0]["transition"] == "approach → impact"
 
 
+def test_without_a_position_the_return_to_hover_is_taken_from_the_log():
+    """The retreat ends `d_clear` back from the touch: without a position the replay
+    cannot tell when, stayed in retreat through the next hover (agreement 53–71% on
+    the sweep's flights that log no pose), and its command, otherwise right, was not
+    used for the thrust."""
+    from inspectfly_logs.replay.replay import replayed_command
+
+    res = simulated({"surface": {"material": "wood"}, "flight": {"seed": 21}, "controller": {"approaches": 2}})
+    flight = replace(res.flight, signals={k: v for k, v in res.flight.signals.items()
+                                          if k not in ("position", "x", "z", "command")})
+    ag = replay(flight, res.scenario.vehicle).agreement
+    assert ag["state_agreement"] >= 0.995, ag["first_state_divergence"]
+    taken = [x["transition"] for x in ag["transitions"]["taken_from_log"]]
+    assert taken.count("retreat → hover") >= 1 and taken.count("hover → approach") == 2
+    assert ag["transitions"]["unmatched"] == []
+    assert replayed_command(flight, res.scenario.vehicle)[0] is not None
+
+
 NO_COMMAND_CONTACT = {"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 4}}
 
 
