@@ -197,6 +197,8 @@ def delivered(res, kind: dict, i: int, seed: int = SEED):
     import dataclasses
     import tempfile
 
+    from inspectfly_logs.replay.replay import state_on_force_clock
+
     flight = res.flight
     if not kind["command"]:
         flight = dataclasses.replace(flight, signals={k: v for k, v in flight.signals.items() if k != "command"})
@@ -225,8 +227,9 @@ def delivered(res, kind: dict, i: int, seed: int = SEED):
 
         given = {"mass_kg": vehicle.vehicle.mass_kg, "tool_stiffness_n_per_m": vehicle.vehicle.tool_stiffness_n_per_m}
         vehicle = vehicle_from_dict({"vehicle": given}, source="flags", base=Vehicle())
-        return flight, vehicle
+        return state_on_force_clock(flight, vehicle)[0], vehicle
     vehicle = vehicle_file(vehicle, i, seed)
+    flight = state_on_force_clock(flight, vehicle)[0]  # as the pipeline does
     if not kind["command"]:  # the vehicle file's controller stands in for the command, as in the pipeline
         from inspectfly_logs.replay.replay import replayed_command
 

@@ -53,11 +53,14 @@ def analyze_log(log: Path, opts: AnalyzeOptions) -> tuple[Analysis, dict[str, di
     if found is not None:
         flight.source.warnings.append(f"vehicle file found beside the log: {found}")
     from .analysis.analyze import analyze_flight
-    from .replay.replay import replayed_command
+    from .replay.replay import replayed_command, state_on_force_clock
 
     # A given selector fixes the sign: the reader has already applied its '-' (negated once, here never again).
     force_choice = reports["force"].choice
     force_sign = 1.0 if force_choice is not None and force_choice.reason.startswith("given") else None
+    flight, moved = state_on_force_clock(flight, vehicle, force_sign)
+    if moved is not None:
+        flight.source.warnings.append(moved)
     replayed, note = replayed_command(flight, vehicle, force_sign)
     if replayed is not None:
         flight.signals["replayed_command"] = replayed

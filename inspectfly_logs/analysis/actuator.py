@@ -88,16 +88,24 @@ def command_offset(command: Signal, seg: Segmentation, vm: VehicleModel) -> Comm
     allow, 0 where that is one of them; None where no step shows."""
     if len(command) < 2:
         return None
-    delays = np.sort(np.array(_step_delays(command, seg, vm)))
-    if delays.size == 0:
-        return None
     period = float(np.median(np.diff(command.t)))
     sample = float(np.median(np.diff(seg.t))) if seg.t.size > 1 else period
-    # The most steps that agree within a period (and a force sample: the crossing itself
+    return clock_offset(_step_delays(command, seg, vm), period, sample)
+
+
+def clock_offset(delays: list[float], period: float, sample: float) -> CommandOffset | None:
+    """A clock's offset from the force's, from the delays of what the controller did
+    at its first tick after a force sample (each delay is the offset plus 0 to one
+    controller `period`): the middle of the offsets all the delays allow, 0 where that
+    is one of them; None without a delay."""
+    if not delays:
+        return None
+    d = np.sort(np.array(delays))
+    # The most delays that agree within a period (and a force sample: the crossing itself
     # may differ by one); an impact whose largest change was another's is left out.
-    counts = np.searchsorted(delays, delays + period + sample, side="right") - np.arange(delays.size)
+    counts = np.searchsorted(d, d + period + sample, side="right") - np.arange(d.size)
     k = int(np.argmax(counts))
-    agree = delays[k : k + counts[k]]
+    agree = d[k : k + counts[k]]
     lo, hi = float(agree[-1]) - period, float(agree[0])  # the offset lies in (lo, hi]
     offset = 0.0 if lo <= 0.0 <= hi else 0.5 * (lo + hi)  # 0: the clocks agree as far as the steps tell
     return CommandOffset(offset, max(hi - lo, sample) / math.sqrt(12.0), int(agree.size))

@@ -19,11 +19,12 @@ and the overrides given, and compares the two flights through the same analysis.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
+from ..analysis.actuator import clock_offset
 from ..analysis.analyze import Analysis, analyze_flight
 from ..analysis.estimate import NUMERIC_ERRORS
 from ..analysis.segment import noise_sigma, orient
@@ -33,7 +34,9 @@ from ..core.contact import surface_stiffness
 from ..core.control import (
     APPROACH,
     HOVER,
+    IMPACT,
     RETREAT,
+    TARE_WINDOW_S,
     HybridController,
     allocation_matrix,
     operational_inertia,
@@ -88,6 +91,49 @@ def plan_from_state(state: Signal | None) -> list[float] | None:
     if v[0] == APPROACH:
         times.insert(0, -math.inf)  # the log starts in an approach: leave hover at once
     return times
+
+
+STATE_CROSSING_S = 0.02  # how far from a logged `impact` its force crossing is sought
+
+
+def state_on_force_clock(flight: Flight, vehicle: Vehicle, force_sign: float | None = None
+                         ) -> tuple[Flight, str | None]:
+    """The flight with a state on a clock of its own (no stamps: its receive times, io's
+    `own_clock`) moved onto the force's, by its offset: the controller enters `impact`
+    at its first tick after a force sample above F_on, so each logged entry trails its
+    crossing by the offset plus 0 to one tick (analysis/actuator.py's `clock_offset`).
+    Else as it was. Replayed from the first state sample, the controller's ticks were
+    that offset (2–8 ms of receive lag, less the force's) off its own, and its impact
+    steps up to a tick off the force. Only a state logged every tick tells it (one at
+    50 Hz shows an entry up to 20 ms late). The note says what was done."""
+    state = flight.get("state")
+    if state is None or "state" not in flight.source.own_clock or len(state) < 2:
+        return flight, None
+    c = vehicle.controller
+    if abs(float(np.median(np.diff(state.t))) * c.rate_hz - 1.0) > 0.1:
+        return flight, None  # logged slower than the controller ticks: an entry shows up to a sample late
+    force = flight.signals["force"]
+    sign = force_sign if force_sign is not None else orient(force.values)
+    f, tf = sign * force.values.astype(np.float64), force.t
+    early = tf < TARE_WINDOW_S
+    f = f - (float(f[early].mean()) if early.any() else 0.0)
+    up = np.nonzero((f[1:] > c.force_on_n) & (f[:-1] <= c.force_on_n))[0] + 1  # the first samples above F_on
+    v = state.values
+    entries = state.t[1:][(v[1:] == IMPACT) & (v[:-1] != IMPACT)]
+    delays = []
+    for t in entries:
+        near = up[np.abs(tf[up] - t) <= STATE_CROSSING_S]
+        if near.size:
+            delays.append(float(t - tf[near[np.argmin(np.abs(tf[near] - t))]]))
+    sample = float(np.median(np.diff(tf))) if tf.size > 1 else 0.0
+    offset = clock_offset(delays, 1.0 / c.rate_hz, sample)
+    if offset is None or offset.offset_s == 0.0:
+        return flight, None
+    moved = Signal(state.t_ns - round(offset.offset_s * NS), state.values, state.unit, state.selector)
+    return replace(flight, signals={**flight.signals, "state": moved}), (
+        f"{state.selector}: no stamps on the force's clock; its times were {offset.offset_s * 1e3:+.1f} ± "
+        f"{offset.sigma_s * 1e3:.1f} ms off the force's (its 'impact' entries at {offset.impacts} impact(s), a "
+        "controller tick after the force passed F_on), and were moved onto it")
 
 
 def cleared_from_state(state: Signal | None) -> list[float] | None:

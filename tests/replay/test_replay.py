@@ -286,3 +286,33 @@ def test_a_replay_that_fails_leaves_the_fitted_thrust(monkeypatch):
     monkeypatch.setattr(module, "replay", broken)
     command, note = module.replayed_command(res.flight, res.scenario.vehicle)
     assert command is None and "could not be replayed (a broken controller)" in note
+
+
+def test_a_state_on_a_clock_of_its_own_is_moved_onto_the_forces(tmp_path):
+    """A `String` state has no stamps: its receive times trail the ticks by its own lag
+    (2 ms here against the force's 7), and a replay ticking from them ran 5 ms off the
+    controller (half a tick in phase). Its 'impact' entries, 0 to one tick after the
+    force passed F_on, tell the offset to within that tick: here both crossings fell
+    just after a tick, so the middle of the interval is half a tick off."""
+    from inspectfly_logs.io import choose_signals, open_log, read_flight
+    from inspectfly_logs.io.mcaplog import write_mcap
+    from inspectfly_logs.replay.replay import state_on_force_clock
+
+    res = simulated({"surface": {"material": "wood"}, "flight": {"seed": 21}, "controller": {"approaches": 2}})
+    path = tmp_path / "lagged.mcap"
+    write_mcap(res.flight, path, receive_lag_s={"force": (0.007, 0.0002), "velocity": (0.005, 0.0002),
+                                                "state": (0.002, 0.0002)})
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    assert "state" in flight.source.own_clock
+    force_shift = np.median(flight.signals["force"].t_ns - res.flight.signals["force"].t_ns)
+    truth = res.flight.signals["state"].t_ns
+
+    def off_ms(f):
+        return float(np.median(f.signals["state"].t_ns - force_shift - truth)) / 1e6
+
+    assert off_ms(flight) == pytest.approx(-5.0, abs=0.3)
+    moved, note = state_on_force_clock(flight, res.scenario.vehicle)
+    assert abs(off_ms(moved)) < 1.2 and "were moved onto it" in note  # half the 2 ms tick, and the jitter
+    assert flight.signals["state"].t_ns[0] != moved.signals["state"].t_ns[0]  # the input left as it was
+    assert state_on_force_clock(res.flight, res.scenario.vehicle) == (res.flight, None)  # on the force's clock
