@@ -179,13 +179,21 @@ class HybridController:
         return p.kp_velocity * err + p.kd_velocity * derivative
 
     def tick(self, t: float, force: float | None, velocity: float | None,
-             position: float | None) -> tuple[int, float]:
-        """One controller tick with the held samples (raw force); returns (state, u)."""
+             position: float | None, logged: int | None = None) -> tuple[int, float]:
+        """One controller tick with the held samples (raw force); returns (state, u).
+        `logged`: the state a log shows at this tick, taken where the transitions led
+        elsewhere (entered as a transition enters it: v⁻ read now for `impact`)."""
         p, m = self.p, self._m
         if velocity is None:
             return m.state, 0.0
         f = (force if force is not None else 0.0) - self.tare(t)
         self._transition(t, f, velocity, position)
+        if logged is not None and logged != m.state:
+            if logged == IMPACT:
+                m.v_impact = velocity
+                if m.y_touch is None:
+                    m.y_touch = position
+            self._enter(logged, t)
         if m.state == HOVER:
             if m.y_hold is None:
                 m.y_hold = position

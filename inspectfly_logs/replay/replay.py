@@ -146,7 +146,12 @@ def cleared_from_state(state: Signal | None) -> list[float] | None:
     return [float(state.t_ns[i]) / NS for i in np.nonzero((v[:-1] == RETREAT) & (v[1:] == HOVER))[0]]
 
 
-def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) -> Replay:
+def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None, follow_state: bool = False) -> Replay:
+    """The controller flown tick by tick on the logged force, velocity and position.
+    `follow_state`: where the logged state (logged every tick) differs from the
+    replay's at a tick, the log's is taken: the laws as the controller ran them, for a
+    thrust; a decision at a threshold (the force at F_off as the impact window ends)
+    may fall the other way on a sample's noise or the tick's place."""
     c = vehicle.controller
     v = vehicle.vehicle
     force, vel, pos = flight.signals["force"], flight.get("velocity"), flight.get("position")
@@ -174,13 +179,18 @@ def replay(flight: Flight, vehicle: Vehicle, force_sign: float | None = None) ->
         ctrl.add_force_sample(float(t_i), float(f_i))
     i_f, i_v = _held(force.t_ns, ticks_ns), _held(vel.t_ns, ticks_ns)
     i_p = _held(pos.t_ns, ticks_ns) if pos is not None else np.full(ticks.size, -1)
+    shown: list[int | None] = [None] * ticks.size
+    if follow_state and state is not None and len(state):
+        # each tick's own logged sample: the newest within half a tick after it
+        i_s = _held(state.t_ns, ticks_ns + int(NS / c.rate_hz) // 2)
+        shown = [int(state.values[i]) if i >= 0 else None for i in i_s.tolist()]
     states = np.empty(ticks.size, dtype=np.uint8)
     commands = np.empty(ticks.size)
     for k, t in enumerate(ticks.tolist()):
         fk = float(f_vals[i_f[k]]) if i_f[k] >= 0 else None
         vk = float(vel.values[i_v[k]]) if i_v[k] >= 0 else None
         pk = float(pos.values[i_p[k]]) if pos is not None and i_p[k] >= 0 else None
-        states[k], commands[k] = ctrl.tick(t, fk, vk, pk)
+        states[k], commands[k] = ctrl.tick(t, fk, vk, pk, shown[k])
     agreement = _agreement(ticks_ns, states, commands, state, command)
     if agreement is not None and state is not None:
         agreement["transitions"] = _transitions(ticks_ns, states, state, plan, cleared)
@@ -232,11 +242,19 @@ def replayed_command(flight: Flight, vehicle: Vehicle, force_sign: float | None 
         return None, (f"no command logged; the vehicle file's controller, replayed, agrees with the logged state "
                       f"on {shown} of its samples (< {100 * REPLAYED_MIN_STATE_AGREEMENT:.0f}%): the thrust "
                       "was fitted instead")
+    state = flight.get("state")
+    followed = ""
+    if state is not None and len(state) > 1 and abs(float(np.median(np.diff(state.t))) * vehicle.controller.rate_hz
+                                                    - 1.0) <= 0.1:
+        # Logged every tick: the laws in the states the log shows (a threshold's decision
+        # on a sample's noise is the controller's, not the replay's)
+        rp = replay(flight, vehicle, force_sign, follow_state=True)
+        followed = ", in the logged state's states"
     signal = Signal((rp.t * NS).round().astype(np.int64), rp.command.astype(np.float64), "N",
                     "replayed from the vehicle file's controller")
     check = "" if agreement is None else f" (it agrees with the logged state on {100 * agreement:.1f}%)"
     return signal, ("no command logged: the thrust is the vehicle file's controller replayed on the logged force "
-                    f"and velocity{check}")
+                    f"and velocity{check}{followed}")
 
 
 def _transitions(ticks_ns: np.ndarray, states: np.ndarray, state: Signal,

@@ -316,3 +316,27 @@ def test_a_state_on_a_clock_of_its_own_is_moved_onto_the_forces(tmp_path):
     assert abs(off_ms(moved)) < 1.2 and "were moved onto it" in note  # half the 2 ms tick, and the jitter
     assert flight.signals["state"].t_ns[0] != moved.signals["state"].t_ns[0]  # the input left as it was
     assert state_on_force_clock(res.flight, res.scenario.vehicle) == (res.flight, None)  # on the force's clock
+
+
+def test_the_thrust_replay_runs_the_laws_of_the_states_the_log_shows():
+    """A decision at a threshold (here a vehicle file's F_off above the contact's F_d,
+    so the replay leaves `contact` where the controller held it) is
+    the controller's to make: following the logged state, the replayed thrust is the
+    contact law's as flown."""
+    res = simulated(NO_COMMAND_CONTACT)
+    c = res.scenario.vehicle.controller
+    thresholds = {"force_on_n": 3.0 * c.desired_force_n, "force_off_n": 1.5 * c.desired_force_n}
+    wrong = vehicle_from_dict({"controller": thresholds}, "test", base=res.scenario.vehicle)
+    logged_u, st = res.flight.signals["command"], res.flight.signals["state"]
+    reactive = replay(res.flight, wrong)
+    followed = replay(res.flight, wrong, follow_state=True)
+    in_contact = st.values == 3
+    assert in_contact.sum() > 100
+
+    def rms_in_contact(rp):
+        at = np.searchsorted(rp.t, logged_u.t[in_contact] - 1e-9)
+        return float(np.sqrt(np.mean((rp.command[at] - logged_u.values[in_contact]) ** 2)))
+
+    assert reactive.agreement["state_agreement"] < 0.99
+    assert followed.agreement["state_agreement"] > 0.999
+    assert rms_in_contact(followed) < min(0.1, 0.25 * rms_in_contact(reactive))  # 0.05 N against 0.44
