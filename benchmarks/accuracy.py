@@ -227,9 +227,10 @@ def delivered(res, kind: dict, i: int, seed: int = SEED):
 
         given = {"mass_kg": vehicle.vehicle.mass_kg, "tool_stiffness_n_per_m": vehicle.vehicle.tool_stiffness_n_per_m}
         vehicle = vehicle_from_dict({"vehicle": given}, source="flags", base=Vehicle())
-        return state_on_force_clock(flight, vehicle)[0], vehicle
+        return (state_on_force_clock(flight, vehicle)[0] if kind["receive_lag"] else flight), vehicle
     vehicle = vehicle_file(vehicle, i, seed)
-    flight = state_on_force_clock(flight, vehicle)[0]  # as the pipeline does
+    if kind["receive_lag"]:  # a state without stamps onto the force's clock, as the pipeline does
+        flight = state_on_force_clock(flight, vehicle)[0]
     if not kind["command"]:  # the vehicle file's controller stands in for the command, as in the pipeline
         from inspectfly_logs.replay.replay import replayed_command
 
