@@ -129,14 +129,14 @@ class Flight:
         readers' cleaning. Non-finite samples are dropped, with a warning, as the readers
         drop them; times that go backwards or unknown state codes raise ValueError (the
         analysis would otherwise fail deep inside)."""
-        signals, warnings = {}, list(self.source.warnings)
+        signals, warnings, changed = {}, list(self.source.warnings), False
         for role, s in self.signals.items():
             if s.t_ns.size > 1 and np.any(np.diff(s.t_ns) < 0):
                 raise ValueError(f"{role} ({s.selector}): its times go backwards")
             finite = np.isfinite(s.values).reshape(len(s), -1).all(axis=1)
             if not finite.all():
                 warnings.append(f"{int((~finite).sum())} non-finite {role} samples were dropped")
-                s = Signal(s.t_ns[finite], s.values[finite], s.unit, s.selector)
+                s, changed = Signal(s.t_ns[finite], s.values[finite], s.unit, s.selector), True
             if role == "state":
                 codes = s.values
                 if np.any((codes < 0) | (codes >= len(STATE_NAMES)) | (codes != np.floor(codes))):
@@ -144,7 +144,9 @@ class Flight:
                                      f"({', '.join(STATE_NAMES)})")
             if len(s) or role == "force":  # a signal with no samples left is none (the force: no flight)
                 signals[role] = s
-        if len(warnings) == len(self.source.warnings):
+            else:
+                changed = True
+        if not changed:
             return self
         return Flight(replace(self.source, warnings=warnings), signals)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import itertools
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -415,8 +416,10 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
     rows: list[tuple[int, str, dict]] = []
     for role, frame in (("force", "tool"), ("velocity", "base_link")):
         if role in s:
-            rows += [(int(t), role, _message(kinds[role], origin_ns + int(t), float(v), frame, at))
-                     for t, v, at in zip(s[role].t_ns, s[role].values, _odometry_positions(s, s[role].t_ns))]
+            at = (_odometry_positions(s, s[role].t_ns) if kinds[role] == "Odometry"
+                  else itertools.repeat((0.0, 0.0, 0.0)))
+            rows += [(int(t), role, _message(kinds[role], origin_ns + int(t), float(v), frame, a))
+                     for t, v, a in zip(s[role].t_ns, s[role].values, at)]
     if "position" in s:
         pos = s["position"]
         xs = s["x"].values if "x" in s and len(s["x"]) == len(pos) else np.zeros(len(pos))
