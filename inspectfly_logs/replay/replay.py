@@ -96,6 +96,11 @@ def plan_from_state(state: Signal | None) -> list[float] | None:
 STATE_CROSSING_S = 0.02  # how far from a logged `impact` its force crossing is sought
 
 
+def logged_every_tick(state: Signal | None, rate_hz: float) -> bool:
+    """The state logged at the controller's rate (within 10%): each sample is a tick's."""
+    return state is not None and len(state) > 1 and abs(float(np.median(np.diff(state.t))) * rate_hz - 1.0) <= 0.1
+
+
 def state_on_force_clock(flight: Flight, vehicle: Vehicle, force_sign: float | None = None
                          ) -> tuple[Flight, str | None]:
     """The flight with a state on a clock of its own (no stamps: its receive times, io's
@@ -107,11 +112,9 @@ def state_on_force_clock(flight: Flight, vehicle: Vehicle, force_sign: float | N
     steps up to a tick off the force. Only a state logged every tick tells it (one at
     50 Hz shows an entry up to 20 ms late). The note says what was done."""
     state = flight.get("state")
-    if state is None or "state" not in flight.source.own_clock or len(state) < 2:
-        return flight, None
     c = vehicle.controller
-    if abs(float(np.median(np.diff(state.t))) * c.rate_hz - 1.0) > 0.1:
-        return flight, None  # logged slower than the controller ticks: an entry shows up to a sample late
+    if state is None or "state" not in flight.source.own_clock or not logged_every_tick(state, c.rate_hz):
+        return flight, None  # (logged slower than the controller ticks: an entry shows up to a sample late)
     force = flight.signals["force"]
     sign = force_sign if force_sign is not None else orient(force.values)
     f, tf = sign * force.values.astype(np.float64), force.t
@@ -242,14 +245,12 @@ def replayed_command(flight: Flight, vehicle: Vehicle, force_sign: float | None 
         return None, (f"no command logged; the vehicle file's controller, replayed, agrees with the logged state "
                       f"on {shown} of its samples (< {100 * REPLAYED_MIN_STATE_AGREEMENT:.0f}%): the thrust "
                       "was fitted instead")
-    state = flight.get("state")
     followed = ""
-    if state is not None and len(state) > 1 and abs(float(np.median(np.diff(state.t))) * vehicle.controller.rate_hz
-                                                    - 1.0) <= 0.1:
-        # Logged every tick: the laws in the states the log shows (a threshold's decision
-        # on a sample's noise is the controller's, not the replay's)
+    if logged_every_tick(flight.get("state"), vehicle.controller.rate_hz):
+        # the laws in the states the log shows (a threshold's decision on a sample's
+        # noise is the controller's, not the replay's)
         rp = replay(flight, vehicle, force_sign, follow_state=True)
-        followed = ", in the logged state's states"
+        followed = ", run in the states the log shows"
     signal = Signal((rp.t * NS).round().astype(np.int64), rp.command.astype(np.float64), "N",
                     "replayed from the vehicle file's controller")
     check = "" if agreement is None else f" (it agrees with the logged state on {100 * agreement:.1f}%)"
