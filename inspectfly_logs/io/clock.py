@@ -35,19 +35,25 @@ def regular_ticks(t_ns: np.ndarray) -> np.ndarray | None:
         return None
     t = (t_ns - t_ns[0]).astype(np.float64)
     # A lost sample steps the times' offset from their count up by a period; the median
-    # offset of each block of SMOOTH_SAMPLES sees such a step through the jitter. Where a
-    # tick was lost, which one is not certain under jitter near a period: the times are
-    # left alone.
+    # offset of each block of SMOOTH_SAMPLES sees such a step through the jitter, where
+    # the losses are sparse (the line's slope takes evenly spread ones in, 1% of 1000
+    # samples left steps of half a period at most). A gap of one and a half periods is
+    # the other sign of one. Either way the ticks are counted from the clock's phase;
+    # where the jitter hides which tick a sample was (no count) and the levels step, the
+    # times are left alone.
     i = np.arange(n, dtype=np.float64)
     period = float(np.polyfit(i, t, 1)[0])  # (the median gap is biased by the jitter's ordering)
     offset = t - period * i
     whole = n // SMOOTH_SAMPLES * SMOOTH_SAMPLES
     level = np.median(offset[:whole].reshape(-1, SMOOTH_SAMPLES), axis=1)
-    if np.any(np.abs(np.diff(level)) > 0.5 * period):
+    stepped = bool(np.any(np.abs(np.diff(level)) > 0.5 * period))
+    gaps = np.diff(t)
+    if stepped or np.any(gaps > 1.5 * float(np.median(gaps))):
         counted = _counted_ticks(t)
-        if counted is None:
+        if counted is not None and counted[0][-1] > n - 1:  # ticks were lost
+            i, period = counted
+        elif stepped:
             return None
-        i, period = counted
     ticks = np.empty(n)
     for lo in range(0, n, BLOCK_SAMPLES):
         hi = min(lo + BLOCK_SAMPLES, n)

@@ -40,6 +40,17 @@ def test_lost_samples_skip_ticks_found_from_the_clocks_phase(period_ms, jitter_m
     assert np.mean(np.abs(err) > 0.25 * period_ms * 1e6) < 0.003  # a few late samples near a loss, at most
 
 
+def test_losses_spread_evenly_over_a_short_log_are_counted_too():
+    """1% lost over 1100 samples: the line's slope took them in, the median offsets of
+    blocks stepped by half a period at most, and the times were put on that line, up to
+    a period off (0.46 ms RMS at 1 kHz)."""
+    ticks, received = _received(1.0, 0.05, n=1100, lost=0.01, seed=3)
+    found = regular_ticks(received)
+    assert found is not None
+    err = (found - ticks) - np.median(found - ticks)
+    assert np.max(np.abs(err)) < 0.1e6
+
+
 def test_lost_samples_under_a_recorders_uniform_jitter():
     """A recorder's receive times within ±0.1 ms of a 2 kHz sensor's stamps, 0.2% lost."""
     rng = np.random.default_rng(4)
