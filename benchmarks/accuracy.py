@@ -84,6 +84,7 @@ def draw_scenario(i: int, seed: int, drawn_window: bool = False) -> dict:
         "disturbance": {"sigma_n": float(rng.uniform(0.0, 0.15)), "tau_s": float(rng.uniform(0.3, 1.5))},
     }
     spec["controller"].update(draw_gains(i, seed))
+    spec["sensors"].update(draw_imu(i, seed))
     if drawn_window:
         spec["controller"]["impact_window_s"] = draw_impact_window(spec, i, seed)
     return spec
@@ -106,6 +107,16 @@ def draw_gains(i: int, seed: int) -> dict:
     ref = ControllerParams()
     return {name: float(getattr(ref, name) * np.exp(rng.uniform(*np.log(GAIN_FACTORS))))
             for name in ("kp_velocity", "kp_force", "ki_force")}
+
+
+def draw_imu(i: int, seed: int) -> dict:
+    """An IMU in a third of the flights (100–400 Hz, 0.02–0.1 m/s² of noise), as some
+    rigs log one beside the force. Its own random stream, and the simulator's IMU its
+    own: the flights' other draws stay as they were."""
+    rng = np.random.default_rng([seed, i, 19])
+    if rng.random() >= 1 / 3:
+        return {}
+    return {"imu_rate_hz": float(rng.uniform(100, 400)), "imu_noise_mps2": float(rng.uniform(0.02, 0.1))}
 
 
 def vehicle_file(vehicle, i: int, seed: int):
@@ -189,6 +200,9 @@ def draw_kind(i: int, seed: int) -> dict:
     kind["types"] = {"force": str(rng.choice(["WrenchStamped", "WrenchStamped", "Vector3Stamped", "Float64"])),
                      "velocity": "Odometry" if rng.random() < 0.3 else "TwistStamped",
                      "command": "WrenchStamped" if rng.random() < 0.5 else "Float64"}
+    # ... and in a third of them the estimator's velocity a second time, in the world
+    # frame, on a topic of its own (as mavros logs velocity_local beside velocity_body)
+    kind["velocity_world"] = bool(np.random.default_rng([seed, i, 23]).random() < 1 / 3)
     return kind
 
 
@@ -245,6 +259,8 @@ def _run_one(args: tuple[int, int, bool]) -> dict:
     spec = draw_scenario(i, seed, drawn_window)
     kind = draw_kind(i, seed)
     t0 = time.perf_counter()
+    if kind["receive_lag"] and kind["velocity_world"]:
+        spec["sensors"]["velocity_world"] = True
     res = simulate(scenario_from_dict(spec))
     t_sim = time.perf_counter() - t0
     library = load_library()
@@ -274,12 +290,13 @@ def _run_one(args: tuple[int, int, bool]) -> dict:
                "cor_true": tp["cor"], "es_true": truth["surface"]["cor_surface"],
                "kt_true": truth["surface"]["contact_stiffness_n_per_m"],
                "ke_true": truth["surface"]["surface_stiffness_n_per_m"], "kt_ku": truth["surface"]["contact_stiffness_n_per_m"] / k_u,
-               "lowpass": spec["sensors"]["force_lowpass_hz"] > 0,
+               "lowpass": spec["sensors"]["force_lowpass_hz"] > 0, "imu": spec["sensors"].get("imu_rate_hz", 0) > 0,
                "command": kind["command"], "receive_lag": kind["receive_lag"], "lag_known": kind["lag_known"],
                "velocity_hz": spec["sensors"]["velocity_rate_hz"],
                "degraded": spec["sensors"]["force_quantum_n"] > 0 or spec["sensors"]["force_drop_fraction"] > 0,
                "reversed": spec["sensors"]["force_sign"] < 0,
                "float64_force": kind["receive_lag"] and kind["types"]["force"] == "Float64",
+               "velocity_world": kind["receive_lag"] and kind["velocity_world"],
                "outlasts_window": dur > res.scenario.vehicle.controller.impact_window_s,
                "first_of_impact": tp["t_onset"] in first_onsets,
                "estimable": (tp["t_onset"] in clean and not tp["held"] and tp["t_separation"] is not None
@@ -371,10 +388,14 @@ KINDS = (("all", lambda r: True),
          ("no vehicle file (defaults)", lambda r: not r.get("lag_known", True)),
          ("no command, vehicle file (replayed)", lambda r: not r.get("command", True) and r.get("lag_known", True)),
          ("no command, no vehicle file", lambda r: not r.get("command", True) and not r.get("lag_known", True)),
+         ("IMU logged", lambda r: r.get("imu", False)),
+         ("IMU, no command, no vehicle file", lambda r: r.get("imu", False) and not r.get("command", True)
+          and not r.get("lag_known", True)),
          ("force low-pass", lambda r: r["lowpass"]), ("velocity < 100 Hz", lambda r: r.get("velocity_hz", 200) < 100),
          ("force quantised or samples dropped", lambda r: r.get("degraded", False)),
          ("sensor mounted reversed", lambda r: r.get("reversed", False)),
          ("force as Float64 (MCAP, no stamp)", lambda r: r.get("float64_force", False)),
+         ("a second velocity, world frame (MCAP)", lambda r: r.get("velocity_world", False)),
          ("pulse outlasts the impact window", lambda r: r.get("outlasts_window", False)),
          ("... and no command", lambda r: r.get("outlasts_window", False) and not r.get("command", True)),
          ("pulse ends in contact (held)", lambda r: r.get("held", False)),

@@ -184,6 +184,7 @@ def sim(
     velocity_lag: Annotated[float | None, typer.Option(help="Velocity estimator lag, s.")] = None,
     position_rate: Annotated[float | None, typer.Option(help="Position rate, Hz.")] = None,
     position_noise: Annotated[float | None, typer.Option(help="Position noise sigma, m.")] = None,
+    imu_rate: Annotated[float | None, typer.Option(help="IMU rate, Hz (0: no IMU logged).")] = None,
     disturbance: Annotated[float | None, typer.Option(help="Disturbance force sigma, N.")] = None,
     seed: Annotated[int | None, typer.Option(help="Random seed (same seed, same flight).")] = None,
     set_: Annotated[list[str] | None, typer.Option(
@@ -201,7 +202,7 @@ def sim(
                  force_noise=force_noise, force_bias=force_bias, force_drift=force_drift, force_lowpass=force_lowpass,
                  reversed_force=reversed_force, velocity_rate=velocity_rate, velocity_noise=velocity_noise,
                  velocity_lag=velocity_lag, position_rate=position_rate, position_noise=position_noise,
-                 disturbance=disturbance)
+                 imu_rate=imu_rate, disturbance=disturbance)
     data = scenario_data(load_scenario_file(scenario) if scenario else {}, flags, set_ or [])
     result = simulate(scenario_from_dict(data))
     written = write_simulation(result, out, storage)

@@ -35,6 +35,7 @@ from .estimate import (
     pooled_velocity_lag,
     surface_relaxing,
 )
+from .imu import seen_thrust
 from .segment import Segmentation, SegmentParams, segment
 
 
@@ -179,6 +180,11 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
     flight, moved, note = on_force_clock(flight, seg, model)
     if note is not None:
         warnings.append(note)
+    if flight.thrust_command() is None:  # the IMU's push stands in for a command where the force is off
+        push, note = seen_thrust(flight.get("imu"), flight.get("velocity"), seg, model.mass, model.drag)
+        model = replace(model, imu_push=push)
+        if note is not None:
+            warnings.append(note)
     pulses, model, measured_lag = estimate_pulses(flight, seg, model)
     for p in pulses:
         warnings += p.notes
@@ -201,7 +207,9 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
     if flight.thrust_command() is None and pulses:
         warnings.append("no controller command logged: the thrust during each impact was fitted as a lagged "
                         "step when the controller saw the force pass F_on, held through its impact window; "
-                        "a pulse longer than that window is fitted less well")
+                        "a pulse longer than that window is fitted less well"
+                        + ("; the IMU's push (m·a + b·v where the force is off) held the fitted thrust to what it saw"
+                           if model.imu_push is not None else ""))
     few = [p for p in pulses if p.pulse.samples < MIN_SAMPLES]
     if few and len(few) == len(pulses):
         warnings.append(f"every pulse has fewer than {MIN_SAMPLES} force samples: the surface estimate "

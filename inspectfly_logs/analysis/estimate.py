@@ -66,6 +66,7 @@ from ..core.dynamics import (
 from ..core.sensor import LowpassGrid, first_order
 from ..core.solvers import LeastSquaresResult, brentq, expm, least_squares
 from ..flight import ControllerState, Flight, Signal
+from .imu import SeenThrust, push_line
 from .segment import ContactSpan, Pulse, Segmentation
 
 Z95 = 1.959963984540054
@@ -207,6 +208,7 @@ class VehicleModel:
     desired_force_sigma: float = 2.0  # ... this loosely (the defaults': wholly)
     force_gains: tuple[float, float] = (0.1, 3.0)  # (K_pf, K_if) of its contact law
     force_gains_sigma: tuple[float, float] = (0.1, 3.0)  # ... how far they may be off (the defaults': wholly)
+    imu_push: SeenThrust | None = None  # the log's IMU's push where the force is off (imu.py; used without a command)
 
 
 class Thrust:
@@ -800,7 +802,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
               a0_prior: tuple[float, float] | None = None,
               v_prior: tuple[float, float] | None = None,
               relaxing: tuple[float, float, float] | None = None,
-              seen_velocity: Signal | None = None) -> PulseFit | None:
+              seen_velocity: Signal | None = None,
+              seen_push: tuple[np.ndarray, np.ndarray] | None = None) -> PulseFit | None:
     """Whole-pulse least-squares fit of the contact model (module doc). `warm`: the same
     pulse's fit at another actuator lag, or with fewer thrust levels free, the one start
     (its touch's sample interval kept). `relaxing`: the surface still deformed by the
@@ -816,7 +819,10 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
       the contact law from there: held to a₁, soft surfaces' K_t came out 30–50% off.
     - `v_prior` (mean, sigma): v⁻ held to the velocity's level (`_held_to_velocity`).
     - `seen_velocity`: the logged velocity, which the approach law after the window
-      feeds back (`_fly`)."""
+      feeds back (`_fly`).
+    - `seen_push` (times, N): the IMU's push after the separation, inside the impact
+      window (`_imu_after`): rows of the thrust's a₁ reached through τ_a, at
+      `vm.imu_push.sigma` each (so τ_a's uncertainty is then the fit's own)."""
     i0 = pulse.i0
     if i0 < 2:
         return None
@@ -880,7 +886,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         linear = theta_map(x.size)[1] if tangents else ()
         traj, _, _ = fly(theta(x), t_end, linear)
         sensed = _sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps, tangents=True)
-        out = np.append((sensed[:, 0] - ff) / s, priors(x, traj.law))
+        out = np.concatenate([(sensed[:, 0] - ff) / s, priors(x, traj.law), push_rows(x)])
         flown.update(x=x.copy(), traj=traj, r=out, linear=linear,
                      dsensed=sensed[:, 1:] / s if linear and traj.tangents_ok else None)
         return out
@@ -905,6 +911,20 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             else:
                 priors.append((x[n_fit - 1] - a2_prior[0]) / a2_prior[1] if a2_prior is not None else 0.0)
         return np.array(priors)
+
+    push_sigma = vm.imu_push.sigma if vm.imu_push is not None else 1.0
+    if thrust is not None or seen_push is None or seen_push[0].size == 0:
+        seen_push = None
+
+    def push_rows(x: np.ndarray) -> np.ndarray:
+        """The IMU's push after the separation against the model's thrust: a₀ (drag·v⁻
+        unless fitted) until the switch, then a₁ reached through τ_a."""
+        if seen_push is None:
+            return np.empty(0)
+        a0 = x[6] if before_free else vm.drag * x[2]
+        switch = x[3] if t_switch is None else max(t_switch, x[3])
+        gone = np.exp(-np.maximum(seen_push[0] - switch, 0.0) / math.exp(x[-1]))
+        return (seen_push[1] - (x[5] + (a0 - x[5]) * gone)) / push_sigma
 
     flown: dict[str, Any] = {}  # resid's last x, its flight and residuals
 
@@ -932,7 +952,11 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                 unit = np.zeros(x.size)
                 unit[i] = 1.0
                 jac[: tt.size, i] = dsensed @ dtheta[i, list(linear)]
-                jac[tt.size :, i] = priors(x + unit, traj.law) - priors(x, traj.law)  # linear: exact
+                here = priors(x, traj.law)
+                jac[tt.size : tt.size + here.size, i] = priors(x + unit, traj.law) - here  # linear: exact
+                if seen_push is not None:  # (not linear in ln τ_a)
+                    d = 1e-6 * max(abs(float(x[i])), 1.0)
+                    jac[tt.size + here.size :, i] = (push_rows(x + d * unit) - push_rows(x)) / d
                 if i == T0_PARAM:  # the force's step at the touch, moved on the same flight
                     step = _forward_step(float(x[i]), float(lb[i]), float(ub[i]))
                     sensed = _sensed(traj, tt, x[i] + step, x[FILTER_X] * h, before, t_before, substeps)
@@ -1102,7 +1126,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         cov_fit = _widened_for_correlation(bread, jac[rows][:, :-1], res.fun[rows], n, kept)
         sens = -bread @ (weighted[:, :-1].T @ weighted[:, -1])
         var_lag = lag_sigma**2
-        if thrust is not None and thrust.logged:
+        if (thrust is not None and thrust.logged) or seen_push is not None:  # the thrust seen: τ_a told
             told = jac / np.where(np.arange(jac.shape[0]) < n, math.sqrt(scale), 1.0)[:, None]
             var_lag = min(float(normal_inverse(told.T @ told)[-1, -1]), var_lag)
         lag_bounded = vm.actuator_lag_sigma == ACTUATOR_LAG_SIGMA_LN and var_lag == lag_sigma**2
@@ -1840,6 +1864,32 @@ V_LEVEL_FLOOR = 0.1  # ... trusted to this fraction of itself (the approach's ow
 V_HELD_SIGMAS = 3.0  # a no-command fit's v⁻ this far from that level is refitted, held to it
 
 
+def _imu_seen(vm: VehicleModel, thrust: Thrust | None, seg: Segmentation, index: int, t_law: float | None,
+              t: np.ndarray, f: np.ndarray) -> tuple[tuple[float, float] | None, tuple[np.ndarray, np.ndarray] | None]:
+    """Without a command, what the IMU saw of a pulse's push (imu.py): the push at the
+    touch, from a line through its samples over THRUST_BEFORE_S before it (from the
+    previous law's settling, where a touch before ended its window in the span), the
+    prior of a₀; and its samples after the separation inside the impact window, the
+    fit's rows of a₁ and τ_a. (None, None) without an IMU or with a command."""
+    seen, pulse = vm.imu_push, seg.pulses[index]
+    if seen is None or thrust is not None:
+        return None, None
+    t_lo = pulse.t_onset - THRUST_BEFORE_S
+    if index > 0:
+        t_lo = max(t_lo, seg.pulses[index - 1].t_separation)
+    if t_law is not None and t_law < pulse.t_onset:
+        t_lo = max(t_lo, t_law + THRUST_SETTLED_LAGS * vm.actuator_lag)
+    prior = push_line(seen, t_lo, pulse.t_onset)
+    after = None
+    if not pulse.held:
+        switch = _impact_switch(t, f, pulse, vm)
+        t_hi = (switch if switch is not None else pulse.t_onset) + vm.impact_window
+        if index + 1 < len(seg.pulses):
+            t_hi = min(t_hi, seg.pulses[index + 1].t_onset)
+        after = seen.between(pulse.t_separation, t_hi)
+    return prior, after
+
+
 def _velocity_level(vel: Signal, t_onset: float, lag: float, since: float) -> tuple[float, float] | None:
     """The velocity at the onset from a line through its samples over V_LEVEL_S before
     it (taken `lag` back), and its sigma; None with fewer than 3. Not from before
@@ -1854,7 +1904,8 @@ def _velocity_level(vel: Signal, t_onset: float, lag: float, since: float) -> tu
 
 def _held_to_velocity(fit: PulseFit, vel: Signal, lag: float, t: np.ndarray,
                       f: np.ndarray, sigma: float, pulse: Pulse, lo: int, hi: int, vm: VehicleModel,
-                      notes: list[str], since: float) -> PulseFit:
+                      notes: list[str], since: float,
+                      seen_push: tuple[np.ndarray, np.ndarray] | None = None) -> PulseFit:
     """Without a command the thrust's levels are free, and where the feed-forward is
     large (contact mode: saturated at u_max) a pulse's force is fitted as well by a
     faster touch under a weaker push, K_t an eighth of the truth's at a tight interval
@@ -1879,7 +1930,8 @@ def _held_to_velocity(fit: PulseFit, vel: Signal, lag: float, t: np.ndarray,
     # basin that fit was in (sweep flight 288's held cardboard: K_t 3e6 at 3.3 times the
     # noise, where from the fit 5 236 at the noise).
     fits = [_guarded("contact-model fit", pulse, [], fit_pulse, t, f, sigma, pulse, lo, hi, vm, None, warm,
-                     fit.before_free, window, fit.a0_prior, prior, seen_velocity=vel) for warm in (None, fit)]
+                     fit.before_free, window, fit.a0_prior, prior, seen_velocity=vel, seen_push=seen_push)
+            for warm in (None, fit)]
     held = min((h for h in fits if h is not None), key=cost, default=None)
     if held is None:
         return fit
@@ -2042,6 +2094,7 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             flight.get("state"), before.t_onset, t_imp)
         if t_law < pulse.t_onset:
             t_vel_lo = min(max(t_win_lo, t_law + THRUST_SETTLED_LAGS * vm.actuator_lag), pulse.t_onset)
+    imu_prior, seen_push = _imu_seen(vm, thrust, seg, index, t_law, t, f)
     notes: list[str] = []
     if pulse.samples < MIN_SAMPLES:
         notes.append(f"pulse at {pulse.t_onset:.3f} s has {pulse.samples} force samples "
@@ -2050,16 +2103,17 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         fit = first.fit
     elif warm is not None:
         a0_prior = warm.a0_prior
-        if a0_prior is not None and velocity_lag is not None and vel is not None:  # at the log's lag now
+        if a0_prior is not None and imu_prior is None and velocity_lag is not None and vel is not None:
+            # at the log's lag now
             a0_prior = thrust_before(vel, pulse.t_onset, seg.pulses[index - 1].t_separation, vm, velocity_lag.lag,
                                      t_law) or a0_prior
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
                        warm, warm.before_free, vm.impact_window if warm.t_exit is not None else None, a0_prior,
-                       warm.v_prior, relaxing, seen_velocity=vel)
+                       warm.v_prior, relaxing, seen_velocity=vel, seen_push=seen_push)
         fit = with_alternative(fit, warm.alternative) if fit is not None else None
     else:
         fit = _guarded("contact-model fit", pulse, notes, fit_pulse, t, f, seg.noise_n, pulse, lo, hi, vm, thrust,
-                       seen_velocity=vel)
+                       seen_velocity=vel, seen_push=seen_push)
 
         def lag_here(fit: PulseFit) -> float:
             """The velocity's lag: the log's, or this pulse's own (read at lag 0, a 19 ms
@@ -2075,17 +2129,17 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
         if fit is not None and thrust is None and follows:
             # Soon after another touch the controller may still push (that touch's impact
             # feed-forward, or the approach law catching up): the thrust before the
-            # switch, fitted too, held to what the velocity before says, or else where
-            # the samples ask for it.
-            prior = None
-            if vel is not None and len(vel) >= 4:
+            # switch, fitted too, held to what the IMU saw (imu.py) or else the velocity
+            # before says, or else where the samples ask for it.
+            prior = imu_prior
+            if prior is None and vel is not None and len(vel) >= 4:
                 prior = thrust_before(vel, pulse.t_onset, seg.pulses[index - 1].t_separation, vm, lag_here(fit),
                                       t_law)
             # From every start, not from the fit without the push (its nested optimum):
             # from there held contacts after a bounce stopped in another minimum (sweep
             # flight 37: `K_t` 23% high, outside its interval).
             free = _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
-                            vm, thrust, None, True, None, prior, seen_velocity=vel)
+                            vm, thrust, None, True, None, prior, seen_velocity=vel, seen_push=seen_push)
             # Kept whether or not the samples ask: this soon after a touch the push is
             # the controller's, not yet settled (physics.md §4's approach law catching up
             # after a bounce, then the impact's feed-forward), and the steady approach's
@@ -2108,10 +2162,11 @@ def estimate_pulse(flight: Flight, seg: Segmentation, index: int, vm: VehicleMod
             # window came out 40% low in K_t.
             fit = _better(fit, _guarded("contact-model fit", pulse, [], fit_pulse, t, f, seg.noise_n, pulse, lo, hi,
                                         vm, thrust, fit, fit.before_free, vm.impact_window, fit.a0_prior,
-                                        seen_velocity=vel),
+                                        seen_velocity=vel, seen_push=seen_push),
                           seg.noise_n)
         if fit is not None and thrust is None and vel is not None and len(vel) >= 4:
-            fit = _held_to_velocity(fit, vel, lag_here(fit), t, f, seg.noise_n, pulse, lo, hi, vm, notes, t_vel_lo)
+            fit = _held_to_velocity(fit, vel, lag_here(fit), t, f, seg.noise_n, pulse, lo, hi, vm, notes, t_vel_lo,
+                                    seen_push)
     checks: dict[str, float | None] = {}
     vfit = None
     if fit is not None and vel is not None and len(vel) >= 4:

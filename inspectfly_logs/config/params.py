@@ -107,6 +107,10 @@ def _coerce(section: str, name: str, value: Any, default: Any, meta: dict) -> An
         if not isinstance(value, list | tuple) or len(value) != len(default):
             raise UsageError(f"{where} must be a list of {len(default)} numbers")
         return tuple(_coerce(section, name, v, 0.0, {**meta}) for v in value)
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise UsageError(f"{where} must be true or false, not {value!r}")
+        return value
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise UsageError(f"{where} must be a number, not {value!r}")
     if isinstance(default, int) and not isinstance(default, bool):

@@ -30,11 +30,12 @@ def _messages(flight: Flight, ts: Any, ros1: bool, origin_ns: int) -> list[tuple
         out += [(int(t), "force", WS(header=header(int(t), "tool"),
                                      wrench=W(force=Vector3(x=0.0, y=float(v), z=0.0), torque=zero)))
                 for t, v in zip(s["force"].t_ns, s["force"].values)]
-    if "velocity" in s:
-        Tw, TS = T["geometry_msgs/msg/Twist"], T["geometry_msgs/msg/TwistStamped"]
-        out += [(int(t), "velocity", TS(header=header(int(t), "base_link"),
-                                        twist=Tw(linear=Vector3(x=0.0, y=float(v), z=0.0), angular=zero)))
-                for t, v in zip(s["velocity"].t_ns, s["velocity"].values)]
+    for role, frame in (("velocity", "base_link"), ("velocity_world", "map")):
+        if role in s:
+            Tw, TS = T["geometry_msgs/msg/Twist"], T["geometry_msgs/msg/TwistStamped"]
+            out += [(int(t), role, TS(header=header(int(t), frame),
+                                      twist=Tw(linear=Vector3(x=0.0, y=float(v), z=0.0), angular=zero)))
+                    for t, v in zip(s[role].t_ns, s[role].values)]
     if "position" in s:
         P, Q, Po, PS = (T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"], T["geometry_msgs/msg/Pose"],
                         T["geometry_msgs/msg/PoseStamped"])
@@ -51,6 +52,16 @@ def _messages(flight: Flight, ts: Any, ros1: bool, origin_ns: int) -> list[tuple
     if "command" in s:
         F = T["std_msgs/msg/Float64"]
         out += [(int(t), "command", F(data=float(v))) for t, v in zip(s["command"].t_ns, s["command"].values)]
+    if "imu" in s:
+        Imu, Q = T["sensor_msgs/msg/Imu"], T["geometry_msgs/msg/Quaternion"]
+        nine = np.zeros(9)
+        level = Q(x=0.0, y=0.0, z=0.0, w=1.0)
+        out += [(int(t), "imu", Imu(header=header(int(t), "imu_link"), orientation=level,
+                                    orientation_covariance=nine, angular_velocity=zero,
+                                    angular_velocity_covariance=nine,
+                                    linear_acceleration=Vector3(x=0.0, y=float(v), z=0.0),
+                                    linear_acceleration_covariance=nine))
+                for t, v in zip(s["imu"].t_ns, s["imu"].values)]
     out.sort(key=lambda m: m[0])
     return out
 

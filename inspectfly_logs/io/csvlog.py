@@ -21,10 +21,11 @@ from .base import FAR_S, Choice, Selector, usable
 
 SIM_COLUMNS = {  # role -> column of the simulator's CSV
     "force": "force_n", "velocity": "velocity_mps", "position": "position_m",
-    "x": "x_m", "z": "z_m", "state": "state", "command": "force_cmd_n",
+    "x": "x_m", "z": "z_m", "state": "state", "command": "force_cmd_n", "imu": "imu_mps2",
+    "velocity_world": "velocity_world_mps",
 }
 UNITS = {"force": "N", "velocity": "m/s", "position": "m", "x": "m", "z": "m", "state": "",
-         "command": "N"}
+         "command": "N", "imu": "m/s^2", "velocity_world": "m/s"}
 TIME_NAMES = ("t", "time", "timestamp", "time_s", "stamp")
 TEXT_COLUMNS = {"state"}
 

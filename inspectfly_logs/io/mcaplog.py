@@ -329,6 +329,8 @@ TOPICS = {  # role → (topic, type)
     "position": ("/state_estimator/pose", "geometry_msgs/msg/PoseStamped"),
     "state": ("/controller/state", "std_msgs/msg/String"),
     "command": ("/controller/force_cmd", "std_msgs/msg/Float64"),
+    "imu": ("/imu/data", "sensor_msgs/msg/Imu"),
+    "velocity_world": ("/state_estimator/twist_world", "geometry_msgs/msg/TwistStamped"),  # the same, in `map`
 }
 SIM_EPOCH_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z: the simulator's log origin
 
@@ -366,6 +368,15 @@ def _message(kind: str, t: int, v: float, frame: str, at: tuple[float, float, fl
                                   "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}, "covariance": zero},
                 "twist": {"twist": {"linear": _vector(v), "angular": _vector(0.0)}, "covariance": zero}}
     return {"header": header, "twist": {"linear": _vector(v), "angular": _vector(0.0)}}  # TwistStamped
+
+
+def _imu_message(t: int, accel: float) -> dict:
+    """An `Imu` sample: the acceleration along the normal (y), level, no rotation."""
+    nine = [0.0] * 9
+    return {"header": {"stamp": _stamp(t), "frame_id": "imu_link"},
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}, "orientation_covariance": nine,
+            "angular_velocity": _vector(0.0), "angular_velocity_covariance": nine,
+            "linear_acceleration": _vector(accel), "linear_acceleration_covariance": nine}
 
 
 def _odometry_positions(s: dict, t_ns: np.ndarray) -> list[tuple[float, float, float]]:
@@ -414,7 +425,8 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
         topics[role] = (_COMMAND_WRENCH_TOPIC if role == "command" and kinds[role] == "WrenchStamped"
                         else TOPICS[role][0], _FULL[kinds[role]])
     rows: list[tuple[int, str, dict]] = []
-    for role, frame in (("force", "tool"), ("velocity", "base_link")):
+    kinds["velocity_world"] = "TwistStamped"
+    for role, frame in (("force", "tool"), ("velocity", "base_link"), ("velocity_world", "map")):
         if role in s:
             at = (_odometry_positions(s, s[role].t_ns) if kinds[role] == "Odometry"
                   else itertools.repeat((0.0, 0.0, 0.0)))
@@ -433,6 +445,9 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
     if "command" in s:
         rows += [(int(t), "command", _message(kinds["command"], origin_ns + int(t), float(v), "base_link"))
                  for t, v in zip(s["command"].t_ns, s["command"].values)]
+    if "imu" in s:
+        rows += [(int(t), "imu", _imu_message(origin_ns + int(t), float(v)))
+                 for t, v in zip(s["imu"].t_ns, s["imu"].values)]
     if received:  # (time, role, message) → (receive time, role, message), per topic in its order
         count: dict[str, int] = {}
         late_rows = []

@@ -63,6 +63,7 @@ def add_columns(collector: Collector, items: list, times: np.ndarray, values: di
                            stamps)
 
 
+WORLD_WORDS = ("world", "local", "global")  # ... and in a world frame (mavros' velocity_local)
 BODY_WORDS = ("body",)  # a velocity in the body frame by its topic's name (mavros' velocity_body)
 SETPOINT_ROLES = ("velocity", "position", "orientation", "imu")  # never from a command's topic (mavros' setpoints)
 
@@ -89,6 +90,11 @@ def candidates(topic_types: set[tuple[str, str]], role: str) -> list[Choice]:
         named = [c for c in found if any(w in c.selector.path.split(".")[0].lower() for w in words)]
         if len(named) == 1:
             found = [Choice(role, named[0].selector, named[0].reason + " (the topic's name breaks the tie)")]
+        elif role == "velocity" and not named:  # mavros' velocity_local beside its velocity: the other's a world's
+            body = [c for c in found if not any(w in c.selector.path.split(".")[0].lower() for w in WORLD_WORDS)]
+            if len(body) == 1:
+                found = [Choice(role, body[0].selector,
+                                body[0].reason + " (the other topics' names say a world frame)")]
     return sorted(found, key=lambda c: c.selector.path)
 
 

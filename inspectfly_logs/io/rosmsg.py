@@ -44,6 +44,13 @@ DEFINITIONS: dict[str, str] = {
          "geometry_msgs/TwistWithCovariance": "geometry_msgs/Twist twist\nfloat64[36] covariance",
          "geometry_msgs/Twist": "geometry_msgs/Vector3 linear\ngeometry_msgs/Vector3 angular",
          "geometry_msgs/Vector3": _VECTOR3}),
+    "sensor_msgs/msg/Imu": _definition(
+        "std_msgs/Header header\ngeometry_msgs/Quaternion orientation\nfloat64[9] orientation_covariance\n"
+        "geometry_msgs/Vector3 angular_velocity\nfloat64[9] angular_velocity_covariance\n"
+        "geometry_msgs/Vector3 linear_acceleration\nfloat64[9] linear_acceleration_covariance",
+        {"std_msgs/Header": _HEADER, "builtin_interfaces/Time": _TIME,
+         "geometry_msgs/Quaternion": "float64 x\nfloat64 y\nfloat64 z\nfloat64 w",
+         "geometry_msgs/Vector3": _VECTOR3}),
     "std_msgs/msg/String": "string data",
     "std_msgs/msg/Float64": "float64 data",
 }

@@ -7,7 +7,8 @@ time is not after the tick, the command and the disturbance are held over the ti
 and the motion is advanced exactly (dynamics.py). Sensor samples are exact evaluations
 of the motion at their measurement time (log time minus the sensor's lag), plus
 bias, drift, noise and an optional first-order low-pass on the continuous force (a
-sensor's filter acts before it samples: core/sensor.py, exact at touches).
+sensor's filter acts before it samples: core/sensor.py, exact at touches). An IMU,
+where it has a rate, samples the body's acceleration along the normal, with noise.
 """
 
 from __future__ import annotations
@@ -80,8 +81,8 @@ def _ou_step(d: float, dt: float, spec, rng: np.random.Generator) -> float:
 
 def simulate(scenario: Scenario) -> SimResult:
     """Fly the scenario; the same scenario (and seed) gives the same flight."""
-    seeds = np.random.SeedSequence(scenario.flight.seed).spawn(9)  # (the first eight as they always were)
-    r_surface, r_dist, r_force, r_vel, r_pos, r_clock, r_dist_off, r_init, r_sensor = (
+    seeds = np.random.SeedSequence(scenario.flight.seed).spawn(10)  # (the first eight as they always were)
+    r_surface, r_dist, r_force, r_vel, r_pos, r_clock, r_dist_off, r_init, r_sensor, r_imu = (
         np.random.default_rng(s) for s in seeds)
     veh, ctl, sen = scenario.vehicle.vehicle, scenario.vehicle.controller, scenario.sensors
     surface = resolve_surface(scenario.surface, r_surface)
@@ -109,7 +110,9 @@ def simulate(scenario: Scenario) -> SimResult:
     clocks = {name: _Clock(rate, r_clock) for name, rate in
               (("force", sen.force_rate_hz), ("velocity", sen.velocity_rate_hz),
                ("position", sen.position_rate_hz))}
-    rec = {name: _Recorder() for name in ("force", "velocity", "position", "x", "z", "state", "command")}
+    if sen.imu_rate_hz > 0:  # (after the others: their phases as they always were)
+        clocks["imu"] = _Clock(sen.imu_rate_hz, r_clock)
+    rec = {name: _Recorder() for name in ("force", "velocity", "position", "x", "z", "state", "command", "imu")}
     held: dict[str, float | None] = {"force": None, "velocity": None, "position": None,
                                      "vx": None, "vz": None, "x": None, "z": None}
     tau_lowpass = cutoff_to_tau(sen.force_lowpass_hz)
@@ -205,6 +208,12 @@ def simulate(scenario: Scenario) -> SimResult:
             rec["x"].add(pt, x)
             rec["z"].add(pt, zz + scenario.flight.altitude_m)
             held["position"], held["x"], held["z"] = float(y[-1]), float(x[-1]), float(zz[-1])
+        if "imu" in clocks and (it := clocks["imu"].until(t_end)).size:
+            # the body's acceleration along the normal, (a + d − b·v − F)/Λ, at the sample (no lag)
+            tp = it / NS
+            z = normal.trajectory.state_at(tp)[0]
+            acc = (z[:, A] + z[:, D] - veh.drag_n_s_per_m * z[:, V] - normal.trajectory.force_at(tp)) / lam
+            rec["imu"].add(it, acc + sen.imu_noise_mps2 * r_imu.standard_normal(it.size))
 
     t_last = t_ns / NS
     signals = {
@@ -216,6 +225,10 @@ def simulate(scenario: Scenario) -> SimResult:
         "state": rec["state"].signal("", "state", np.uint8),
         "command": rec["command"].signal("N", "force_cmd_n"),
     }
+    if "imu" in clocks:
+        signals["imu"] = rec["imu"].signal("m/s^2", "imu_mps2")
+    if sen.velocity_world:  # the world frame is the level body's (the pose's orientation is the identity)
+        signals["velocity_world"] = rec["velocity"].signal("m/s", "velocity_world_mps")
     source = SourceInfo(path="(simulated)", format=LogFormat.SIM, start_time_ns=None, duration_s=t_last)
     if truncated:
         source.warnings.append(f"flight stopped at max_duration_s={scenario.flight.max_duration_s:g}")

@@ -45,6 +45,10 @@ class SensorSpec:
     velocity_lag_s: float = param(0.010, strict=False)
     position_rate_hz: float = param(100.0)
     position_noise_m: float = param(0.002, strict=False)
+    velocity_world: bool = field(default=False, metadata={
+        "doc": "the estimator's velocity logged a second time, in the world frame (the log's own topic)"})
+    imu_rate_hz: float = param(0.0, strict=False, doc="the IMU's rate; 0: no IMU logged")
+    imu_noise_mps2: float = param(0.05, strict=False, doc="its acceleration noise")
 
 
 @dataclass(frozen=True)
@@ -130,6 +134,7 @@ FLAG_KEYS: dict[str, tuple[str, str]] = {
     "force_lowpass": ("sensors", "force_lowpass_hz"), "velocity_rate": ("sensors", "velocity_rate_hz"),
     "velocity_noise": ("sensors", "velocity_noise_mps"), "velocity_lag": ("sensors", "velocity_lag_s"),
     "position_rate": ("sensors", "position_rate_hz"), "position_noise": ("sensors", "position_noise_m"),
+    "imu_rate": ("sensors", "imu_rate_hz"),
     "disturbance": ("disturbance", "sigma_n"),
 }
 

@@ -203,3 +203,22 @@ def test_header_against_log_time_is_reported(tmp_path, cli, lag_ns, said):
     reader = open_log(path, "header")
     flight = read_flight(reader, choose_signals(reader, {}))
     assert flight.source.clock_offsets["/ft_sensor/wrench"] == pytest.approx(lag_ns * 1e-9, abs=1e-9)
+
+
+def test_a_second_velocity_in_a_world_frame_leaves_the_body_one_chosen(tmp_path):
+    """The simulator's MCAP with the estimator's velocity logged again on `…/twist_world`
+    (frame `map`, as mavros' velocity_local beside its velocity): the other topic's name
+    says a world frame, so the body's is chosen; before, two TwistStamped without
+    `body` in a name left the log without a velocity."""
+    from inspectfly_logs.sim import scenario_from_dict, simulate
+    from inspectfly_logs.sim.output import write_simulation
+
+    res = simulate(scenario_from_dict({"sensors": {"velocity_world": True}, "flight": {"seed": 2}}))
+    path = tmp_path / "two.mcap"
+    write_simulation(res, path)
+    reports = choose_signals(open_log(path), {})
+    assert reports["velocity"].choice is not None
+    assert reports["velocity"].choice.selector.path == "/state_estimator/twist.twist.linear.{axis}"
+    assert "world frame" in reports["velocity"].choice.reason
+    flight = read_flight(open_log(path), reports)
+    assert np.allclose(flight.signals["velocity"].values, res.flight.signals["velocity"].values)

@@ -1,0 +1,116 @@
+"""The push an IMU saw, for the pulse fits' thrust where no command is logged.
+
+physics.md §3: an IMU gives the net force directly. Wherever the contact force is off
+(before a touch, after its separation) the momentum equation `m·v̇ = a + d − b·v` makes
+`m·v̇ + b·v` the thrust's and the disturbance's push, which the fits otherwise read off
+the velocity's slope (tens of times noisier at 100–200 Hz) or leave free. The IMU is
+checked against the velocity first: over blocks of the flight the change of velocity
+must be the IMU's integral (its sign, scale and bias taken from there: an IMU mounted
+otherwise, or with gravity on the axis), else it is not used, and the report says why.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..flight import Signal
+from .segment import Segmentation
+
+IMU_BLOCK_S = 0.2  # the check's blocks: the velocity's change over one against the IMU's integral
+IMU_CLEAR_S = 0.06  # a block's ends this far from any pulse (the velocity lags the touch)
+IMU_MIN_BLOCKS = 6
+IMU_SCALE_RANGE = (0.8, 1.25)  # |scale| outside: not an acceleration in m/s² along the normal
+IMU_MIN_SIGNIFICANCE = 10.0  # the scale this many of its sigmas from 0
+PUSH_LINE_S = 0.025  # the push at a touch: a line through the IMU's samples this long before it
+IMU_GUARD_S = 0.002  # a sample this near a pulse (beyond one IMU period) is not free of its force
+
+
+@dataclass(frozen=True)
+class SeenThrust:
+    """The push `m·(scale·a + bias) + b·v` at the IMU's samples, N."""
+
+    t: np.ndarray  # s
+    push: np.ndarray  # N
+    sigma: float  # one sample's noise, N
+    period: float  # the IMU's sample interval, s
+    scale: float  # the IMU's acceleration times this, plus bias, is the velocity's rate
+    bias: float  # m/s²
+
+    def between(self, t_lo: float, t_hi: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """The samples clear of the force in (t_lo, t_hi): a period and a guard in."""
+        edge = self.period + IMU_GUARD_S
+        sel = (self.t > t_lo + edge) & (self.t < t_hi - edge)
+        return (self.t[sel], self.push[sel]) if sel.any() else None
+
+
+def seen_thrust(imu: Signal | None, vel: Signal | None, seg: Segmentation, mass: float, drag: float
+                ) -> tuple[SeenThrust | None, str | None]:
+    """The IMU's push, checked against the velocity; or None and why (None, None: no IMU)."""
+    if imu is None or len(imu) < 10:
+        return None, None
+    if vel is None or len(vel) < 10:
+        return None, "the IMU was not used: no velocity to check it against"
+    ok = np.isfinite(imu.values)
+    ti, ai = imu.t[ok], imu.values[ok]
+    if ti.size < 10:
+        return None, "the IMU was not used: too few finite samples"
+    spans = np.array([(p.t_onset, p.t_separation) for p in seg.pulses], dtype=float).reshape(-1, 2)
+    lo, hi = max(ti[0], vel.t[0]), min(ti[-1], vel.t[-1])
+    edges = np.arange(lo, hi, IMU_BLOCK_S)
+    edges = edges[~_near(edges, spans, IMU_CLEAR_S)]
+    if edges.size < IMU_MIN_BLOCKS + 1:
+        return None, "the IMU was not used: too short a log to check it against the velocity"
+    cum = np.concatenate([[0.0], np.cumsum(0.5 * (ai[1:] + ai[:-1]) * np.diff(ti))])
+    integral = np.diff(np.interp(edges, ti, cum))
+    dv = np.diff(np.interp(edges, vel.t, vel.values))
+    length = np.diff(edges)
+    design = np.column_stack([integral, length])
+    coef, *_ = np.linalg.lstsq(design, dv, rcond=None)
+    resid = dv - design @ coef
+    dof = max(dv.size - 2, 1)
+    cov = float(resid @ resid) / dof * np.linalg.pinv(design.T @ design)
+    scale, bias = float(coef[0]), float(coef[1])
+    sd_scale = math.sqrt(max(float(cov[0, 0]), 0.0))
+    if not (abs(scale) > IMU_MIN_SIGNIFICANCE * sd_scale and IMU_SCALE_RANGE[0] <= abs(scale) <= IMU_SCALE_RANGE[1]):
+        return None, (f"the IMU was not used: its integral does not follow the velocity's change (scale "
+                      f"{scale:.2f} ± {sd_scale:.2f}, for ±1)")
+    period = float(np.median(np.diff(ti)))
+    free = ~_near(ti, spans, period + IMU_GUARD_S)
+    d = np.diff(ai[free]) if free.sum() > 3 else np.diff(ai)
+    sigma_a = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2.0)
+    push = mass * (scale * ai + bias) + drag * np.interp(ti, vel.t, vel.values)
+    sigma = max(mass * abs(scale) * sigma_a, 1e-3)
+    return SeenThrust(ti, push, sigma, period, scale, bias), None
+
+
+def _near(t: np.ndarray, spans: np.ndarray, margin: float) -> np.ndarray:
+    """Which of `t` lie within `margin` of a span (onset, separation) of `spans`."""
+    if spans.size == 0:
+        return np.zeros(t.size, bool)
+    order = np.argsort(spans[:, 0])
+    starts, ends = spans[order, 0] - margin, np.maximum.accumulate(spans[order, 1] + margin)
+    k = np.searchsorted(starts, t, side="right") - 1
+    return (k >= 0) & (t < ends[np.maximum(k, 0)])
+
+
+def push_line(seen: SeenThrust, t_lo: float, t_at: float) -> tuple[float, float] | None:
+    """The push at `t_at` from a line through the IMU's last samples in (t_lo, t_at)
+    (over PUSH_LINE_S, or four samples), with its sigma: the samples' noise, scaled by
+    the line's own misfit where the push curves (a law catching up after a bounce)."""
+    got = seen.between(max(t_lo, t_at - max(PUSH_LINE_S, 4 * seen.period) - seen.period - IMU_GUARD_S), t_at)
+    if got is None or got[0].size < 3:
+        return None
+    ts, ps = got
+    x = ts - t_at
+    design = np.column_stack([np.ones_like(x), x])
+    coef, *_ = np.linalg.lstsq(design, ps, rcond=None)
+    resid = ps - design @ coef
+    birge = max(float(resid @ resid) / max(ps.size - 2, 1) / seen.sigma**2, 1.0)
+    var = birge * seen.sigma**2 * float(np.linalg.pinv(design.T @ design)[0, 0])
+    return float(coef[0]), math.sqrt(max(var, 0.0))
+
+
+__all__ = ["SeenThrust", "push_line", "seen_thrust"]
