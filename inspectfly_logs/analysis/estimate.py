@@ -66,7 +66,7 @@ from ..core.dynamics import (
 from ..core.sensor import LowpassGrid, first_order
 from ..core.solvers import LeastSquaresResult, brentq, expm, least_squares
 from ..flight import ControllerState, Flight, Signal
-from .imu import SeenThrust, push_line
+from .imu import PUSH_MODEL_N, SeenThrust, push_line
 from .segment import ContactSpan, Pulse, Segmentation
 
 Z95 = 1.959963984540054
@@ -912,9 +912,14 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                 priors.append((x[n_fit - 1] - a2_prior[0]) / a2_prior[1] if a2_prior is not None else 0.0)
         return np.array(priors)
 
-    push_sigma = vm.imu_push.sigma if vm.imu_push is not None else 1.0
-    if thrust is not None or seen_push is None or seen_push[0].size == 0:
+    if thrust is not None or not before_free or seen_push is None or seen_push[0].size == 0:
+        # (only with a₀ fitted: the rows see the push's way from it, which drag·v⁻ may miss)
         seen_push = None
+    # each row's noise, and the model's miss (the disturbance's drift) common to them all:
+    # a variance n·σ_m² each gives their mean σ_m² (drawn sweep flight 198: 14 rows over
+    # 115 ms held a₁ to 0.04 N, and a CoR 2σ off at a third of its interval)
+    push_sigma = math.sqrt((vm.imu_push.sigma if vm.imu_push is not None else 1.0) ** 2
+                           + (seen_push[0].size if seen_push is not None else 0) * PUSH_MODEL_N**2)
 
     def push_rows(x: np.ndarray) -> np.ndarray:
         """The IMU's push after the separation against the model's thrust: a₀ (drag·v⁻
@@ -1126,7 +1131,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         cov_fit = _widened_for_correlation(bread, jac[rows][:, :-1], res.fun[rows], n, kept)
         sens = -bread @ (weighted[:, :-1].T @ weighted[:, -1])
         var_lag = lag_sigma**2
-        if (thrust is not None and thrust.logged) or seen_push is not None:  # the thrust seen: τ_a told
+        if thrust is not None and thrust.logged:
             told = jac / np.where(np.arange(jac.shape[0]) < n, math.sqrt(scale), 1.0)[:, None]
             var_lag = min(float(normal_inverse(told.T @ told)[-1, -1]), var_lag)
         lag_bounded = vm.actuator_lag_sigma == ACTUATOR_LAG_SIGMA_LN and var_lag == lag_sigma**2

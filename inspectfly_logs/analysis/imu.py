@@ -25,6 +25,7 @@ IMU_MIN_BLOCKS = 6
 IMU_SCALE_RANGE = (0.8, 1.25)  # |scale| outside: not an acceleration in m/s² along the normal
 IMU_MIN_SIGNIFICANCE = 10.0  # the scale this many of its sigmas from 0
 PUSH_LINE_S = 0.025  # the push at a touch: a line through the IMU's samples this long before it
+PUSH_MODEL_N = 0.1  # ... and what the fit's push, constant from the touch, misses of it (DISTURBANCE_PRIOR_N's)
 IMU_GUARD_S = 0.002  # a sample this near a pulse (beyond one IMU period) is not free of its force
 
 
@@ -110,7 +111,7 @@ def push_line(seen: SeenThrust, t_lo: float, t_at: float) -> tuple[float, float]
     resid = ps - design @ coef
     birge = max(float(resid @ resid) / max(ps.size - 2, 1) / seen.sigma**2, 1.0)
     var = birge * seen.sigma**2 * float(np.linalg.pinv(design.T @ design)[0, 0])
-    return float(coef[0]), math.sqrt(max(var, 0.0))
+    return float(coef[0]), math.hypot(math.sqrt(max(var, 0.0)), PUSH_MODEL_N)
 
 
 __all__ = ["SeenThrust", "push_line", "seen_thrust"]
