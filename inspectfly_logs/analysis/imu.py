@@ -26,6 +26,11 @@ IMU_SCALE_RANGE = (0.8, 1.25)  # |scale| outside: not an acceleration in m/s² a
 IMU_MIN_SIGNIFICANCE = 10.0  # the scale this many of its sigmas from 0
 PUSH_LINE_S = 0.025  # the push at a touch: a line through the IMU's samples this long before it
 PUSH_MODEL_N = 0.1  # ... and what the fit's push, constant from the touch, misses of it (DISTURBANCE_PRIOR_N's)
+IMU_MAX_OFFSET_S = 0.03  # the IMU's clock against the force's: searched this far either way
+# ... and moved, and said, where it is off by more: under it the estimate is the sensor
+# filter's delay (0.3–1.6 ms at 100–500 Hz), half an averaging IMU's period and the
+# push's own change at a touch (0.6 ms on our flights), none of them the IMU's clock
+IMU_OFFSET_MOVED_S = 0.003
 IMU_GUARD_S = 0.002  # a sample this near a pulse (beyond one IMU period) is not free of its force
 
 
@@ -79,12 +84,46 @@ def seen_thrust(imu: Signal | None, vel: Signal | None, seg: Segmentation, mass:
         return None, (f"the IMU was not used: its integral does not follow the velocity's change (scale "
                       f"{scale:.2f} ± {sd_scale:.2f}, for ±1)")
     period = float(np.median(np.diff(ti)))
+    # On the force's clock: the touches' −F/m in the IMU against the force (a stamp
+    # offset, or an IMU that averages over its period, moves them)
+    offset = _offset_at_touches(ti, mass * (scale * ai + bias), seg)
+    note = None
+    if offset is not None and abs(offset) > IMU_OFFSET_MOVED_S:
+        ti = ti + offset
+        note = (f"the IMU's times were {-offset * 1e3:+.1f} ms off the force's (its touches against the force's): "
+                "moved onto it")
     free = ~_near(ti, spans, period + IMU_GUARD_S)
     d = np.diff(ai[free]) if free.sum() > 3 else np.diff(ai)
     sigma_a = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2.0)
     push = mass * (scale * ai + bias) + drag * np.interp(ti, vel.t, vel.values)
     sigma = max(mass * abs(scale) * sigma_a, 1e-3)
-    return SeenThrust(ti, push, sigma, period, scale, bias), None
+    return SeenThrust(ti, push, sigma, period, scale, bias), note
+
+
+def _offset_at_touches(ti: np.ndarray, net: np.ndarray, seg: Segmentation) -> float | None:
+    """The shift δ that puts the IMU's samples on the force's clock (sample i at
+    `ti + δ`): where the force is on, `m·a ≈ push − F`, so `m·a + F(t + δ)` is least at
+    the right δ (searched over ±IMU_MAX_OFFSET_S). None where the touches do not show
+    (the force explains under half of the IMU's variance around them at the best δ:
+    a soft surface under a strong push); its times are then left as they are."""
+    if not seg.pulses:
+        return 0.0
+    spans = np.array([(p.t_onset, p.t_separation) for p in seg.pulses], dtype=float)
+    near = _near(ti, spans, IMU_MAX_OFFSET_S)
+    if int(near.sum()) < 4:
+        return 0.0
+    t, f = seg.t, seg.force - float(np.median([p.baseline_n for p in seg.pulses]))
+    shifts = np.arange(-IMU_MAX_OFFSET_S, IMU_MAX_OFFSET_S + 1e-9, 2.5e-4)
+    tn, an = ti[near], net[near]
+    cost = np.array([float(np.sum((an + np.interp(tn + d, t, f)) ** 2)) for d in shifts])
+    k = int(np.argmin(cost))
+    if cost[k] > 0.5 * float(np.sum((an - np.mean(an)) ** 2)):
+        return None
+    if 0 < k < shifts.size - 1:  # a parabola through the neighbours
+        c0, c1, c2 = cost[k - 1], cost[k], cost[k + 1]
+        curve = c0 - 2 * c1 + c2
+        return float(shifts[k] + (0.5 * (c0 - c2) / curve if curve > 0 else 0.0) * 2.5e-4)
+    return float(shifts[k])
 
 
 def _near(t: np.ndarray, spans: np.ndarray, margin: float) -> np.ndarray:

@@ -119,3 +119,24 @@ def test_without_a_command_the_imu_holds_the_push_after_a_bounce(bounces):
     assert len(seen) >= 2 and len(seen) == len(blind)
     assert np.median(seen[:, 0]) <= np.median(blind[:, 0]) + 0.002
     assert np.median(seen[:, 1]) < np.median(blind[:, 1])
+
+
+def test_an_imu_on_a_clock_of_its_own_is_moved_onto_the_forces(bounces):
+    """Stamped 8 ms late (or 12 ms early: a `Float64` force's receive times), the IMU's
+    touches (−F/m) say so: moved onto the force's clock, and the report says by how
+    much; left there, the push before a touch would take in the touch's own force."""
+    flight = bounces.flight
+    seg = segment(flight, SegmentParams())
+    v = bounces.scenario.vehicle.vehicle
+    imu = flight.signals["imu"]
+    on_clock, note = seen_thrust(imu, flight.get("velocity"), seg, v.mass_kg, v.drag_n_s_per_m)
+    assert note is None
+    for shift in (0.008, -0.012):
+        late = Signal(imu.t_ns + int(shift * 1e9), imu.values, imu.unit, imu.selector)
+        moved, note = seen_thrust(late, flight.get("velocity"), seg, v.mass_kg, v.drag_n_s_per_m)
+        assert moved is not None and note is not None and "moved onto it" in note
+        assert abs(moved.t[0] - on_clock.t[0]) < 0.001
+    # 2 ms is left as it is: a sensor filter's delay looks like it
+    near = Signal(imu.t_ns + 2_000_000, imu.values, imu.unit, imu.selector)
+    kept, note = seen_thrust(near, flight.get("velocity"), seg, v.mass_kg, v.drag_n_s_per_m)
+    assert kept is not None and note is None and abs(kept.t[0] - on_clock.t[0] - 0.002) < 1e-9
