@@ -208,8 +208,8 @@ def analyze_flight(flight: Flight, vehicle: Vehicle, library: dict[str, Material
         warnings.append("no controller command logged: the thrust during each impact was fitted as a lagged "
                         "step when the controller saw the force pass F_on, held through its impact window; "
                         "a pulse longer than that window is fitted less well"
-                        + ("; the IMU's push (m·a + b·v where the force is off) held the fitted thrust to what it saw"
-                           if model.imu_push is not None else ""))
+                        + ("; after a bounce, the push the IMU saw (m·a + b·v where the force is off) held the "
+                           "fitted thrust" if model.imu_push is not None else ""))
     few = [p for p in pulses if p.pulse.samples < MIN_SAMPLES]
     if few and len(few) == len(pulses):
         warnings.append(f"every pulse has fewer than {MIN_SAMPLES} force samples: the surface estimate "

@@ -9,8 +9,10 @@ Pure numerics on a Flight and its Segmentation. Per pulse:
   actuator lag τ_a (held to the vehicle's) free. Without a command the thrust is the
   controller's (physics.md §4) as levels to fit: a₀ until it switches to `impact`
   (drag·v⁻ after a steady approach; soon after another touch fitted, held to the
-  velocity's slope before it), a₁ for its impact window, and after it, where the
-  pulse outlasts the window, the law the controller runs next: `contact`'s force PI
+  velocity's slope before it, or to the IMU's push where one is logged: imu.py), a₁
+  for its impact window (the IMU's samples after the separation, rows of it), and
+  after it, where the pulse outlasts the window, the law the controller runs next:
+  `contact`'s force PI
   toward a fitted F_d (held to the vehicle's) while the force is on and the task has a
   contact time (the measured force above F_off at the window's end), else the approach
   or retreat law, a level a₂ and its feedback −K_pv on the velocity; the gains of
@@ -821,8 +823,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     - `seen_velocity`: the logged velocity, which the approach law after the window
       feeds back (`_fly`).
     - `seen_push` (times, N): the IMU's push after the separation, inside the impact
-      window (`_imu_after`): rows of the thrust's a₁ reached through τ_a, at
-      `vm.imu_push.sigma` each (so τ_a's uncertainty is then the fit's own)."""
+      window (`_imu_seen`): rows of the thrust's a₁ reached through τ_a from a₀ (only
+      where a₀ is fitted), at `vm.imu_push.sigma` each with the model's miss shared."""
     i0 = pulse.i0
     if i0 < 2:
         return None
@@ -1872,10 +1874,11 @@ V_HELD_SIGMAS = 3.0  # a no-command fit's v⁻ this far from that level is refit
 def _imu_seen(vm: VehicleModel, thrust: Thrust | None, seg: Segmentation, index: int, t_law: float | None,
               t: np.ndarray, f: np.ndarray) -> tuple[tuple[float, float] | None, tuple[np.ndarray, np.ndarray] | None]:
     """Without a command, what the IMU saw of a pulse's push (imu.py): the push at the
-    touch, from a line through its samples over THRUST_BEFORE_S before it (from the
-    previous law's settling, where a touch before ended its window in the span), the
-    prior of a₀; and its samples after the separation inside the impact window, the
-    fit's rows of a₁ and τ_a. (None, None) without an IMU or with a command."""
+    touch, from a line through its last samples before it (`push_line`; not before the
+    touch before's separation, nor before the previous law has settled where a touch
+    before ended its window in the span), the prior of a₀ where a₀ is fitted; and its
+    samples after the separation inside the impact window, the fit's rows of a₁ and
+    τ_a. (None, None) without an IMU or with a command."""
     seen, pulse = vm.imu_push, seg.pulses[index]
     if seen is None or thrust is not None:
         return None, None

@@ -63,8 +63,8 @@ def add_columns(collector: Collector, items: list, times: np.ndarray, values: di
                            stamps)
 
 
-WORLD_WORDS = ("world", "local", "global")  # ... and in a world frame (mavros' velocity_local)
 BODY_WORDS = ("body",)  # a velocity in the body frame by its topic's name (mavros' velocity_body)
+WORLD_WORDS = ("world", "local", "global")  # ... and in a world frame (mavros' velocity_local)
 SETPOINT_ROLES = ("velocity", "position", "orientation", "imu")  # never from a command's topic (mavros' setpoints)
 
 
