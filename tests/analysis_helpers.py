@@ -13,6 +13,16 @@ def simulated(spec: dict):
     return simulate(scenario_from_dict(spec))
 
 
+def user_vehicle(res):
+    """The vehicle a user without a vehicle file gives (as `score.py` runs it): the
+    simulated flight's mass and tool spring, all else the defaults'."""
+    from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
+
+    v = res.scenario.vehicle.vehicle
+    return vehicle_from_dict({"vehicle": {"mass_kg": v.mass_kg, "tool_stiffness_n_per_m": v.tool_stiffness_n_per_m}},
+                             source="flags", base=Vehicle())
+
+
 @lru_cache(maxsize=32)
 def _cached(key: str):
     import json

@@ -68,7 +68,7 @@ from ..core.dynamics import (
 from ..core.sensor import LowpassGrid, first_order
 from ..core.solvers import LeastSquaresResult, brentq, expm, least_squares
 from ..flight import ControllerState, Flight, Signal
-from .imu import PUSH_MODEL_N, SeenThrust, push_line
+from .imu import IMU_GUARD_S, SeenThrust
 from .segment import ContactSpan, Pulse, Segmentation
 
 Z95 = 1.959963984540054
@@ -920,8 +920,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
     # each row's noise, and the model's miss (the disturbance's drift) common to them all:
     # a variance n·σ_m² each gives their mean σ_m² (drawn sweep flight 198: 14 rows over
     # 115 ms held a₁ to 0.04 N, and a CoR 2σ off at a third of its interval)
-    push_sigma = math.sqrt((vm.imu_push.sigma if vm.imu_push is not None else 1.0) ** 2
-                           + (seen_push[0].size if seen_push is not None else 0) * PUSH_MODEL_N**2)
+    push_sigma = (math.sqrt(vm.imu_push.sigma**2 + seen_push[0].size * PUSH_MODEL_N**2)
+                  if seen_push is not None and vm.imu_push is not None else 1.0)
 
     def push_rows(x: np.ndarray) -> np.ndarray:
         """The IMU's push after the separation against the model's thrust: a₀ (drag·v⁻
@@ -1786,6 +1786,25 @@ def thrust_before(vel: Signal | None, t_onset: float, t_free: float, vm: Vehicle
     return mean, math.sqrt(var + (0.5 * (high[0] - low[0])) ** 2)
 
 
+PUSH_LINE_S = 0.025  # the push at a touch: a line through the IMU's samples this long before it
+PUSH_MODEL_N = 0.1  # ... and what the fit's push, constant from the touch, misses of it (DISTURBANCE_PRIOR_N's)
+
+
+def imu_push_before(seen: SeenThrust, t_lo: float, t_at: float) -> tuple[float, float] | None:
+    """`thrust_before` from the IMU: the push at `t_at` from a line through its last
+    samples in (t_lo, t_at) (over PUSH_LINE_S, or four samples; at least three), with its
+    sigma: the residuals', never under the IMU's own noise's (so scaled by the line's
+    misfit where the push curves: a law catching up after a bounce), and PUSH_MODEL_N."""
+    got = seen.between(max(t_lo, t_at - max(PUSH_LINE_S, 4 * seen.period) - seen.period - IMU_GUARD_S), t_at)
+    if got is None or got[0].size < 3:
+        return None
+    ts, ps = got
+    coef, cov = _line(ts, ps, t_at)
+    x = ts - t_at
+    noise = seen.sigma**2 * float(np.sum(x**2) / (x.size * np.sum(x**2) - np.sum(x) ** 2))  # σ²·(AᵀA)⁻¹₀₀
+    return float(coef[0]), math.hypot(math.sqrt(max(float(cov[0, 0]), noise)), PUSH_MODEL_N)
+
+
 def _push_after_tail(ts: np.ndarray, vs: np.ndarray, t_onset: float, t_law: float, vm: VehicleModel,
                      tau: float) -> tuple[float, float]:
     """`thrust_before`'s push at the touch, and its variance, where the feed-forward's
@@ -1874,7 +1893,7 @@ V_HELD_SIGMAS = 3.0  # a no-command fit's v⁻ this far from that level is refit
 def _imu_seen(vm: VehicleModel, thrust: Thrust | None, seg: Segmentation, index: int, t_law: float | None,
               t: np.ndarray, f: np.ndarray) -> tuple[tuple[float, float] | None, tuple[np.ndarray, np.ndarray] | None]:
     """Without a command, what the IMU saw of a pulse's push (imu.py): the push at the
-    touch, from a line through its last samples before it (`push_line`; not before the
+    touch, from a line through its last samples before it (`imu_push_before`; not before the
     touch before's separation, nor before the previous law has settled where a touch
     before ended its window in the span), the prior of a₀ where a₀ is fitted; and its
     samples after the separation inside the impact window, the fit's rows of a₁ and
@@ -1887,7 +1906,7 @@ def _imu_seen(vm: VehicleModel, thrust: Thrust | None, seg: Segmentation, index:
         t_lo = max(t_lo, seg.pulses[index - 1].t_separation)
     if t_law is not None and t_law < pulse.t_onset:
         t_lo = max(t_lo, t_law + THRUST_SETTLED_LAGS * vm.actuator_lag)
-    prior = push_line(seen, t_lo, pulse.t_onset)
+    prior = imu_push_before(seen, t_lo, pulse.t_onset)
     after = None
     if not pulse.held:
         switch = _impact_switch(t, f, pulse, vm)

@@ -24,8 +24,6 @@ IMU_CLEAR_S = 0.06  # a block's ends this far from any pulse (the velocity lags 
 IMU_MIN_BLOCKS = 6
 IMU_SCALE_RANGE = (0.8, 1.25)  # |scale| outside: not an acceleration in m/s² along the normal
 IMU_MIN_SIGNIFICANCE = 10.0  # the scale this many of its sigmas from 0
-PUSH_LINE_S = 0.025  # the push at a touch: a line through the IMU's samples this long before it
-PUSH_MODEL_N = 0.1  # ... and what the fit's push, constant from the touch, misses of it (DISTURBANCE_PRIOR_N's)
 IMU_MAX_OFFSET_S = 0.03  # the IMU's clock against the force's: searched this far either way
 # ... and moved, and said, where it is off by more: under it the estimate is the sensor
 # filter's delay (0.3–1.6 ms at 100–500 Hz), half an averaging IMU's period and the
@@ -84,9 +82,10 @@ def seen_thrust(imu: Signal | None, vel: Signal | None, seg: Segmentation, mass:
         return None, (f"the IMU was not used: its integral does not follow the velocity's change (scale "
                       f"{scale:.2f} ± {sd_scale:.2f}, for ±1)")
     period = float(np.median(np.diff(ti)))
+    net = mass * (scale * ai + bias)  # m·v̇: the net force along the normal
     # On the force's clock: the touches' −F/m in the IMU against the force (a stamp
     # offset, or an IMU that averages over its period, moves them)
-    offset = _offset_at_touches(ti, mass * (scale * ai + bias), seg)
+    offset = _offset_at_touches(ti, net, seg, spans)
     note = None
     if offset is not None and abs(offset) > IMU_OFFSET_MOVED_S:
         ti = ti + offset
@@ -95,20 +94,20 @@ def seen_thrust(imu: Signal | None, vel: Signal | None, seg: Segmentation, mass:
     free = ~_near(ti, spans, period + IMU_GUARD_S)
     d = np.diff(ai[free]) if free.sum() > 3 else np.diff(ai)
     sigma_a = 1.4826 * float(np.median(np.abs(d - np.median(d)))) / math.sqrt(2.0)
-    push = mass * (scale * ai + bias) + drag * np.interp(ti, vel.t, vel.values)
+    push = net + drag * np.interp(ti, vel.t, vel.values)
     sigma = max(mass * abs(scale) * sigma_a, 1e-3)
     return SeenThrust(ti, push, sigma, period, scale, bias), note
 
 
-def _offset_at_touches(ti: np.ndarray, net: np.ndarray, seg: Segmentation) -> float | None:
+def _offset_at_touches(ti: np.ndarray, net: np.ndarray, seg: Segmentation, spans: np.ndarray) -> float | None:
     """The shift δ that puts the IMU's samples on the force's clock (sample i at
     `ti + δ`): where the force is on, `m·a ≈ push − F`, so `m·a + F(t + δ)` is least at
     the right δ (searched over ±IMU_MAX_OFFSET_S). None where the touches do not show
     (the force explains under half of the IMU's variance around them at the best δ:
-    a soft surface under a strong push); its times are then left as they are."""
+    a soft surface under a strong push); its times are then left as they are.
+    `spans`: the pulses' (onset, separation)."""
     if not seg.pulses:
         return 0.0
-    spans = np.array([(p.t_onset, p.t_separation) for p in seg.pulses], dtype=float)
     near = _near(ti, spans, IMU_MAX_OFFSET_S)
     if int(near.sum()) < 4:
         return 0.0
@@ -136,21 +135,4 @@ def _near(t: np.ndarray, spans: np.ndarray, margin: float) -> np.ndarray:
     return (k >= 0) & (t < ends[np.maximum(k, 0)])
 
 
-def push_line(seen: SeenThrust, t_lo: float, t_at: float) -> tuple[float, float] | None:
-    """The push at `t_at` from a line through the IMU's last samples in (t_lo, t_at)
-    (over PUSH_LINE_S, or four samples), with its sigma: the samples' noise, scaled by
-    the line's own misfit where the push curves (a law catching up after a bounce)."""
-    got = seen.between(max(t_lo, t_at - max(PUSH_LINE_S, 4 * seen.period) - seen.period - IMU_GUARD_S), t_at)
-    if got is None or got[0].size < 3:
-        return None
-    ts, ps = got
-    x = ts - t_at
-    design = np.column_stack([np.ones_like(x), x])
-    coef, *_ = np.linalg.lstsq(design, ps, rcond=None)
-    resid = ps - design @ coef
-    birge = max(float(resid @ resid) / max(ps.size - 2, 1) / seen.sigma**2, 1.0)
-    var = birge * seen.sigma**2 * float(np.linalg.pinv(design.T @ design)[0, 0])
-    return float(coef[0]), math.hypot(math.sqrt(max(var, 0.0)), PUSH_MODEL_N)
-
-
-__all__ = ["SeenThrust", "push_line", "seen_thrust"]
+__all__ = ["IMU_GUARD_S", "SeenThrust", "seen_thrust"]

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from analysis_helpers import sim_and_analyze, simulated
+from analysis_helpers import sim_and_analyze, simulated, user_vehicle
 
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
@@ -1321,13 +1321,11 @@ def test_a_held_push_that_fits_a_damper_at_the_noise_tries_the_softer_starts():
     e_s 0.016 in [0.003, 0.064]. The softer start's spring fits better (χ² 39.2 against
     42.5) and holds the truth either way."""
     from inspectfly_logs.analysis.estimate import OVERDAMPED_ZETA
-    from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
 
     res = simulated(SWEEP_FLIGHTS["269-drawn"])
     truth = res.truth["surface"]["cor_surface"]
     own = res.scenario.vehicle
-    given = {"mass_kg": own.vehicle.mass_kg, "tool_stiffness_n_per_m": own.vehicle.tool_stiffness_n_per_m}
-    defaults = vehicle_from_dict({"vehicle": given}, source="flags", base=Vehicle())
+    defaults = user_vehicle(res)
     for vehicle, from_file in ((own, True), (defaults, False)):
         an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=from_file)
         (held,) = [p for p in an.pulses if p.pulse.held]
@@ -1368,11 +1366,7 @@ def test_the_sensor_filters_reach_is_what_the_samples_allow():
 
     res = simulated(SWEEP_FLIGHTS["12"])
     del res.flight.signals["command"]
-    vehicle = res.scenario.vehicle
-    given = {"mass_kg": vehicle.vehicle.mass_kg, "tool_stiffness_n_per_m": vehicle.vehicle.tool_stiffness_n_per_m}
-    from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
-
-    vehicle = vehicle_from_dict({"vehicle": given}, source="flags", base=Vehicle())
+    vehicle = user_vehicle(res)
     an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
     est, surface = an.pulses[0], res.truth["surface"]
     assert est.fit.lowpass_tau_s * 267.2 < 0.1  # no filter, and the fit says so
@@ -1429,14 +1423,10 @@ def test_a_pulse_the_model_does_not_fit_gives_no_numbers():
     floor, with K_t 52 times the truth inside ±50% (its covariance scaled by χ²/ν). Such
     a fit is no estimate: K_t and e_s are null, and the reason says why (a held
     contact has no CoR anyway)."""
-    from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
 
     res = simulated(SWEEP_FLIGHTS["248-drawn"])
     del res.flight.signals["command"]
-    given = res.scenario.vehicle.vehicle
-    vehicle = vehicle_from_dict({"vehicle": {"mass_kg": given.mass_kg,
-                                             "tool_stiffness_n_per_m": given.tool_stiffness_n_per_m}},
-                                source="flags", base=Vehicle())
+    vehicle = user_vehicle(res)
     an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
     est = an.pulses[0]
     assert est.pulse.held

@@ -7,13 +7,13 @@ import dataclasses
 
 import numpy as np
 import pytest
+from analysis_helpers import user_vehicle
 
 from inspectfly_logs.analysis.analyze import analyze_flight
-from inspectfly_logs.analysis.estimate import AFTER_TOUCH_S
-from inspectfly_logs.analysis.imu import push_line, seen_thrust
+from inspectfly_logs.analysis.estimate import AFTER_TOUCH_S, imu_push_before
+from inspectfly_logs.analysis.imu import seen_thrust
 from inspectfly_logs.analysis.segment import SegmentParams, segment
 from inspectfly_logs.config.materials import load_library
-from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
 from inspectfly_logs.core.dynamics import V
 from inspectfly_logs.flight import Signal
 from inspectfly_logs.sim import scenario_from_dict, simulate
@@ -25,13 +25,6 @@ BOUNCES = {"surface": {"material": "drywall"}, "flight": {"seed": 11}, "vehicle"
 
 def _without(flight, *roles):
     return dataclasses.replace(flight, signals={k: v for k, v in flight.signals.items() if k not in roles})
-
-
-def _defaults(res) -> Vehicle:
-    """As a user without a vehicle file runs it: the mass and the tool spring given."""
-    v = res.scenario.vehicle.vehicle
-    return vehicle_from_dict({"vehicle": {"mass_kg": v.mass_kg, "tool_stiffness_n_per_m": v.tool_stiffness_n_per_m}},
-                             source="flags", base=Vehicle())
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +77,7 @@ def test_the_push_before_a_touch_is_the_thrust_the_controller_gave(bounces):
     seen, _ = seen_thrust(flight.get("imu"), flight.get("velocity"), seg, v.mass_kg, v.drag_n_s_per_m)
     z = []
     for before, pulse in zip(seg.pulses, seg.pulses[1:]):
-        got = push_line(seen, before.t_separation, pulse.t_onset)
+        got = imu_push_before(seen, before.t_separation, pulse.t_onset)
         if got is None:
             continue
         from inspectfly_logs.core.dynamics import A, D
@@ -101,7 +94,7 @@ def test_without_a_command_the_imu_holds_the_push_after_a_bounce(bounces):
     touch is seen, not read off a 50 Hz velocity's slope (mavros' rate; validation
     log_008's bounces: e_s intervals 0.22 wide, 0.03 with its IMU)."""
     flight = _without(bounces.flight, "command")
-    vehicle = _defaults(bounces)
+    vehicle = user_vehicle(bounces)
     library = load_library()
     truth = bounces.truth["surface"]["cor_surface"]
     with_imu = analyze_flight(flight, vehicle, library, vehicle_from_file=False)
