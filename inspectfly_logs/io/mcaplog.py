@@ -425,12 +425,11 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
         topics[role] = (_COMMAND_WRENCH_TOPIC if role == "command" and kinds[role] == "WrenchStamped"
                         else TOPICS[role][0], _FULL[kinds[role]])
     rows: list[tuple[int, str, dict]] = []
-    kinds["velocity_world"] = "TwistStamped"
-    for role, frame in (("force", "tool"), ("velocity", "base_link"), ("velocity_world", "map")):
+    for role, frame, kind in (("force", "tool", kinds["force"]), ("velocity", "base_link", kinds["velocity"]),
+                              ("velocity_world", "map", "TwistStamped")):
         if role in s:
-            at = (_odometry_positions(s, s[role].t_ns) if kinds[role] == "Odometry"
-                  else itertools.repeat((0.0, 0.0, 0.0)))
-            rows += [(int(t), role, _message(kinds[role], origin_ns + int(t), float(v), frame, a))
+            at = (_odometry_positions(s, s[role].t_ns) if kind == "Odometry" else itertools.repeat((0.0, 0.0, 0.0)))
+            rows += [(int(t), role, _message(kind, origin_ns + int(t), float(v), frame, a))
                      for t, v, a in zip(s[role].t_ns, s[role].values, at)]
     if "position" in s:
         pos = s["position"]
