@@ -370,6 +370,7 @@ MATRIX_PARAMS = (0, 1, LAG_PARAM)
 # _fly's parameters whose derivatives a flight carries: v⁻ and the levels (the motion is
 # linear in them), the touch time t0 (the motion from a later start), and the matrix's
 TANGENT_PARAMS = (0, 1, 2, T0_PARAM, 5, LAG_PARAM, BEFORE_PARAM, AFTER_PARAM)
+TOUCH_PINNED = 1e-3  # a fitted touch this close to its interval's earlier end (a share of it) sits on it
 FILTER_X = 4  # the sensor's low-pass constant's place in fit_pulse's x (τ/h), which _fly does not see
 
 
@@ -1051,9 +1052,28 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         start.append(float(warm.params[-1]))
     else:
         warm = None
-    for k_back, zeta0, push, k_start, v_start in itertools.chain(starts, pushed(), softer()):
+    skip_to: int | None = None  # a good fit's touch on its interval's earlier end: the interval it came from
+
+    def earlier() -> Iterator[tuple[int, float, float, float, float]]:
+        """A fit at the noise whose touch sits on the earlier end of its sample interval:
+        the touch lies before it (the starts' intervals end a sample or two before the
+        first sample clearly above the noise, which a low-passed sensor's small pulse
+        reaches later). The interval before, from that fit, while each is better and
+        pinned again. Stopped at the bound, the fit made up for the late touch with a
+        faster v⁻ and more damping (drawn sweep flight 215's concrete chatter, 365 Hz
+        filter: the touch 0.1–0.8 ms late on all 28 bounces, `e_s` 0.02 low)."""
+        tried = 0
+        while skip_to is not None and skip_to > tried and j - skip_to - 1 >= sel.start and best is not None:
+            tried = skip_to
+            xb = best[1]
+            yield (skip_to + 1, math.exp(xb[1]), float(xb[5]) if thrust is None else 0.0, math.exp(xb[0]),
+                   float(xb[2]))
+
+    for k_back, zeta0, push, k_start, v_start in itertools.chain(starts, pushed(), softer(), earlier()):
         if j - k_back < 0 or j - k_back + 1 >= t.size:
             continue
+        if skip_to is not None and k_back <= skip_to:
+            continue  # (the same interval or a later one: the touch would sit on its bound again)
         t_lo, t_hi = float(t[j - k_back]), float(t[j - k_back + 1])
         # x = (ln K, ln ζ, v⁻, t0, τ/h of the sensor's low-pass [, thrust or disturbance]);
         # τ/h rather than a per-sample factor: the model tends smoothly to no filter at 0
@@ -1090,6 +1110,11 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                                 max_nfev=150, xtol=1e-10, ftol=1e-6)
         except (ValueError, np.linalg.LinAlgError):
             continue
+        if skip_to is not None and res.x[T0_PARAM] >= t_hi - TOUCH_PINNED * (t_hi - t_lo):
+            # (`earlier`'s fit back at the same sample time: the touch is there, and its
+            # pinned fit stands; the other side's one-sided derivatives give the same fit
+            # another covariance: sweep flight 53's `e_s` interval eight times narrower)
+            continue
         if best is None or res.cost < best[0]:
             best, best_start = (res.cost, res.x, res), (k_back, zeta0, k_start, v_start)
             bounds = (np.array(lb), np.array(ub))
@@ -1099,7 +1124,11 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         # rejected, where the softer start's spring fits better).
         damper = pulse.held and math.exp(best[1][1]) > OVERDAMPED_ZETA
         if 2 * best[0] / max(tt.size - len(x0), 1) < 2.0 and not damper:
-            break
+            t_first = float(bounds[0][T0_PARAM])
+            if best_start is None or best[1][T0_PARAM] - t_first > TOUCH_PINNED * (
+                    float(bounds[1][T0_PARAM]) - t_first):
+                break
+            skip_to = best_start[0]
     if best is None:
         return None
     _, xc, res = best

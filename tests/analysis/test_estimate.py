@@ -325,6 +325,24 @@ def test_a_short_stiff_pulse_through_a_low_pass_fits_to_its_noise():
     assert est.cor_surface.value == pytest.approx(surface["cor_surface"], abs=0.002)
 
 
+def test_a_touch_on_its_intervals_earlier_end_is_looked_for_before_it():
+    """Drawn-window sweep flight 215: concrete chatter (1 cm/s touches under a 2 N push)
+    through a 365 Hz filter at 1.5 kHz. A small pulse's first clear sample comes late, and
+    the starts' sample intervals end a sample or two before it: fits at the noise stopped
+    with the touch on their interval's earlier end, 0.4–0.5 of a sample late, and made
+    up for it with a faster v⁻ and more damping. Now the interval before is fitted too,
+    from that fit."""
+    res = simulated(SWEEP_FLIGHTS["215-drawn"])
+    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
+    period = 1.0 / SWEEP_FLIGHTS["215-drawn"]["sensors"]["force_rate_hz"]
+    e_s = res.truth["surface"]["cor_surface"]
+    for onset, e_s_before in ((3.741, 0.8948), (9.107, 0.8999)):
+        est = next(p for p in an.pulses if abs(p.t_onset - onset) < 0.002)
+        truth = min(res.truth["pulses"], key=lambda q: abs(q["t_onset"] - onset))
+        assert abs(est.fit.t0 - truth["t_onset"]) < 0.15 * period  # (0.48 and 0.38 of a sample late)
+        assert abs(est.cor_surface.value - e_s) < abs(e_s_before - e_s) - 0.005
+
+
 def test_without_command_the_velocity_lag_is_the_logs():
     """The estimator's lag is a property of the log: pooled over its impacts, through
     each impact's velocity drop (the approach alone leaves it to the noise, and the
