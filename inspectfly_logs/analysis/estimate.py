@@ -1012,7 +1012,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         v0 = max(v_prior[0], 1e-3)
         k0 = min(max(float(ff[peak_i]) ** 2 / (vm.mass * v0**2), 10.0), 1e8)
     # The touch lies in one of the sample intervals before the first sample clearly
-    # above the noise (the baseline-crossing boundary may hold noise samples).
+    # above the noise (the baseline-crossing boundary may hold noise samples): each
+    # start holds it to one of the last two, and `earlier` goes on back from a fit
+    # stopped on its interval's earlier end.
     clear = np.nonzero(f[i0 : pulse.i1 + 1] > max(4.0 * sigma, 0.1))[0]
     j = i0 + (int(clear[0]) if clear.size else 0)
     best: tuple[float, np.ndarray, LeastSquaresResult] | None = None
