@@ -237,10 +237,10 @@ def delivered(res, kind: dict, i: int, seed: int = SEED):
         # No vehicle file: as a user runs it (score.py too), the mass and the tool spring
         # given, all else the defaults' (τ_a 10 ms, T_imp, F_on, F_off, F_d, the gains).
         # Before 5e7ff22 the flight's own controller stood in, its true T_imp and F_on.
-        from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
+        from inspectfly_logs.config.params import Vehicle
+        from inspectfly_logs.config.vehicle import with_flags
 
-        given = {"mass_kg": vehicle.vehicle.mass_kg, "tool_stiffness_n_per_m": vehicle.vehicle.tool_stiffness_n_per_m}
-        vehicle = vehicle_from_dict({"vehicle": given}, source="flags", base=Vehicle())
+        vehicle = with_flags(Vehicle(), vehicle.vehicle.mass_kg, vehicle.vehicle.tool_stiffness_n_per_m)
         return (state_on_force_clock(flight, vehicle)[0] if kind["receive_lag"] else flight), vehicle
     vehicle = vehicle_file(vehicle, i, seed)
     if kind["receive_lag"]:  # a state without stamps onto the force's clock, as the pipeline does

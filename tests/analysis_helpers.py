@@ -16,11 +16,11 @@ def simulated(spec: dict):
 def user_vehicle(res):
     """The vehicle a user without a vehicle file gives (as `score.py` runs it): the
     simulated flight's mass and tool spring, all else the defaults'."""
-    from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
+    from inspectfly_logs.config.params import Vehicle
+    from inspectfly_logs.config.vehicle import with_flags
 
     v = res.scenario.vehicle.vehicle
-    return vehicle_from_dict({"vehicle": {"mass_kg": v.mass_kg, "tool_stiffness_n_per_m": v.tool_stiffness_n_per_m}},
-                             source="flags", base=Vehicle())
+    return with_flags(Vehicle(), v.mass_kg, v.tool_stiffness_n_per_m)
 
 
 @lru_cache(maxsize=32)

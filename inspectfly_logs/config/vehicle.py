@@ -46,15 +46,19 @@ def resolve_vehicle(
     """Vehicle parameters by the contract's order: flags win over the file."""
     path = vehicle_file or find_vehicle_file(log)
     vehicle = load_vehicle(path) if path else Vehicle()
+    return with_flags(vehicle, mass_kg, tool_stiffness, "flags" if path is None else f"flags + {path}")
+
+
+def with_flags(vehicle: Vehicle, mass_kg: float | None, tool_stiffness: float | None,
+               source: str = "flags") -> Vehicle:
+    """`vehicle` with `--mass` and `--tool-stiffness` where given (on the defaults: what
+    a user without a vehicle file runs, as `score.py` runs the validation flights)."""
     flags: dict[str, Any] = {}
     if mass_kg is not None:
         flags["mass_kg"] = mass_kg
     if tool_stiffness is not None:
         flags["tool_stiffness_n_per_m"] = tool_stiffness
-    if flags:
-        source = "flags" if path is None else f"flags + {path}"
-        vehicle = vehicle_from_dict({"vehicle": flags}, source=source, base=vehicle)
-    return vehicle
+    return vehicle_from_dict({"vehicle": flags}, source=source, base=vehicle) if flags else vehicle
 
 
 def vehicle_to_toml(vehicle: Vehicle) -> str:
