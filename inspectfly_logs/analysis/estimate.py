@@ -370,7 +370,7 @@ MATRIX_PARAMS = (0, 1, LAG_PARAM)
 # _fly's parameters whose derivatives a flight carries: v⁻ and the levels (the motion is
 # linear in them), the touch time t0 (the motion from a later start), and the matrix's
 TANGENT_PARAMS = (0, 1, 2, T0_PARAM, 5, LAG_PARAM, BEFORE_PARAM, AFTER_PARAM)
-TOUCH_PINNED = 1e-3  # a fitted touch this close to its interval's earlier end (a share of it) sits on it
+TOUCH_PINNED = 1e-3  # a fitted touch this close to an end of its sample interval (a share of it) sits on it
 FILTER_X = 4  # the sensor's low-pass constant's place in fit_pulse's x (τ/h), which _fly does not see
 
 
