@@ -128,7 +128,7 @@ def vehicle_file(vehicle, i: int, seed: int):
     random stream."""
     import dataclasses
 
-    from inspectfly_logs.analysis.estimate import ACTUATOR_LAG_SIGMA_LN_FILE
+    from inspectfly_logs.analysis.pulse_fit import ACTUATOR_LAG_SIGMA_LN_FILE
 
     rng = np.random.default_rng([seed, i, 17])
     lag = vehicle.vehicle.actuator_lag_s * math.exp(rng.normal(0.0, ACTUATOR_LAG_SIGMA_LN_FILE))

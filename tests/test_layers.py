@@ -58,6 +58,24 @@ def test_a_pure_layer_imports_nothing_above_it(layer: str) -> None:
     assert not wrong, "\n".join(wrong)
 
 
+#: The analysis' modules, each importing only those before it: the numerics under the
+#: estimates (the pulse fit, then the velocity fit on its force) never reach up to them.
+ANALYSIS_ORDER = ("segment", "imu", "uncertainty", "pulse_fit", "velocity_fit", "contact_metrics", "actuator",
+                  "estimate", "classify", "analyze")
+
+
+def test_the_analysis_modules_import_one_way() -> None:
+    files = {path.stem: path for path in (PACKAGE / "analysis").glob("*.py") if path.stem != "__init__"}
+    assert sorted(files) == sorted(ANALYSIS_ORDER), "a new analysis module: give it its place in ANALYSIS_ORDER"
+    wrong = []
+    for rank, name in enumerate(ANALYSIS_ORDER):
+        for target in _imports(files[name], f"inspectfly_logs.analysis.{name}"):
+            parts = target.split(".")
+            if len(parts) > 2 and parts[1] == "analysis" and parts[2] in ANALYSIS_ORDER[rank:]:
+                wrong.append(f"analysis/{name}.py imports {target}")
+    assert not wrong, "\n".join(wrong)
+
+
 def test_the_checker_sees_lazy_imports(tmp_path: Path) -> None:
     """A function-level import of a forbidden layer is found (the test can fail)."""
     probe = tmp_path / "probe.py"

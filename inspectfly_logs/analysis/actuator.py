@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..flight import Signal
-from .estimate import MAX_ACTUATOR_LAG_S, MIN_ACTUATOR_LAG_S, Thrust, VehicleModel
+from .pulse_fit import MAX_ACTUATOR_LAG_S, MIN_ACTUATOR_LAG_S, Thrust, VehicleModel
 from .segment import Segmentation
 
 LAGS_S = np.arange(0.002, 0.0405, 0.001)  # the grid searched: physics.md's 5–20 ms and beyond

@@ -15,28 +15,22 @@ from ..flight import Flight, Signal
 from ..parallel import fork_map
 from .actuator import CommandOffset, LagEstimate, actuator_lag_from_log, combined_lag, command_offset
 from .classify import Classification, classify
+from .contact_metrics import ContactMetrics, contact_metrics, controller_desired_force
 from .estimate import (
-    ACTUATOR_LAG_SIGMA_LN,
-    ACTUATOR_LAG_SIGMA_LN_FILE,
-    FORCE_GAIN_SIGMA_FILE,
     MIN_SAMPLES,
     NUMERIC_ERRORS,
-    ContactMetrics,
-    Estimate,
     PulseEstimate,
     SurfaceEstimate,
-    VehicleModel,
-    VelocityLag,
     combine_surface,
-    contact_metrics,
-    controller_desired_force,
     estimate_pulse,
     failed_estimate,
-    pooled_velocity_lag,
     surface_relaxing,
 )
 from .imu import seen_thrust
+from .pulse_fit import ACTUATOR_LAG_SIGMA_LN, ACTUATOR_LAG_SIGMA_LN_FILE, FORCE_GAIN_SIGMA_FILE, VehicleModel
 from .segment import Segmentation, SegmentParams, segment
+from .uncertainty import Estimate
+from .velocity_fit import VelocityLag, pooled_velocity_lag
 
 
 @dataclass
@@ -116,7 +110,7 @@ def estimate_pulses(flight: Flight, seg: Segmentation, model: VehicleModel
     for index in indices:  # in order: a touch's relaxation comes from the one before, as fitted again
         if surface_relaxing(done, index, model.mass, seg.noise_n) is not None:
             done[index] = _estimate((flight, seg, model, None, done), index)
-    lag = pooled_velocity_lag(done)
+    lag = pooled_velocity_lag(e.velocity_fit for e in done)
     measured = None
     if lag is not None:
         try:

@@ -20,7 +20,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..analysis.classify import COR_SIGMA_FLOOR, LOG_K_SIGMA_FLOOR, classify
-from ..analysis.estimate import Estimate, SurfaceEstimate
+from ..analysis.estimate import SurfaceEstimate
+from ..analysis.uncertainty import Estimate
 from ..config.materials import Material
 from . import summary as sm
 

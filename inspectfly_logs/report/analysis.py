@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any, Required, TypedDict
 
 from ..analysis.analyze import Analysis
-from ..analysis.estimate import Estimate, PulseEstimate
+from ..analysis.estimate import PulseEstimate
+from ..analysis.uncertainty import Estimate
 from ..io.atomic import atomic_write_text
 
 SCHEMA_VERSION = "1"

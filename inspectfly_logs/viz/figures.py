@@ -16,7 +16,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..analysis.analyze import Analysis
-from ..analysis.estimate import fitted_force
+from ..analysis.pulse_fit import fitted_force
 from ..io.atomic import atomic_write
 from ..parallel import fork_map
 from ..report.analysis import PhaseRow, Report, pulse_summary, verdict_text
@@ -105,7 +105,7 @@ def impact_figure(an: Analysis, report: Report, k: int, path: Path) -> Path:
     sel = (seg.t >= lo) & (seg.t <= hi)
     ax_f.plot(seg.t[sel], seg.corrected[sel], ".-", color="#1f77b4", ms=3, lw=0.7, label="measured")
     for b, p in enumerate(imp):
-        fitted = fitted_force(seg, p)
+        fitted = fitted_force(seg, p.pulse, p.fit)
         if fitted is not None:
             ax_f.plot(*fitted, color="#d62728", lw=1.4, label="fitted model" if b == 0 else None)
         for ax in (ax_f, ax_v):

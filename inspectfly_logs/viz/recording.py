@@ -35,7 +35,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ..analysis.analyze import Analysis
-from ..analysis.estimate import fitted_force
+from ..analysis.pulse_fit import fitted_force
 from ..flight import STATE_NAMES, Signal
 from ..report.analysis import Report, pulse_summary, verdict_text
 from . import check_display, check_rrd_target
@@ -196,7 +196,7 @@ def _log_impacts(w: _Writer, an: Analysis, report: Report) -> None:
             i_peak = p.pulse.i0 + int(np.argmax(seg.corrected[p.pulse.i0 : p.pulse.i1 + 1]))
             peaks.append(float(seg.t[i_peak]))
             peak_values.append(float(seg.corrected[i_peak]))
-            fitted = fitted_force(seg, p)
+            fitted = fitted_force(seg, p.pulse, p.fit)
             if fitted is not None:
                 model_t.append(fitted[0])
                 model_f.append(fitted[1])

@@ -11,7 +11,7 @@ from analysis_helpers import simulated
 
 from inspectfly_logs.analysis.actuator import MISFIT_SIGMA_LN, LagEstimate, actuator_lag_from_log, combined_lag
 from inspectfly_logs.analysis.analyze import analyze_flight
-from inspectfly_logs.analysis.estimate import ACTUATOR_LAG_SIGMA_LN
+from inspectfly_logs.analysis.pulse_fit import ACTUATOR_LAG_SIGMA_LN
 from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.report.analysis import build_report
 

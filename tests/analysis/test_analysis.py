@@ -125,7 +125,7 @@ def test_a_vehicle_file_is_trusted_only_for_the_values_it_sets():
     to the defaults' 10 ms and 2 N at a file's ±15%, a flight with another controller's
     were fitted to the wrong ones. A scenario (the simulator's, or the file `sim`
     writes) sets them all."""
-    from inspectfly_logs.analysis.estimate import (
+    from inspectfly_logs.analysis.pulse_fit import (
         ACTUATOR_LAG_SIGMA_LN,
         ACTUATOR_LAG_SIGMA_LN_FILE,
         FORCE_GAIN_SIGMA_FILE,

@@ -3,7 +3,8 @@ import math
 import pytest
 
 from inspectfly_logs.analysis.classify import classify
-from inspectfly_logs.analysis.estimate import Estimate, SurfaceEstimate
+from inspectfly_logs.analysis.estimate import SurfaceEstimate
+from inspectfly_logs.analysis.uncertainty import Estimate
 from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.errors import UsageError
 

@@ -276,7 +276,7 @@ def test_a_vehicle_file_without_its_controller_leaves_f_d_to_the_log():
 
 def test_a_tare_that_would_hold_a_touch_is_not_used():
     """A log that begins in contact: its first 0.1 s is no tare; the contact's own median."""
-    from inspectfly_logs.analysis.estimate import controller_desired_force
+    from inspectfly_logs.analysis.contact_metrics import controller_desired_force
 
     res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
     seg = an.segmentation
@@ -287,7 +287,7 @@ def test_a_tare_that_would_hold_a_touch_is_not_used():
 
 
 def test_a_contact_that_never_steadies_has_no_mean_or_error():
-    from inspectfly_logs.analysis.estimate import contact_metrics
+    from inspectfly_logs.analysis.contact_metrics import contact_metrics
 
     res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
     cm = contact_metrics(an.segmentation, an.contacts[0].span, (50.0, "a test"))  # a force it never reaches
@@ -364,7 +364,7 @@ def test_a_fit_run_to_its_damping_bound_gives_no_numbers():
     """Held on concrete in contact mode without a command, the guessed thrust cannot fit
     the pulse and the damping runs to zero: the pulse's K_t, e_s and CoR are null with
     the reason, never numbers with intervals that mean nothing."""
-    from inspectfly_logs.analysis.estimate import ZETA_BOUNDS
+    from inspectfly_logs.analysis.pulse_fit import ZETA_BOUNDS
 
     for seed in range(3):
         res = simulated({"surface": {"material": "concrete"}, "flight": {"seed": seed, "mode": "contact"},
@@ -493,7 +493,8 @@ def test_the_push_before_a_touch_is_read_past_the_feed_forwards_tail():
     there through the actuator lag to the approach law's 2 N. A line through the
     velocity gives the mean push over its span (here 9.0 N for 2.6 N); with the tail's
     own column, the push at the touch."""
-    from inspectfly_logs.analysis.estimate import VehicleModel, thrust_before
+    from inspectfly_logs.analysis.pulse_fit import VehicleModel
+    from inspectfly_logs.analysis.velocity_fit import thrust_before
 
     vm = VehicleModel(mass=2.88, tool_stiffness=9.5e4, drag=0.0, actuator_lag=0.01)
     t_law, t_onset = 0.0, 0.031
@@ -517,7 +518,8 @@ def test_a_slow_velocity_estimator_still_tells_the_push_before_a_touch():
     """At 50 Hz there are three samples in the 60 ms before a touch, too few for a line:
     the line spans six of the estimator's intervals instead (sweep flight 45: no line,
     and a push of 8.8 N fitted for 0.7 N)."""
-    from inspectfly_logs.analysis.estimate import VehicleModel, thrust_before
+    from inspectfly_logs.analysis.pulse_fit import VehicleModel
+    from inspectfly_logs.analysis.velocity_fit import thrust_before
 
     vm = VehicleModel(mass=2.0, tool_stiffness=2e4, drag=0.0, actuator_lag=0.01)
     vel = _velocity(np.arange(0.0, 1.0, 0.02), lambda x: np.full_like(x, 0.7), vm.mass)
@@ -575,7 +577,7 @@ def test_a_touch_soon_after_another_fits_the_velocity_from_when_its_push_set_in(
 
 def test_the_impact_window_is_read_off_the_logged_state():
     """Its exit less its entry: the state topic's own delay cancels."""
-    from inspectfly_logs.analysis.estimate import impact_window
+    from inspectfly_logs.analysis.pulse_fit import impact_window
     from inspectfly_logs.flight import Signal
 
     t = np.arange(0.0, 1.0, 0.002) + 0.006  # a 6 ms delay on every message
@@ -620,7 +622,7 @@ def test_the_state_after_the_impact_window_is_the_one_the_controller_ran():
     """The logged state a tick and a half after `impact` ends: a `contact` without a task
     time lasts one tick before `retreat` (physics.md §4), and the retreat law is the one
     that pushes."""
-    from inspectfly_logs.analysis.estimate import _impact_exit
+    from inspectfly_logs.analysis.pulse_fit import impact_exit
     from inspectfly_logs.flight import ControllerState, Signal
 
     t = np.arange(0.0, 1.5, 0.002)
@@ -629,13 +631,13 @@ def test_the_state_after_the_impact_window_is_the_one_the_controller_ran():
         codes = np.select([t < 1.0, t < 1.03, t < contact_until], [1, 2, 3], 4)
         return Signal(np.rint(t * 1e9).astype(np.int64), codes.astype(np.uint8), "", "state")
 
-    window, after = _impact_exit(states(1.032), 1.0, 0.002)
+    window, after = impact_exit(states(1.032), 1.0, 0.002)
     assert window == pytest.approx(0.03, abs=1e-9) and after == ControllerState.RETREAT
-    assert _impact_exit(states(1.4), 1.0, 0.002)[1] == ControllerState.CONTACT
-    assert _impact_exit(states(1.4), 0.5, 0.002) is None  # no impact near that onset
+    assert impact_exit(states(1.4), 1.0, 0.002)[1] == ControllerState.CONTACT
+    assert impact_exit(states(1.4), 0.5, 0.002) is None  # no impact near that onset
     ended = states(1.032)
     ended = Signal(ended.t_ns[ended.t < 1.031], ended.values[ended.t < 1.031], "", "state")
-    assert _impact_exit(ended, 1.0, 0.002)[1] is None  # the log ends on the one tick of `contact`
+    assert impact_exit(ended, 1.0, 0.002)[1] is None  # the log ends on the one tick of `contact`
 
 
 def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocity():
@@ -660,19 +662,15 @@ def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocit
 def test_the_logs_velocity_lag_carries_its_uncertainty():
     """The pooled lag is an estimate: its σ (the pooled χ²'s curvature, never under the
     grid's step) is carried into v⁻ where the velocity drops fast after the touch."""
-    from inspectfly_logs.analysis.estimate import (
-        VELOCITY_LAG_SIGMA_FLOOR_S,
-        estimate_pulse,
-        fit_velocity,
-        pooled_velocity_lag,
-    )
+    from inspectfly_logs.analysis.estimate import estimate_pulse
+    from inspectfly_logs.analysis.velocity_fit import VELOCITY_LAG_SIGMA_FLOOR_S, fit_velocity, pooled_velocity_lag
 
     spec = {"surface": {"material": "drywall"}, "flight": {"seed": 12},
             "controller": {"approaches": 2, "hits_per_approach": 2, "hover_between_s": 0.6},
             "sensors": {"velocity_lag_s": 0.015}}
     res, an = sim_and_analyze(spec)
     first = [estimate_pulse(an.flight, an.segmentation, i, an.model) for i in range(len(an.pulses))]
-    pooled = pooled_velocity_lag(first)  # over the first pass's lag grids
+    pooled = pooled_velocity_lag(e.velocity_fit for e in first)  # over the first pass's lag grids
     assert pooled is not None and pooled.sigma >= VELOCITY_LAG_SIGMA_FLOOR_S
     assert abs(pooled.lag - 0.015) < 3 * pooled.sigma + 0.001
     est, vel = an.pulses[0], an.flight.get("velocity")
@@ -728,14 +726,14 @@ def test_a_pulses_own_velocity_lag_carries_its_uncertainty(monkeypatch):
     """With no log's lag (one pulse), the lag the pulse's own χ² picks is uncertain too,
     and its v⁻ carries that as it carries the log's: wider than with the lag taken as
     exact (three 200 Hz bounces of our simulator: v⁻ 1.3σ off, RMS, without it)."""
-    from inspectfly_logs.analysis import estimate
-    from inspectfly_logs.analysis.estimate import VELOCITY_LAGS, VelocityLag, best_lag, fit_velocity
+    from inspectfly_logs.analysis import velocity_fit
+    from inspectfly_logs.analysis.velocity_fit import VELOCITY_LAGS, VelocityLag, best_lag, fit_velocity
 
     res, an = sim_and_analyze({"surface": {"material": "drywall"}, "flight": {"seed": 1}})
     est, vel = an.pulses[0], an.flight.get("velocity")
     args = (vel, est.fit, an.model, None, est.t_onset - 0.3, est.t_separation + 0.3, VELOCITY_LAGS)
     carried = fit_velocity(*args)
-    monkeypatch.setattr(estimate, "lag_of", lambda lags, chi2: VelocityLag(best_lag(lags, chi2), 0.0))
+    monkeypatch.setattr(velocity_fit, "lag_of", lambda lags, chi2: VelocityLag(best_lag(lags, chi2), 0.0))
     exact = fit_velocity(*args)
     assert exact.v_in == carried.v_in and exact.lag == carried.lag
     assert carried.cov[0, 0] > 1.1 * exact.cov[0, 0]
@@ -760,7 +758,7 @@ def test_the_defaults_actuator_lag_range_bounds_its_share_of_an_interval():
     """The defaults' τ_a is a range (5–20 ms): its share of an error is uniform, whose
     95% half-width is 1.65 of its σ, not 1.96. Mixed with a Gaussian, the interval
     holds 95% of the sum's draws."""
-    from inspectfly_logs.analysis.estimate import Z95, Estimate, z95_bounded
+    from inspectfly_logs.analysis.uncertainty import Z95, Estimate, z95_bounded
 
     assert z95_bounded(0.0) == Z95
     assert z95_bounded(1.0) == pytest.approx(0.95 * np.sqrt(3.0), rel=1e-6)
@@ -778,7 +776,7 @@ def test_an_interval_takes_the_actuator_lag_as_bounded_only_from_the_defaults():
     """Sweep flight 128 (cardboard, no command): with the defaults' τ_a its K_t and
     e_s intervals, and the surface's over the pulses, take its share as the range's
     (narrower than Gaussian); from a vehicle file (±15%, a specification) as Gaussian."""
-    from inspectfly_logs.analysis.estimate import Z95
+    from inspectfly_logs.analysis.uncertainty import Z95
 
     res = simulated(SWEEP_FLIGHTS["128"])
     del res.flight.signals["command"]
@@ -914,7 +912,7 @@ def test_a_parameter_with_a_small_scale_keeps_its_variance():
     """The fits' parameters span twenty decades. On the raw normal matrix the
     pseudo-inverse cut a direction that was only small, not lost, and gave it no
     variance; with each parameter's scale taken out it is the inverse."""
-    from inspectfly_logs.analysis.estimate import normal_inverse
+    from inspectfly_logs.analysis.pulse_fit import normal_inverse
 
     rng = np.random.default_rng(4)
     jac = rng.normal(size=(40, 4)) * np.array([1e-2, 1.0, 3e4, 1e9])
@@ -950,10 +948,10 @@ def test_a_push_is_tried_once_from_the_best_start(monkeypatch):
     much again: 16.5 s against 11 s for one validation log). Sweep flight 248's
     contact-mode feed-forward is still found
     (`test_without_a_command_the_contact_law_follows_the_window`)."""
-    import inspectfly_logs.analysis.estimate as estimate
+    from inspectfly_logs.analysis import estimate, pulse_fit
 
     fits: list[list[float]] = []
-    real_fit, real_lsq = estimate.fit_pulse, estimate.least_squares
+    real_fit, real_lsq = estimate.fit_pulse, pulse_fit.least_squares
 
     def fit_pulse(*args, **kw):
         fits.append([])
@@ -964,7 +962,7 @@ def test_a_push_is_tried_once_from_the_best_start(monkeypatch):
         return real_lsq(fun, x0, *args, **kw)
 
     monkeypatch.setattr(estimate, "fit_pulse", fit_pulse)
-    monkeypatch.setattr(estimate, "least_squares", least_squares)
+    monkeypatch.setattr(pulse_fit, "least_squares", least_squares)
     monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
     res = simulated(SWEEP_FLIGHTS["248"])
     del res.flight.signals["command"]
@@ -1128,9 +1126,9 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
     its residuals jumped between x and x + 1e-8·v⁻)."""
     from scipy.optimize._numdiff import approx_derivative
 
-    from inspectfly_logs.analysis import estimate
+    from inspectfly_logs.analysis import pulse_fit
 
-    real = estimate.least_squares
+    real = pulse_fit.least_squares
     checked: list[float] = []
 
     def comparing(fun, x0, jac, bounds, **kwargs):
@@ -1142,7 +1140,7 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
         checked.append(float((np.abs(given - numeric).max(axis=0) / scale).max()))
         return res
 
-    monkeypatch.setattr(estimate, "least_squares", comparing)
+    monkeypatch.setattr(pulse_fit, "least_squares", comparing)
     monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
     res = simulated(SWEEP_FLIGHTS[flight] if flight in SWEEP_FLIGHTS else _foam_250(3))
     if not command:
@@ -1165,7 +1163,7 @@ def test_the_fits_land_where_scipys_least_squares_lands(monkeypatch, flight, com
     in another minimum, its cost 3% apart; the best of the starts is the same.)"""
     import scipy.optimize
 
-    from inspectfly_logs.analysis import estimate
+    from inspectfly_logs.analysis import pulse_fit
 
     def with_scipy(fun, x0, jac, bounds, **kwargs):
         return scipy.optimize.least_squares(fun, x0, jac=jac, bounds=bounds, x_scale="jac", **kwargs)
@@ -1174,7 +1172,7 @@ def test_the_fits_land_where_scipys_least_squares_lands(monkeypatch, flight, com
     if not command:
         res.flight.signals.pop("command")
     ours = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
-    monkeypatch.setattr(estimate, "least_squares", with_scipy)
+    monkeypatch.setattr(pulse_fit, "least_squares", with_scipy)
     theirs = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
     compared = 0
     for a, b in zip(ours.pulses, theirs.pulses, strict=True):
@@ -1196,21 +1194,21 @@ def test_a_fits_residuals_have_no_kink_where_its_separation_passes_a_filter_node
     sweep flight 215, concrete, no command) the residuals' slope along ln K_t changed
     by up to 20% within 3e-7 of it (27% as the sweep delivers it), and fits stopped
     there; now by under 1e-4."""
-    from inspectfly_logs.analysis import estimate
+    from inspectfly_logs.analysis import pulse_fit
 
-    real = estimate.least_squares
+    real = pulse_fit.least_squares
     bends: list[float] = []
 
     def probing(fun, x0, jac, bounds, **kwargs):
         res = real(fun, x0, jac, bounds, **kwargs)
-        if res.x[estimate.FILTER_X] > 0.05:  # a filter of a twentieth of a sample or more
+        if res.x[pulse_fit.FILTER_X] > 0.05:  # a filter of a twentieth of a sample or more
             h = 1e-7
             along = np.array([fun(res.x + k * h * np.eye(res.x.size)[0], tangents=False) for k in range(-3, 4)])
             slopes = np.diff(along, axis=0) / h
             bends.append(float(np.abs(np.diff(slopes, axis=0)).max() / np.abs(slopes).max()))
         return res
 
-    monkeypatch.setattr(estimate, "least_squares", probing)
+    monkeypatch.setattr(pulse_fit, "least_squares", probing)
     monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
     res = simulated(SWEEP_FLIGHTS["215-drawn"])
     del res.flight.signals["command"]
@@ -1286,7 +1284,7 @@ def test_the_logged_thrusts_move_with_the_actuator_lag_is_its_derivative(irregul
     ticks (the recurrence in one call) and on jittered ones."""
     import math
 
-    from inspectfly_logs.analysis.estimate import Thrust
+    from inspectfly_logs.analysis.pulse_fit import Thrust
     from inspectfly_logs.flight import Signal
 
     rng = np.random.default_rng(5)
@@ -1338,7 +1336,7 @@ def test_a_held_push_that_fits_a_damper_at_the_noise_tries_the_softer_starts():
     reached ζ's bound and the pulse had no estimate; with the vehicle file, ζ 3.8 gave
     e_s 0.016 in [0.003, 0.064]. The softer start's spring fits better (χ² 39.2 against
     42.5) and holds the truth either way."""
-    from inspectfly_logs.analysis.estimate import OVERDAMPED_ZETA
+    from inspectfly_logs.analysis.pulse_fit import OVERDAMPED_ZETA
 
     res = simulated(SWEEP_FLIGHTS["269-drawn"])
     truth = res.truth["surface"]["cor_surface"]
@@ -1380,7 +1378,7 @@ def test_the_sensor_filters_reach_is_what_the_samples_allow():
     linearised χ² along that line is nearly flat: the filter's σ came out 730 samples,
     and `K_t` [1e-17, 3e26] N/m, `e_s` [0, 1] for a fit within 0.5% and 0.02 of the
     truth. The filter and a delay differ at second order, which the samples see."""
-    from inspectfly_logs.analysis.estimate import FILTER_X
+    from inspectfly_logs.analysis.pulse_fit import FILTER_X
 
     res = simulated(SWEEP_FLIGHTS["12"])
     del res.flight.signals["command"]

@@ -10,9 +10,10 @@ import pytest
 from analysis_helpers import user_vehicle
 
 from inspectfly_logs.analysis.analyze import analyze_flight
-from inspectfly_logs.analysis.estimate import AFTER_TOUCH_S, imu_push_before
+from inspectfly_logs.analysis.estimate import AFTER_TOUCH_S
 from inspectfly_logs.analysis.imu import seen_thrust
 from inspectfly_logs.analysis.segment import SegmentParams, segment
+from inspectfly_logs.analysis.velocity_fit import imu_push_before
 from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.core.dynamics import V
 from inspectfly_logs.flight import Signal
