@@ -2,11 +2,24 @@
 
 from __future__ import annotations
 
+import json
 from functools import lru_cache
+from pathlib import Path
 
 from inspectfly_logs.analysis.analyze import Analysis, analyze_flight
 from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.sim import scenario_from_dict, simulate
+
+# Flights of the accuracy sweep (benchmarks/accuracy.py, seed 2026), by number, as drawn
+# before it drew the impact window (the controller's default 30 ms); "-drawn" ones as
+# `--drawn-impact-window` draws them.
+SWEEP_FLIGHTS = json.loads((Path(__file__).parent / "analysis" / "sweep_flights.json").read_text())
+
+
+def foam_250(seed: int) -> dict:
+    """Foam at a 250 Hz force sensor (200 Hz velocity): a 100 ms pulse, three impact windows long."""
+    return {"surface": {"material": "foam"}, "flight": {"seed": seed},
+            "sensors": {"force_rate_hz": 250.0, "velocity_rate_hz": 200.0}}
 
 
 def simulated(spec: dict):
@@ -25,8 +38,6 @@ def user_vehicle(res):
 
 @lru_cache(maxsize=32)
 def _cached(key: str):
-    import json
-
     spec = json.loads(key)
     res = simulated(spec)
     an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
@@ -34,6 +45,4 @@ def _cached(key: str):
 
 
 def sim_and_analyze(spec: dict) -> tuple[object, Analysis]:
-    import json
-
     return _cached(json.dumps(spec, sort_keys=True))

@@ -1,22 +1,15 @@
 """Estimators on simulated impacts with known truth."""
 
-import json
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
-from analysis_helpers import sim_and_analyze, simulated, user_vehicle
+from analysis_helpers import SWEEP_FLIGHTS, foam_250, sim_and_analyze, simulated, user_vehicle
 
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
 from inspectfly_logs.core.dynamics import U
 from inspectfly_logs.core.sensor import first_order
-
-# Flights of the accuracy sweep (benchmarks/accuracy.py, seed 2026), by number, as drawn
-# before it drew the impact window (the controller's default 30 ms); "-drawn" ones as
-# `--drawn-impact-window` draws them.
-SWEEP_FLIGHTS = json.loads((Path(__file__).parent / "sweep_flights.json").read_text())
 
 
 def _check_pulse(est, truth, tol_cor=0.03, tol_es=0.03, tol_k=0.05):
@@ -221,79 +214,6 @@ def test_each_estimator_is_guarded(monkeypatch):
     assert an.impacts  # the impacts are still there, with null estimates
 
 
-def test_a_contacts_force_error_covers_its_steady_part_only():
-    """physics.md §3: the impact's transient is not a tracking error; over the whole
-    contact the RMS was ten times the steady one."""
-    res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
-    cm, tc = an.contacts[0], res.truth["contacts"][0]
-    assert cm.t_steady is not None and cm.t_steady > cm.span.t_start
-    assert cm.mean_force_n == pytest.approx(tc["mean_force_n"], rel=0.03)
-    noisy_truth = np.hypot(tc["force_error_rms_n"], cm.noise_floor_n)  # the truth is noise-free
-    assert cm.force_error_rms_n == pytest.approx(noisy_truth, rel=0.3)
-    seg = an.segmentation
-    whole = seg.corrected[(seg.t >= cm.span.t_start) & (seg.t <= cm.span.t_end)]
-    assert np.sqrt(np.mean((whole - cm.desired_force_n) ** 2)) > 3 * cm.force_error_rms_n
-    # Nor the retreat's unloading: it ends where the force leaves the band for the last
-    # time (to the contact's end, the RMS was 1.6 times the steady one here, and twice
-    # the truth's on the validation flights).
-    assert cm.span.t_end - 0.05 < cm.t_unsteady < cm.span.t_end
-    to_end = seg.corrected[(seg.t >= cm.t_steady) & (seg.t <= cm.span.t_end)]
-    assert np.sqrt(np.mean((to_end - cm.desired_force_n) ** 2)) > 1.3 * cm.force_error_rms_n
-
-
-def test_without_a_vehicle_file_the_contacts_error_is_about_the_f_d_the_controller_held():
-    """The force loop holds the force it sees (the raw sample less the tare of the
-    flight's first 0.1 s) at `F_d`; with the sensor's bias drifting, the true force sits
-    off `F_d`, and that offset is a tracking error. About the contact's own median it
-    was lost: here the RMS came out a third of the truth's (0.022 N for 0.067)."""
-    spec = {"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 5},
-            "sensors": {"force_drift_n_per_s": 0.015, "force_noise_n": 0.01}}
-    res = simulated(spec)
-    an = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=False)
-    cm, tc = an.contacts[0], res.truth["contacts"][0]
-    assert "controller saw" in cm.desired_from
-    assert cm.desired_force_n == pytest.approx(res.scenario.vehicle.controller.desired_force_n, abs=0.02)
-    noisy_truth = np.hypot(tc["force_error_rms_n"], cm.noise_floor_n)  # the truth is noise-free
-    assert cm.force_error_rms_n == pytest.approx(noisy_truth, rel=0.3)
-
-
-def test_a_vehicle_file_without_its_controller_leaves_f_d_to_the_log():
-    """A file of the vehicle alone (mass, tool spring) does not give `F_d`: the
-    defaults' 2 N is not this controller's 3 N, and about 2 N its contact never became
-    steady: no mean force, no error."""
-    from inspectfly_logs.config.params import Vehicle, vehicle_from_dict
-
-    res = simulated({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3},
-                     "controller": {"desired_force_n": 3.0}})
-    v = res.scenario.vehicle.vehicle
-    vehicle = vehicle_from_dict({"vehicle": {"mass_kg": v.mass_kg, "tool_stiffness_n_per_m": v.tool_stiffness_n_per_m}},
-                                source="vehicle.toml", base=Vehicle())
-    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=True)
-    cm = an.contacts[0]
-    assert "controller saw" in cm.desired_from
-    assert cm.desired_force_n == pytest.approx(res.scenario.vehicle.controller.desired_force_n, abs=0.05)
-
-
-def test_a_tare_that_would_hold_a_touch_is_not_used():
-    """A log that begins in contact: its first 0.1 s is no tare; the contact's own median."""
-    from inspectfly_logs.analysis.contact_metrics import controller_desired_force
-
-    res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
-    seg = an.segmentation
-    assert controller_desired_force(seg) is not None
-    t_from = seg.pulses[0].t_onset - 0.05
-    late = replace(seg, t=seg.t[seg.t >= t_from], force=seg.force[seg.t >= t_from])
-    assert controller_desired_force(late) is None
-
-
-def test_a_contact_that_never_steadies_has_no_mean_or_error():
-    from inspectfly_logs.analysis.contact_metrics import contact_metrics
-
-    res, an = sim_and_analyze({"surface": {"material": "cardboard"}, "flight": {"mode": "contact", "seed": 3}})
-    cm = contact_metrics(an.segmentation, an.contacts[0].span, (50.0, "a test"))  # a force it never reaches
-    assert cm.mean_force_n is None and cm.force_error_rms_n is None and cm.time_to_steady_s is None
-
-
 @pytest.mark.parametrize("material", ["concrete", "drywall"])
 def test_a_low_passed_sensor_at_a_high_rate(material):
     """A sensor filters the continuous force: the touch's force step shows in the first
@@ -323,24 +243,6 @@ def test_a_short_stiff_pulse_through_a_low_pass_fits_to_its_noise():
     assert est.fit.lowpass_tau_s == pytest.approx(1 / (2 * np.pi * 379.0), rel=0.03)
     assert est.fit.zeta == pytest.approx(surface["damping_ratio"], rel=0.02)
     assert est.cor_surface.value == pytest.approx(surface["cor_surface"], abs=0.002)
-
-
-def test_a_touch_on_its_intervals_earlier_end_is_looked_for_before_it():
-    """Drawn-window sweep flight 215: concrete chatter (1 cm/s touches under a 2 N push)
-    through a 365 Hz filter at 1.5 kHz. A small pulse's first clear sample comes late, and
-    the starts' sample intervals end a sample or two before it: fits at the noise stopped
-    with the touch on their interval's earlier end, 0.4–0.5 of a sample late, and made
-    up for it with a faster v⁻ and more damping. Now the interval before is fitted too,
-    from that fit."""
-    res = simulated(SWEEP_FLIGHTS["215-drawn"])
-    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
-    period = 1.0 / SWEEP_FLIGHTS["215-drawn"]["sensors"]["force_rate_hz"]
-    e_s = res.truth["surface"]["cor_surface"]
-    for onset, e_s_before in ((3.741, 0.8948), (9.107, 0.8999)):
-        est = next(p for p in an.pulses if abs(p.t_onset - onset) < 0.002)
-        truth = min(res.truth["pulses"], key=lambda q: abs(q["t_onset"] - onset))
-        assert abs(est.fit.t0 - truth["t_onset"]) < 0.15 * period  # (0.48 and 0.38 of a sample late)
-        assert abs(est.cor_surface.value - e_s) < abs(e_s_before - e_s) - 0.005
 
 
 def test_without_command_the_velocity_lag_is_the_logs():
@@ -478,55 +380,6 @@ def test_a_quick_touch_whose_push_is_untold_weighs_in_the_fit_without_it():
         assert value.ci[0] <= truth <= value.ci[1]
 
 
-def _velocity(t: np.ndarray, push, mass: float):
-    """A velocity signal from rest at t[0], the push integrated finely (no drag)."""
-    from inspectfly_logs.flight import Signal
-
-    fine = np.linspace(t[0], t[-1], 200001)
-    v = np.concatenate([[0.0], np.cumsum(0.5 * (push(fine[1:]) + push(fine[:-1])) * np.diff(fine))]) / mass
-    return Signal(np.round(t * 1e9).astype(np.int64), np.interp(t, fine, v), "", "velocity")
-
-
-def test_the_push_before_a_touch_is_read_past_the_feed_forwards_tail():
-    """As on sweep flight 235's third bounces: the touch before held 15 N of feed-forward
-    until its impact window's end, 31 ms before this touch, and the thrust fell from
-    there through the actuator lag to the approach law's 2 N. A line through the
-    velocity gives the mean push over its span (here 9.0 N for 2.6 N); with the tail's
-    own column, the push at the touch."""
-    from inspectfly_logs.analysis.pulse_fit import VehicleModel
-    from inspectfly_logs.analysis.velocity_fit import thrust_before
-
-    vm = VehicleModel(mass=2.88, tool_stiffness=9.5e4, drag=0.0, actuator_lag=0.01)
-    t_law, t_onset = 0.0, 0.031
-
-    def push(x):
-        return np.where(x < t_law, 15.0, 2.0 + 13.0 * np.exp(-(x - t_law) / vm.actuator_lag))
-
-    vel = _velocity(np.arange(-0.1, 0.05, 1 / 186.0), push, vm.mass)
-    at_touch = float(push(np.array(t_onset)))
-    mean, sigma = thrust_before(vel, t_onset, t_law - 0.02, vm, 0.0, t_law)
-    assert mean == pytest.approx(at_touch, abs=0.15) and sigma < 2.0  # the defaults' τ_a: ±40%
-    _, known = thrust_before(vel, t_onset, t_law - 0.02, replace(vm, actuator_lag_sigma=0.15), 0.0, t_law)
-    assert known < 0.6 * sigma
-    line, _ = thrust_before(vel, t_onset, t_law - 0.02, vm, 0.0)
-    assert line > at_touch + 3.0  # the mean over the span, the tail's in it
-    steady, _ = thrust_before(vel, t_onset, t_law - 0.02, vm, 0.0, t_onset + 0.01)  # still in the window
-    assert steady == pytest.approx(line)
-
-
-def test_a_slow_velocity_estimator_still_tells_the_push_before_a_touch():
-    """At 50 Hz there are three samples in the 60 ms before a touch, too few for a line:
-    the line spans six of the estimator's intervals instead (sweep flight 45: no line,
-    and a push of 8.8 N fitted for 0.7 N)."""
-    from inspectfly_logs.analysis.pulse_fit import VehicleModel
-    from inspectfly_logs.analysis.velocity_fit import thrust_before
-
-    vm = VehicleModel(mass=2.0, tool_stiffness=2e4, drag=0.0, actuator_lag=0.01)
-    vel = _velocity(np.arange(0.0, 1.0, 0.02), lambda x: np.full_like(x, 0.7), vm.mass)
-    mean, sigma = thrust_before(vel, 0.9, 0.5, vm, 0.0)
-    assert mean == pytest.approx(0.7, abs=0.01) and sigma < 0.05
-
-
 def test_a_third_bounce_takes_its_push_at_the_logs_velocity_lag():
     """Sweep flight 235 (concrete, contact mode, the impact window drawn), no command or
     vehicle file: each approach bounces three times, the third 33 ms after the second's
@@ -575,25 +428,6 @@ def test_a_touch_soon_after_another_fits_the_velocity_from_when_its_push_set_in(
     assert third.cor.value == pytest.approx(truth["cor"], abs=0.15)
 
 
-def test_the_impact_window_is_read_off_the_logged_state():
-    """Its exit less its entry: the state topic's own delay cancels."""
-    from inspectfly_logs.analysis.pulse_fit import impact_window
-    from inspectfly_logs.flight import Signal
-
-    t = np.arange(0.0, 1.0, 0.002) + 0.006  # a 6 ms delay on every message
-    codes = np.where((t >= 0.506) & (t < 0.626), 2, 1)
-    state = Signal(np.round(t * 1e9).astype(np.int64), codes, "", "state")
-    assert impact_window(state, 0.502, 0.03) == pytest.approx(0.12, abs=1e-9)
-    assert impact_window(state, 0.2, 0.03) == 0.03  # no entry near that onset: the vehicle's
-    assert impact_window(None, 0.502, 0.03) == 0.03
-
-
-def _foam_250(seed: int) -> dict:
-    """Foam at a 250 Hz force sensor (200 Hz velocity): a 100 ms pulse, three impact windows long."""
-    return {"surface": {"material": "foam"}, "flight": {"seed": seed},
-            "sensors": {"force_rate_hz": 250.0, "velocity_rate_hz": 200.0}}
-
-
 def test_after_the_window_the_approach_law_starts_from_the_velocity_the_controller_saw():
     """250 Hz foam without a command, seed 5: after the 30 ms window the controller runs
     `retreat` (the logged state says so), whose first command is K_pv·(v_ref − v) at
@@ -603,7 +437,7 @@ def test_after_the_window_the_approach_law_starts_from_the_velocity_the_controll
     K_pv and v_ref, ±15% each from its file), the level comes within 0.6 N and K_t and
     the CoR hold the truth. Without the state the law is not told (approach or
     retreat) and the level stays free."""
-    res = simulated(_foam_250(5))
+    res = simulated(foam_250(5))
     command = res.flight.signals.pop("command")
     an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
     est, fit = an.pulses[0], an.pulses[0].fit
@@ -618,28 +452,6 @@ def test_after_the_window_the_approach_law_starts_from_the_velocity_the_controll
     assert abs(free.preload[2] - after) > abs(fit.preload[2] - after) + 0.2
 
 
-def test_the_state_after_the_impact_window_is_the_one_the_controller_ran():
-    """The logged state a tick and a half after `impact` ends: a `contact` without a task
-    time lasts one tick before `retreat` (physics.md §4), and the retreat law is the one
-    that pushes."""
-    from inspectfly_logs.analysis.pulse_fit import impact_exit
-    from inspectfly_logs.flight import ControllerState, Signal
-
-    t = np.arange(0.0, 1.5, 0.002)
-
-    def states(contact_until: float) -> Signal:
-        codes = np.select([t < 1.0, t < 1.03, t < contact_until], [1, 2, 3], 4)
-        return Signal(np.rint(t * 1e9).astype(np.int64), codes.astype(np.uint8), "", "state")
-
-    window, after = impact_exit(states(1.032), 1.0, 0.002)
-    assert window == pytest.approx(0.03, abs=1e-9) and after == ControllerState.RETREAT
-    assert impact_exit(states(1.4), 1.0, 0.002)[1] == ControllerState.CONTACT
-    assert impact_exit(states(1.4), 0.5, 0.002) is None  # no impact near that onset
-    ended = states(1.032)
-    ended = Signal(ended.t_ns[ended.t < 1.031], ended.values[ended.t < 1.031], "", "state")
-    assert impact_exit(ended, 1.0, 0.002)[1] is None  # the log ends on the one tick of `contact`
-
-
 def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocity():
     """A 250 Hz sensor on foam, no command: the free thrust trades the pulse's scale
     against its shape, so the fit alone knows v⁻ and Δv to ±50% but their ratio to a
@@ -650,93 +462,13 @@ def test_without_a_command_the_velocity_updates_the_pulse_fits_change_of_velocit
     unknown gain is carried in by secants to both sides: the one to +1σ alone gave
     seeds 4 and 5 intervals of ±0.009 and ±0.020 that missed errors of 0.015 and 0.034.)"""
     for seed in (3, 4, 5):
-        res = simulated(_foam_250(seed))
+        res = simulated(foam_250(seed))
         del res.flight.signals["command"]
         an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
         est, truth = an.pulses[0], res.truth["pulses"][0]["cor"]
         half = 0.5 * (est.cor.ci[1] - est.cor.ci[0])
         assert abs(est.cor.value - truth) < 0.04 and half < 0.1  # not the ±5 of Δv alone
         assert est.cor.ci[0] <= truth <= est.cor.ci[1]
-
-
-def test_the_logs_velocity_lag_carries_its_uncertainty():
-    """The pooled lag is an estimate: its σ (the pooled χ²'s curvature, never under the
-    grid's step) is carried into v⁻ where the velocity drops fast after the touch."""
-    from inspectfly_logs.analysis.estimate import estimate_pulse
-    from inspectfly_logs.analysis.velocity_fit import VELOCITY_LAG_SIGMA_FLOOR_S, fit_velocity, pooled_velocity_lag
-
-    spec = {"surface": {"material": "drywall"}, "flight": {"seed": 12},
-            "controller": {"approaches": 2, "hits_per_approach": 2, "hover_between_s": 0.6},
-            "sensors": {"velocity_lag_s": 0.015}}
-    res, an = sim_and_analyze(spec)
-    first = [estimate_pulse(an.flight, an.segmentation, i, an.model) for i in range(len(an.pulses))]
-    pooled = pooled_velocity_lag(e.velocity_fit for e in first)  # over the first pass's lag grids
-    assert pooled is not None and pooled.sigma >= VELOCITY_LAG_SIGMA_FLOOR_S
-    assert abs(pooled.lag - 0.015) < 3 * pooled.sigma + 0.001
-    est, vel = an.pulses[0], an.flight.get("velocity")
-    args = (vel, est.fit, an.model, None, est.t_onset - 0.3, est.t_separation + 0.3, np.array([pooled.lag]))
-    held, carried = fit_velocity(*args), fit_velocity(*args, lag_sigma=0.002)
-    assert carried.v_in == held.v_in and carried.cov[0, 0] > held.cov[0, 0]
-
-
-def _velocity_z(spec: dict, keep_command: bool = True) -> list[tuple[bool, float, float]]:
-    """Each pulse's (held, velocity fit's v⁻ less the truth's in its σ, the fit's RMS residual)."""
-    res = simulated(spec)
-    if not keep_command:
-        del res.flight.signals["command"]
-    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
-    out = []
-    for est in an.pulses:
-        truth = min(res.truth["pulses"], key=lambda p: abs(p["t_onset"] - est.t_onset))
-        fit = est.velocity_fit
-        if fit is not None and abs(truth["t_onset"] - est.t_onset) < 0.01:
-            out.append((est.pulse.held, (fit.v_in - truth["approach_velocity_mps"]) / np.sqrt(fit.cov[0, 0]), fit.rms))
-    return out
-
-
-def test_a_held_contacts_velocity_fit_holds_the_contact_force():
-    """A held contact's velocity was fitted with the contact force left out after the
-    touch (its fit never separates) and over the whole contact: on cardboard with a
-    command its v⁻ lay 18σ from the truth, RMS (validation log_019's held foam, 34σ).
-    Now the force is in, as far as the force fit saw it."""
-    held = []
-    for seed in (0, 1, 2):
-        spec = {"surface": {"material": "cardboard"}, "flight": {"seed": seed, "mode": "contact"},
-                "disturbance": {"sigma_n": 0.12, "tau_s": 0.5}, "sensors": {"velocity_rate_hz": 200.0}}
-        held += [(z, rms) for is_held, z, rms in _velocity_z(spec) if is_held]
-    assert len(held) == 3
-    assert all(abs(z) < 5.0 for z, _ in held)
-    assert all(rms < 2 * 0.005 for _, rms in held)  # the model fits: the residual is the sensor's noise
-
-
-def test_the_velocity_fit_carries_the_disturbances_drift():
-    """The slow disturbance (σ 0.12 N, 0.5 s) drifts over the velocity fit's 0.3 s before
-    and after a bounce; fitted as a constant, drywall bounces with a command had their v⁻
-    4σ from the truth, RMS. With its drift (held to DISTURBANCE_PRIOR_N over the window)
-    and the pulse's own lag's σ: 1.7σ."""
-    z = []
-    for seed in (0, 1, 2):
-        spec = {"surface": {"material": "drywall"}, "flight": {"seed": seed},
-                "disturbance": {"sigma_n": 0.12, "tau_s": 0.5}, "sensors": {"velocity_rate_hz": 200.0}}
-        z += [zi for _, zi, _ in _velocity_z(spec)]
-    assert len(z) == 3 and float(np.sqrt(np.mean(np.square(z)))) < 2.5
-
-
-def test_a_pulses_own_velocity_lag_carries_its_uncertainty(monkeypatch):
-    """With no log's lag (one pulse), the lag the pulse's own χ² picks is uncertain too,
-    and its v⁻ carries that as it carries the log's: wider than with the lag taken as
-    exact (three 200 Hz bounces of our simulator: v⁻ 1.3σ off, RMS, without it)."""
-    from inspectfly_logs.analysis import velocity_fit
-    from inspectfly_logs.analysis.velocity_fit import VELOCITY_LAGS, VelocityLag, best_lag, fit_velocity
-
-    res, an = sim_and_analyze({"surface": {"material": "drywall"}, "flight": {"seed": 1}})
-    est, vel = an.pulses[0], an.flight.get("velocity")
-    args = (vel, est.fit, an.model, None, est.t_onset - 0.3, est.t_separation + 0.3, VELOCITY_LAGS)
-    carried = fit_velocity(*args)
-    monkeypatch.setattr(velocity_fit, "lag_of", lambda lags, chi2: VelocityLag(best_lag(lags, chi2), 0.0))
-    exact = fit_velocity(*args)
-    assert exact.v_in == carried.v_in and exact.lag == carried.lag
-    assert carried.cov[0, 0] > 1.1 * exact.cov[0, 0]
 
 
 def test_a_pulse_fits_the_actuator_lag_held_to_the_vehicles():
@@ -752,24 +484,6 @@ def test_a_pulse_fits_the_actuator_lag_held_to_the_vehicles():
     assert est.fit.actuator_lag_s > 0.012  # moved from the prior's 10 ms toward the flight's 18
     assert est.k_contact.value == pytest.approx(surface["contact_stiffness_n_per_m"], rel=0.15)
     assert est.cor_surface.value == pytest.approx(surface["cor_surface"], abs=0.01)
-
-
-def test_the_defaults_actuator_lag_range_bounds_its_share_of_an_interval():
-    """The defaults' τ_a is a range (5–20 ms): its share of an error is uniform, whose
-    95% half-width is 1.65 of its σ, not 1.96. Mixed with a Gaussian, the interval
-    holds 95% of the sum's draws."""
-    from inspectfly_logs.analysis.uncertainty import Z95, Estimate, z95_bounded
-
-    assert z95_bounded(0.0) == Z95
-    assert z95_bounded(1.0) == pytest.approx(0.95 * np.sqrt(3.0), rel=1e-6)
-    rng = np.random.default_rng(5)
-    for share in (0.5, 0.8, 0.95):
-        draws = (rng.normal(0.0, np.sqrt(1 - share**2), 400_000)
-                 + rng.uniform(-np.sqrt(3.0) * share, np.sqrt(3.0) * share, 400_000))
-        assert np.mean(np.abs(draws) <= z95_bounded(share)) == pytest.approx(0.95, abs=0.002)
-    est = Estimate.normal(0.0, 2.0, "m", common=-1.6, bounded=True)
-    assert est.ci[1] == pytest.approx(2.0 * z95_bounded(0.8)) and est.sigma == pytest.approx(2.0)
-    assert Estimate.normal(0.0, 2.0, "m", common=-1.6).ci[1] == pytest.approx(2.0 * Z95)
 
 
 def test_an_interval_takes_the_actuator_lag_as_bounded_only_from_the_defaults():
@@ -818,7 +532,7 @@ def test_without_a_command_the_unknown_law_after_the_window_widens_k_t(seed):
     (the log's, 10 ms late here, and its noise). On the log's velocity, at −K_pv, seeds
     1–12 gave K_t within 0.8–1.6 of the truth, every interval holding it; with the law's
     level held to what the logged state says, 0.89–1.33."""
-    res = simulated(_foam_250(seed))
+    res = simulated(foam_250(seed))
     del res.flight.signals["command"]
     an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
     est, k_t = an.pulses[0], res.truth["surface"]["contact_stiffness_n_per_m"]
@@ -908,24 +622,6 @@ def test_a_fit_without_an_uncertainty_gives_no_numbers():
     assert _rejected_fit(misfit, None, noise, 200.0 * misfit.rms_n) is None
 
 
-def test_a_parameter_with_a_small_scale_keeps_its_variance():
-    """The fits' parameters span twenty decades. On the raw normal matrix the
-    pseudo-inverse cut a direction that was only small, not lost, and gave it no
-    variance; with each parameter's scale taken out it is the inverse."""
-    from inspectfly_logs.analysis.pulse_fit import normal_inverse
-
-    rng = np.random.default_rng(4)
-    jac = rng.normal(size=(40, 4)) * np.array([1e-2, 1.0, 3e4, 1e9])
-    jac[:, 1] += 0.999 * jac[:, 0] * 1e2  # two parameters nearly, not wholly, alike
-    normal = jac.T @ jac
-    exact = np.linalg.inv(normal)
-    assert np.allclose(np.diag(normal_inverse(normal)), np.diag(exact), rtol=1e-6)
-    assert np.diag(np.linalg.pinv(normal))[0] < 1e-3 * exact[0, 0]  # what the raw pseudo-inverse gave
-    lost = normal.copy()
-    lost[3, :] = lost[:, 3] = 0.0  # a parameter with no effect at all keeps none
-    assert normal_inverse(lost)[3, 3] == 0.0
-
-
 def test_without_a_command_an_intervals_width_is_the_fits_own():
     """Without a command or the actuator lag, one contact-mode concrete pulse reported
     `e_s` 0.8680 in [0.8680, 0.8681] for 0.876: its ζ shared a direction with the touch
@@ -940,40 +636,6 @@ def test_without_a_command_an_intervals_width_is_the_fits_own():
     for est in an.pulses:
         assert est.cor_surface.ci[0] <= e_s <= est.cor_surface.ci[1]
         assert est.k_contact.ci[0] <= k_t <= est.k_contact.ci[1]
-
-
-def test_a_push_is_tried_once_from_the_best_start(monkeypatch):
-    """Where no start from no push reaches the noise, one more start, with the push,
-    from the best of them (four, one from each, cost a contact log's analysis half as
-    much again: 16.5 s against 11 s for one validation log). Sweep flight 248's
-    contact-mode feed-forward is still found
-    (`test_without_a_command_the_contact_law_follows_the_window`)."""
-    from inspectfly_logs.analysis import estimate, pulse_fit
-
-    fits: list[list[float]] = []
-    real_fit, real_lsq = estimate.fit_pulse, pulse_fit.least_squares
-
-    def fit_pulse(*args, **kw):
-        fits.append([])
-        return real_fit(*args, **kw)
-
-    def least_squares(fun, x0, *args, **kw):
-        fits[-1].append(float(x0[5]))  # the start's push: the thrust the step tends to
-        return real_lsq(fun, x0, *args, **kw)
-
-    monkeypatch.setattr(estimate, "fit_pulse", fit_pulse)
-    monkeypatch.setattr(pulse_fit, "least_squares", least_squares)
-    monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
-    res = simulated(SWEEP_FLIGHTS["248"])
-    del res.flight.signals["command"]
-    vehicle = res.scenario.vehicle
-    vehicle = replace(vehicle, vehicle=replace(vehicle.vehicle, actuator_lag_s=0.01))
-    analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
-    u_max = vehicle.controller.max_force_n
-    pushed = [starts for starts in fits if len(starts) > 1 and any(x > 0.5 * u_max for x in starts)]
-    assert pushed  # this flight's held pulse needs it
-    for starts in pushed:
-        assert len(starts) == 5 and [x > 0.5 * u_max for x in starts] == [False] * 4 + [True]
 
 
 def test_a_touch_soon_after_a_bounce_meets_the_surface_still_relaxing():
@@ -1107,116 +769,6 @@ def test_a_held_contact_fits_its_disturbance_drifting_over_the_window():
     assert est.cor_surface.value == pytest.approx(surf["cor_surface"], abs=0.01)
 
 
-@pytest.mark.parametrize("flight, command", [("248", False), ("48", True), ("9", True), ("37", False),
-                                             ("foam-250", False), ("foam-250-no-velocity", False)])
-def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, command):
-    """The fit's Jacobian takes its tangent parameters' columns (v⁻, the touch time t0,
-    the thrust's or the disturbance's levels, the disturbance's drift) from the
-    derivatives the flight carries, the filter's from the same flight: each equals the
-    forward difference of the residuals (scipy's '2-point'), under the contact law
-    without a command (248), with a surface still relaxing (48: t0 moves its
-    deformation, and the logged thrust keeps its times), a held contact's drift (9: t0
-    moves the drift's steps) and a push before the touch (37). t0's column also moves
-    the touch's force step through the sensor's filter, and every column moves the
-    separation, a node of the filter's grid (48, 37); each of those parts, left out,
-    fails a case here. After the window of a 250 Hz foam pulse the approach law feeds
-    back the logged velocity (`foam-250`): a₂'s column carries it; with no velocity
-    logged, the model's, whose derivatives it carries too (`foam-250-no-velocity`); the law itself is
-    chosen by the measured force (by the model's, flight 37's fit sat on the choice:
-    its residuals jumped between x and x + 1e-8·v⁻)."""
-    from scipy.optimize._numdiff import approx_derivative
-
-    from inspectfly_logs.analysis import pulse_fit
-
-    real = pulse_fit.least_squares
-    checked: list[float] = []
-
-    def comparing(fun, x0, jac, bounds, **kwargs):
-        res = real(fun, x0, jac, bounds, **kwargs)
-        given = jac(res.x)
-
-        numeric = approx_derivative(lambda x: fun(x, tangents=False), res.x, method="2-point", bounds=bounds)
-        scale = np.abs(numeric).max(axis=0) + 1e-12
-        checked.append(float((np.abs(given - numeric).max(axis=0) / scale).max()))
-        return res
-
-    monkeypatch.setattr(pulse_fit, "least_squares", comparing)
-    monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
-    res = simulated(SWEEP_FLIGHTS[flight] if flight in SWEEP_FLIGHTS else _foam_250(3))
-    if not command:
-        res.flight.signals.pop("command")
-    if flight.endswith("no-velocity"):
-        res.flight.signals.pop("velocity")
-    analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
-    # 2e-4: the differences' own error, a step times the second derivative, is 1e-4 of
-    # t0's column on one of flight 37's fits (linear in the step: 8e-6 at a tenth of it),
-    # whose touch meets a filter of a twentieth of a sample; a part left out is 1e-3 or more.
-    assert checked and max(checked) < 2e-4
-
-
-@pytest.mark.parametrize("flight, command", [("248", False), ("48", True)])
-def test_the_fits_land_where_scipys_least_squares_lands(monkeypatch, flight, command):
-    """`core.solvers.least_squares` stands in for scipy's (whose import cost a median
-    log more than its analysis): the flight's estimates are the same with either, to
-    a hundredth of their intervals. (Not each start's fit: the two SVDs differ in their
-    last bits, and a fit's path can part there. On flight 248 one start's of 11 ends
-    in another minimum, its cost 3% apart; the best of the starts is the same.)"""
-    import scipy.optimize
-
-    from inspectfly_logs.analysis import pulse_fit
-
-    def with_scipy(fun, x0, jac, bounds, **kwargs):
-        return scipy.optimize.least_squares(fun, x0, jac=jac, bounds=bounds, x_scale="jac", **kwargs)
-
-    res = simulated(SWEEP_FLIGHTS[flight])
-    if not command:
-        res.flight.signals.pop("command")
-    ours = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
-    monkeypatch.setattr(pulse_fit, "least_squares", with_scipy)
-    theirs = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
-    compared = 0
-    for a, b in zip(ours.pulses, theirs.pulses, strict=True):
-        for name in ("cor", "cor_surface", "k_contact", "approach_velocity"):
-            ea, eb = getattr(a, name), getattr(b, name)
-            assert (ea.value is None) == (eb.value is None), name
-            if ea.value is not None and ea.ci is not None and eb.ci is not None:
-                width = ea.ci[1] - ea.ci[0]
-                assert abs(ea.value - eb.value) <= 0.01 * width, (name, ea, eb)
-                assert max(abs(ea.ci[0] - eb.ci[0]), abs(ea.ci[1] - eb.ci[1])) <= 0.01 * width, (name, ea, eb)
-                compared += 1
-    assert compared >= 3
-
-
-def test_a_fits_residuals_have_no_kink_where_its_separation_passes_a_filter_node(monkeypatch):
-    """The sensor filter's grid breaks at the separation, the force's corner: left
-    between two nodes, the line across it bent the residuals wherever a parameter moved
-    the separation past one. At the optimum of this flight's filtered fits (drawn-window
-    sweep flight 215, concrete, no command) the residuals' slope along ln K_t changed
-    by up to 20% within 3e-7 of it (27% as the sweep delivers it), and fits stopped
-    there; now by under 1e-4."""
-    from inspectfly_logs.analysis import pulse_fit
-
-    real = pulse_fit.least_squares
-    bends: list[float] = []
-
-    def probing(fun, x0, jac, bounds, **kwargs):
-        res = real(fun, x0, jac, bounds, **kwargs)
-        if res.x[pulse_fit.FILTER_X] > 0.05:  # a filter of a twentieth of a sample or more
-            h = 1e-7
-            along = np.array([fun(res.x + k * h * np.eye(res.x.size)[0], tangents=False) for k in range(-3, 4)])
-            slopes = np.diff(along, axis=0) / h
-            bends.append(float(np.abs(np.diff(slopes, axis=0)).max() / np.abs(slopes).max()))
-        return res
-
-    monkeypatch.setattr(pulse_fit, "least_squares", probing)
-    monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
-    res = simulated(SWEEP_FLIGHTS["215-drawn"])
-    del res.flight.signals["command"]
-    analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=True)
-    assert len(bends) >= 20
-    assert max(bends) < 1e-4
-
-
 def test_a_held_contact_after_a_bounce_fits_its_push_before_from_every_start():
     """Without a command, a contact that follows a bounce is fitted again with the push
     before its touch free. Started from the fit without it (its nested optimum), the
@@ -1277,58 +829,6 @@ def test_a_clear_choice_of_thrust_levels_keeps_its_interval(flight_108):
     assert _better(worse, fit, 0.03) is fit
 
 
-@pytest.mark.parametrize("irregular", [False, True])
-def test_the_logged_thrusts_move_with_the_actuator_lag_is_its_derivative(irregular):
-    """`Thrust.lag_derivative` (the fits' ln τ_a column starts from it) equals the central
-    difference of the thrust through a lag a little longer and shorter, on regular
-    ticks (the recurrence in one call) and on jittered ones."""
-    import math
-
-    from inspectfly_logs.analysis.pulse_fit import Thrust
-    from inspectfly_logs.flight import Signal
-
-    rng = np.random.default_rng(5)
-    t = np.arange(0.0, 0.5, 0.002)
-    if irregular:
-        t = np.sort(t + rng.uniform(0.0, 1e-3, t.size))
-    thrust = Thrust(Signal((t * 1e9).astype(np.int64), rng.normal(size=t.size), "N", "u"), 0.012, 0.1, 0.4)
-    h = 1e-6
-    for at in (0.2013, 0.3, 0.35555):
-        up, down = (float(thrust.with_lag(0.012 * math.exp(s * h)).at(at)[0]) for s in (1, -1))
-        assert thrust.lag_derivative(at) == pytest.approx((up - down) / (2 * h), rel=1e-7, abs=1e-9)
-
-
-@pytest.mark.parametrize(("flight", "command"), [("48", True), ("9", True), ("248", False), ("37", False)])
-def test_the_impulses_and_velocity_changes_derivatives_are_the_flights(monkeypatch, flight, command):
-    """The impulse's and Δv's uncertainties come from their derivatives by the fit's
-    parameters: from the state's at the separation (its time moving with them) or at the
-    window's end, that one flight carries; else by forward differences, a flight a
-    parameter. Both give the same figures, with a surface still relaxing (48), a held
-    contact (9), under the contact law without a command (248) and a push before the
-    touch (37, whose flights touch again: the differences there). The differences were
-    once taken from a flight to another end than theirs: a held contact's separation
-    at the window's end, found on another grid, gave its Δv a σ of 1.1 m/s (flight 9)."""
-    from inspectfly_logs.core.dynamics import Trajectory
-
-    def figures() -> list[np.ndarray]:
-        res = simulated(SWEEP_FLIGHTS[flight])
-        if not command:
-            res.flight.signals.pop("command")
-        an = analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=command)
-        fits = [p.fit for p in an.pulses if p.fit is not None]
-        assert fits
-        return [np.concatenate([[f.impulse_sigma], f.dv_cov.ravel(), f.dv_lag]) for f in fits]
-
-    carried = figures()
-    monkeypatch.setattr(Trajectory, "end_tangents", lambda self: None)
-    monkeypatch.setattr(Trajectory, "separation_tangents", property(lambda self: None, lambda self, value: None),
-                        raising=False)
-    differenced = figures()
-    assert len(carried) == len(differenced)
-    for a, b in zip(carried, differenced):
-        np.testing.assert_allclose(a, b, rtol=2e-3, atol=1e-9)
-
-
 def test_a_held_push_that_fits_a_damper_at_the_noise_tries_the_softer_starts():
     """A held foam contact (drawn-window sweep flight 269, e_s 0.109): the first start ran
     to a damper that fits within the noise, and the fit stopped there, before the softer
@@ -1347,50 +847,6 @@ def test_a_held_push_that_fits_a_damper_at_the_noise_tries_the_softer_starts():
         (held,) = [p for p in an.pulses if p.pulse.held]
         assert held.fit is not None and held.fit.zeta < OVERDAMPED_ZETA
         assert held.cor_surface.ci[0] <= truth <= held.cor_surface.ci[1]
-
-
-
-def test_the_velocitys_approach_speed_leans_on_the_force_fit_it_is_given():
-    """Drawn sweep flight 203 (cardboard, ζ 0.49, 281 Hz force, 82 Hz velocity, its
-    vehicle file's controller replayed for the missing command). The damped touch's
-    force steps to 43 N between two samples, and the fit put the touch 0.7 ms early, its
-    impulse 3% high. The velocity fit takes that force as its known input, so the
-    samples after the pulse gave a v⁻ 2% high too; counted as a measure independent of
-    the force fit, it confirmed the fit's: v⁻ 5.6σ off, the CoR 3σ."""
-    from inspectfly_logs.replay.replay import replayed_command
-
-    res = simulated(SWEEP_FLIGHTS["203-drawn"])
-    del res.flight.signals["command"]
-    command, _ = replayed_command(res.flight, res.scenario.vehicle)
-    res.flight.signals["replayed_command"] = command
-    an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
-    est, tp = an.pulses[0], res.truth["pulses"][0]
-    lo, hi = est.approach_velocity.ci
-    assert lo <= tp["approach_velocity_mps"] <= hi
-    lo, hi = est.cor.ci
-    assert lo <= tp["cor"] <= hi and hi - lo < 0.05
-    assert est.velocity_fit.beta > 0.3  # half the fit's Δv error reaches the velocity's v⁻
-
-
-def test_the_sensor_filters_reach_is_what_the_samples_allow():
-    """Sweep flight 12 (drywall, 267 Hz, no filter, no command, no vehicle file). At a
-    small constant the filter's first-order effect is a delay, the touch's own, and the
-    linearised χ² along that line is nearly flat: the filter's σ came out 730 samples,
-    and `K_t` [1e-17, 3e26] N/m, `e_s` [0, 1] for a fit within 0.5% and 0.02 of the
-    truth. The filter and a delay differ at second order, which the samples see."""
-    from inspectfly_logs.analysis.pulse_fit import FILTER_X
-
-    res = simulated(SWEEP_FLIGHTS["12"])
-    del res.flight.signals["command"]
-    vehicle = user_vehicle(res)
-    an = analyze_flight(res.flight, vehicle, load_library(), vehicle_from_file=False)
-    est, surface = an.pulses[0], res.truth["surface"]
-    assert est.fit.lowpass_tau_s * 267.2 < 0.1  # no filter, and the fit says so
-    assert np.sqrt(est.fit.cov[FILTER_X, FILTER_X]) < 0.5  # samples
-    lo, hi = est.k_contact.ci
-    assert lo <= surface["contact_stiffness_n_per_m"] <= hi and hi / lo < 1.5
-    lo, hi = est.cor_surface.ci
-    assert lo <= surface["cor_surface"] <= hi and hi - lo < 0.3
 
 
 def test_the_level_before_a_touch_is_read_at_the_velocitys_lag_and_after_the_law_change(monkeypatch):
