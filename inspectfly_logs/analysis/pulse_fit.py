@@ -1034,7 +1034,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                                 max_nfev=150, xtol=1e-10, ftol=1e-6)
         except (ValueError, np.linalg.LinAlgError):
             continue
-        if skip_to is not None and res.x[T0_PARAM] >= t_hi - TOUCH_PINNED * (t_hi - t_lo):
+        if skip_to is not None and _touch_on(float(res.x[T0_PARAM]), t_hi, t_lo):
             # (`earlier`'s fit back at the same sample time: the touch is there, and its
             # pinned fit stands; the other side's one-sided derivatives give the same fit
             # another covariance: sweep flight 53's `e_s` interval eight times narrower)
@@ -1048,9 +1048,8 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         # rejected, where the softer start's spring fits better).
         damper = pulse.held and math.exp(best[1][1]) > OVERDAMPED_ZETA
         if 2 * best[0] / max(tt.size - len(x0), 1) < 2.0 and not damper:
-            t_first = float(bounds[0][T0_PARAM])
-            if best_start is None or best[1][T0_PARAM] - t_first > TOUCH_PINNED * (
-                    float(bounds[1][T0_PARAM]) - t_first):
+            if best_start is None or not _touch_on(float(best[1][T0_PARAM]), float(bounds[0][T0_PARAM]),
+                                                   float(bounds[1][T0_PARAM])):
                 break
             skip_to = best_start[0]
     if best is None:
@@ -1195,6 +1194,12 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                     dv_gain=np.array([shift[1:] for shift in gain_shifts]).reshape(-1, 2),
                     rms_n=float(s * math.sqrt(float(res.fun[:n] @ res.fun[:n]) / n)), n=n, trajectory=traj,
                     params=xc.copy(), strain_scale=strain_scale)
+
+
+def _touch_on(t0: float, end: float, other: float) -> bool:
+    """A fitted touch on `end` of its sample interval (`other` its other end): the fit
+    ran to its bound there (TOUCH_PINNED), and the touch may lie beyond it."""
+    return abs(t0 - end) <= TOUCH_PINNED * abs(other - end)
 
 
 def _forward_step(x: float, lb: float, ub: float) -> float:
