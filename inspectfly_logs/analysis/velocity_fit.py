@@ -56,7 +56,11 @@ def fit_velocity(vel: Signal, fit: PulseFit, vm: VehicleModel, thrust: Thrust | 
         t_hi = min(t_hi, fit.trajectory.t_end)
         separated, t1 = False, t_hi
     h = 2e-4
-    n_back = int(math.ceil((t0 - t_lo) / h))
+    # The grid starts at the touch at the latest: v⁻ is read at its row `n_back`. (A
+    # window from after the touch, a touch soon after a window's end whose push had not
+    # yet settled, gave a negative row, and v⁻ was read off the grid's far end:
+    # validation log_022's quick touches within its contacts.)
+    n_back = max(int(math.ceil((t0 - t_lo) / h)), 0)
     n_fwd = int(math.ceil((t_hi - t0) / h))
     grid = t0 + h * np.arange(-n_back, n_fwd + 1)
     mid = grid[:-1] + 0.5 * h

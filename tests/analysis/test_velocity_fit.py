@@ -159,3 +159,19 @@ def test_the_velocitys_approach_speed_leans_on_the_force_fit_it_is_given():
     lo, hi = est.cor.ci
     assert lo <= tp["cor"] <= hi and hi - lo < 0.05
     assert est.velocity_fit.beta > 0.3  # half the fit's Δv error reaches the velocity's v⁻
+
+
+def test_a_velocity_window_from_after_the_touch_still_reads_v_minus_at_the_touch():
+    """The window starts where the push before has settled, which may be after the touch
+    (a touch soon after another's impact window). The grid then starts at the touch:
+    from the window's start, v⁻'s row was negative and it was read off the grid's far end
+    (here −0.074 m/s for 0.181)."""
+    from inspectfly_logs.analysis.velocity_fit import fit_velocity
+
+    spec = {"surface": {"material": "drywall"}, "flight": {"seed": 1}, "sensors": {"velocity_rate_hz": 1000.0}}
+    res, an = sim_and_analyze(spec)
+    est, vel = an.pulses[0], an.flight.get("velocity")
+    v_in = min(res.truth["pulses"], key=lambda p: abs(p["t_onset"] - est.t_onset))["approach_velocity_mps"]
+    lag = np.array([est.velocity_fit.lag])
+    late = fit_velocity(vel, est.fit, an.model, None, est.fit.t0 + 0.002, est.t_separation + 0.3, lag)
+    assert late is not None and abs(late.v_in - v_in) < 0.05 * v_in
