@@ -26,6 +26,11 @@ def simulated(spec: dict):
     return simulate(scenario_from_dict(spec))
 
 
+def truth_pulse(res, t_onset: float) -> dict:
+    """The simulated truth's pulse nearest an onset."""
+    return min(res.truth["pulses"], key=lambda p: abs(p["t_onset"] - t_onset))
+
+
 def user_vehicle(res):
     """The vehicle a user without a vehicle file gives (as `score.py` runs it): the
     simulated flight's mass and tool spring, all else the defaults'."""

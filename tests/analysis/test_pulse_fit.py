@@ -4,7 +4,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from analysis_helpers import SWEEP_FLIGHTS, foam_250, simulated, user_vehicle
+from analysis_helpers import SWEEP_FLIGHTS, foam_250, simulated, truth_pulse, user_vehicle
 
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
@@ -23,7 +23,7 @@ def test_a_touch_on_its_intervals_earlier_end_is_looked_for_before_it():
     e_s = res.truth["surface"]["cor_surface"]
     for onset, e_s_before in ((3.741, 0.8948), (9.107, 0.8999)):
         est = next(p for p in an.pulses if abs(p.t_onset - onset) < 0.002)
-        truth = min(res.truth["pulses"], key=lambda q: abs(q["t_onset"] - onset))
+        truth = truth_pulse(res, onset)
         assert abs(est.fit.t0 - truth["t_onset"]) < 0.15 * period  # (0.48 and 0.38 of a sample late)
         assert abs(est.cor_surface.value - e_s) < abs(e_s_before - e_s) - 0.005
 

@@ -4,7 +4,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from analysis_helpers import SWEEP_FLIGHTS, sim_and_analyze, simulated
+from analysis_helpers import SWEEP_FLIGHTS, sim_and_analyze, simulated, truth_pulse
 
 from inspectfly_logs.analysis.analyze import analyze_flight
 from inspectfly_logs.config.materials import load_library
@@ -87,7 +87,7 @@ def _velocity_z(spec: dict, keep_command: bool = True) -> list[tuple[bool, float
     an = analyze_flight(res.flight, res.scenario.vehicle, load_library())
     out = []
     for est in an.pulses:
-        truth = min(res.truth["pulses"], key=lambda p: abs(p["t_onset"] - est.t_onset))
+        truth = truth_pulse(res, est.t_onset)
         fit = est.velocity_fit
         if fit is not None and abs(truth["t_onset"] - est.t_onset) < 0.01:
             out.append((est.pulse.held, (fit.v_in - truth["approach_velocity_mps"]) / np.sqrt(fit.cov[0, 0]), fit.rms))
@@ -171,7 +171,7 @@ def test_a_velocity_window_from_after_the_touch_still_reads_v_minus_at_the_touch
     spec = {"surface": {"material": "drywall"}, "flight": {"seed": 1}, "sensors": {"velocity_rate_hz": 1000.0}}
     res, an = sim_and_analyze(spec)
     est, vel = an.pulses[0], an.flight.get("velocity")
-    v_in = min(res.truth["pulses"], key=lambda p: abs(p["t_onset"] - est.t_onset))["approach_velocity_mps"]
+    v_in = truth_pulse(res, est.t_onset)["approach_velocity_mps"]
     lag = np.array([est.velocity_fit.lag])
     late = fit_velocity(vel, est.fit, an.model, None, est.fit.t0 + 0.002, est.t_separation + 0.3, lag)
     assert late is not None and abs(late.v_in - v_in) < 0.05 * v_in
