@@ -141,6 +141,19 @@ def test_analyze_and_replay_import_no_scipy(tmp_path):
         assert "EXIT" not in result.stdout or "EXIT 0" in result.stdout, result.stdout[-500:] + result.stderr[-2000:]
 
 
+def test_analyzing_a_ros2_mcap_imports_neither_ros1_decoders_nor_pydantic():
+    # Each a fixed cost of every run, measured: mcap_ros1's decoders 60 ms (a ROS 2 log
+    # needs only mcap_ros2's), typer 0.29's pydantic coercion of the options 0.2 s
+    # (pyproject holds typer below it).
+    argv = ["analyze", str(FIXTURES / "wood_bounce.mcap"), "--format", "json"]
+    code = (f"import sys; sys.argv=['inspectfly', *{argv!r}]\n"
+            "from inspectfly_logs import cli\n"
+            "try:\n    cli.main()\nexcept SystemExit as e:\n    print('EXIT', e.code)\n"
+            "print('LOADED', sorted({m.split('.')[0] for m in sys.modules} & {'mcap_ros1', 'mcap_ros2', 'pydantic'}))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert "LOADED ['mcap_ros2']" in result.stdout, result.stdout[-500:] + result.stderr[-2000:]
+
+
 def test_the_command_runs_one_blas_thread_unless_told_otherwise():
     # numpy's and scipy's thread pools cost a short log a sixth of its CPU (cli._single_threaded_blas).
     code = ("import os, sys; sys.argv=['inspectfly','--help']\n"

@@ -306,20 +306,30 @@ class McapLog:
 
 
 class RosDecoders:
-    """The ROS support packages' decoder factories in one: ROS 2 (`cdr`), then ROS 1 (`ros1`)."""
+    """The ROS support packages' decoder factories in one: ROS 2's for `cdr`, ROS 1's for
+    `ros1`, each imported when its encoding first comes (mcap_ros1's import alone cost
+    60 ms of a ROS 2 log's run, measured)."""
+
+    ENCODINGS = ("cdr", "ros1")
 
     def __init__(self) -> None:
-        from mcap_ros1.decoder import DecoderFactory as Ros1Factory
-        from mcap_ros2.decoder import DecoderFactory as Ros2Factory
-
-        self.factories = (Ros2Factory(), Ros1Factory())
+        self.factories: dict[str, Any] = {}
 
     def decoder_for(self, message_encoding: str, schema: Any) -> Any:
-        for factory in self.factories:
-            decoder = factory.decoder_for(message_encoding, schema)
-            if decoder is not None:
-                return decoder
-        return None
+        if message_encoding not in self.ENCODINGS:
+            return None
+        factory = self.factories.get(message_encoding)
+        if factory is None:
+            if message_encoding == "cdr":
+                from mcap_ros2.decoder import DecoderFactory as Ros2Factory
+
+                factory = Ros2Factory()
+            else:
+                from mcap_ros1.decoder import DecoderFactory as Ros1Factory
+
+                factory = Ros1Factory()
+            self.factories[message_encoding] = factory
+        return factory.decoder_for(message_encoding, schema)
 
 
 # -- writing ----------------------------------------------------------------------
