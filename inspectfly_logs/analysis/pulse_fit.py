@@ -292,6 +292,13 @@ MATRIX_PARAMS = (0, 1, LAG_PARAM)
 # _fly's parameters whose derivatives a flight carries: v⁻ and the levels (the motion is
 # linear in them), the touch time t0 (the motion from a later start), and the matrix's
 TANGENT_PARAMS = (0, 1, 2, T0_PARAM, 5, LAG_PARAM, BEFORE_PARAM, AFTER_PARAM)
+# The touch's column differences the force's step through the sensor's filter on one
+# flight: over a step of √ε·t0 (0.16 µs at 10 s) against a filter of τ under a µs (a fit
+# whose filter went to nothing, τ/h → 0) the step's answer e^{−(t−t0)/τ} is far from
+# linear, and the column came out 11% off at the first sample after a touch within a few
+# τ of it (validation log_018's touch at 10.836 s: its fit crawled 150 flights unconverged,
+# the cost's gap falling a few percent a step). So the step is held to this share of τ.
+TOUCH_STEP_SHARE = 1e-3
 TOUCH_PINNED = 1e-3  # a fitted touch this close to an end of its sample interval (a share of it) sits on it
 FILTER_X = 4  # the sensor's low-pass constant's place in fit_pulse's x (τ/h), which _fly does not see
 
@@ -888,7 +895,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
                     d = 1e-6 * max(abs(float(x[i])), 1.0)
                     jac[tt.size + here.size :, i] = (push_rows(x + d * unit) - push_rows(x)) / d
                 if i == T0_PARAM:  # the force's step at the touch, moved on the same flight
-                    step = _forward_step(float(x[i]), float(lb[i]), float(ub[i]))
+                    step = _forward_step(float(x[i]), float(lb[i]), float(ub[i]), TOUCH_STEP_SHARE * x[FILTER_X] * h)
                     sensed = _sensed(traj, tt, x[i] + step, x[FILTER_X] * h, before, t_before, substeps)
                     jac[: tt.size, i] += ((sensed - ff) / s - r0[: tt.size]) / step
                 continue
@@ -1202,16 +1209,22 @@ def _touch_on(t0: float, end: float, other: float) -> bool:
     return abs(t0 - end) <= TOUCH_PINNED * abs(other - end)
 
 
-def _forward_step(x: float, lb: float, ub: float) -> float:
+def _forward_step(x: float, lb: float, ub: float, largest: float = 0.0) -> float:
     """scipy's '2-point' step for x: √ε·max(1, |x|) with x's sign, turned back where it
-    would leave the bounds, and made exactly representable."""
-    step = _SQRT_EPS * (1.0 if x >= 0 else -1.0) * max(1.0, abs(x))
+    would leave the bounds, and made exactly representable. `largest` (> 0): no longer
+    than that (but not under STEP_FLOOR of rounding's size)."""
+    size = _SQRT_EPS * max(1.0, abs(x))
+    if largest > 0.0:
+        size = max(min(size, largest), STEP_FLOOR * _EPS * max(1.0, abs(x)))
+    step = (1.0 if x >= 0 else -1.0) * size
     if not lb <= x + step <= ub and lb <= x - step <= ub:
         step = -step
     return (x + step) - x
 
 
-_SQRT_EPS = math.sqrt(np.finfo(float).eps)
+_EPS = float(np.finfo(float).eps)
+_SQRT_EPS = math.sqrt(_EPS)
+STEP_FLOOR = 1e3  # a difference's step no shorter than this many roundings of x (its own error then 1e-3)
 
 
 def normal_inverse(normal: np.ndarray) -> np.ndarray:
