@@ -131,13 +131,16 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
     back the logged velocity (`foam-250`): a₂'s column carries it; with no velocity
     logged, the model's, whose derivatives it carries too (`foam-250-no-velocity`); the law itself is
     chosen by the measured force (by the model's, flight 37's fit sat on the choice:
-    its residuals jumped between x and x + 1e-8·v⁻)."""
+    its residuals jumped between x and x + 1e-8·v⁻). Where a fit's filter is so fast
+    that t0's step is held under its τ, scipy's step is no reference for that column:
+    the next test checks it."""
     from scipy.optimize._numdiff import approx_derivative
 
     from inspectfly_logs.analysis import pulse_fit
 
     real = pulse_fit.least_squares
     checked: list[float] = []
+    sample = 0.0  # the force's sample interval
 
     def comparing(fun, x0, jac, bounds, **kwargs):
         res = real(fun, x0, jac, bounds, **kwargs)
@@ -145,12 +148,16 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
 
         numeric = approx_derivative(lambda x: fun(x, tangents=False), res.x, method="2-point", bounds=bounds)
         scale = np.abs(numeric).max(axis=0) + 1e-12
-        checked.append(float((np.abs(given - numeric).max(axis=0) / scale).max()))
+        miss = np.abs(given - numeric).max(axis=0) / scale
+        if pulse_fit.TOUCH_STEP_SHARE * res.x[pulse_fit.FILTER_X] * sample < 1.5e-8 * max(1.0, abs(res.x[3])):
+            miss[3] = 0.0  # t0's step held under the filter's τ: against a finer difference (the test below)
+        checked.append(float(miss.max()))
         return res
 
     monkeypatch.setattr(pulse_fit, "least_squares", comparing)
     monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
     res = simulated(SWEEP_FLIGHTS[flight] if flight in SWEEP_FLIGHTS else foam_250(3))
+    sample = float(np.median(np.diff(res.flight.signals["force"].t)))
     if not command:
         res.flight.signals.pop("command")
     if flight.endswith("no-velocity"):
@@ -160,6 +167,44 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
     # t0's column on one of flight 37's fits (linear in the step: 8e-6 at a tenth of it),
     # whose touch meets a filter of a twentieth of a sample; a part left out is 1e-3 or more.
     assert checked and max(checked) < 2e-4
+
+
+def fine_touch_column(fun, x: np.ndarray, bounds) -> np.ndarray:
+    """The residuals' derivative by the touch time t0 (x[3]) over ±1e-11·t0 (one side at
+    a bound of its sample interval): far under any filter's τ a fit reaches."""
+    step = 1e-11 * max(1.0, abs(float(x[3])))
+    up, down = x.copy(), x.copy()
+    if x[3] + step <= bounds[1][3]:
+        up[3] += step
+    if x[3] - step >= bounds[0][3]:
+        down[3] -= step
+    return (fun(up, tangents=False) - fun(down, tangents=False)) / (up[3] - down[3])
+
+
+def test_the_touchs_column_holds_where_the_filter_is_faster_than_a_difference_step(monkeypatch):
+    """t0's column differences the touch's force step through the sensor's filter on one
+    flight. Against a fit's filter gone to almost nothing (τ/h ~ 1e-4: τ under a µs) a
+    step of √ε·t0 (0.16 µs at 10 s) is not small, the answer e^{−(t−t0)/τ} far from
+    linear across it, and scipy's '2-point' difference (the test above) errs the same
+    way. Against a central difference over 1e-11·t0 every fit's column holds to 2% on
+    sweep flight 85 without a command (concrete; up to 51% off with the √ε step)."""
+    from inspectfly_logs.analysis import pulse_fit
+
+    real = pulse_fit.least_squares
+    errors: list[float] = []
+
+    def comparing(fun, x0, jac, bounds, **kwargs):
+        res = real(fun, x0, jac, bounds, **kwargs)
+        fine = fine_touch_column(fun, res.x, bounds)
+        errors.append(float(np.linalg.norm(jac(res.x)[:, 3] - fine) / np.linalg.norm(fine)))
+        return res
+
+    monkeypatch.setattr(pulse_fit, "least_squares", comparing)
+    monkeypatch.setenv("INSPECTFLY_JOBS", "1")  # the fits in this process, where the probe sees them
+    res = simulated(SWEEP_FLIGHTS["85"])
+    res.flight.signals.pop("command")
+    analyze_flight(res.flight, res.scenario.vehicle, load_library(), vehicle_from_file=False)
+    assert len(errors) >= 10 and max(errors) < 0.02, sorted(errors)[-5:]
 
 
 @pytest.mark.parametrize("flight, command", [("248", False), ("48", True)])
