@@ -149,7 +149,9 @@ def test_the_fits_jacobian_is_its_residuals_derivative(monkeypatch, flight, comm
         numeric = approx_derivative(lambda x: fun(x, tangents=False), res.x, method="2-point", bounds=bounds)
         scale = np.abs(numeric).max(axis=0) + 1e-12
         miss = np.abs(given - numeric).max(axis=0) / scale
-        if pulse_fit.TOUCH_STEP_SHARE * res.x[pulse_fit.FILTER_X] * sample < 1.5e-8 * max(1.0, abs(res.x[3])):
+        t0, lo, hi = float(res.x[3]), float(bounds[0][3]), float(bounds[1][3])
+        if pulse_fit._forward_step(t0, lo, hi, pulse_fit.TOUCH_STEP_SHARE * res.x[pulse_fit.FILTER_X] * sample) != (
+                pulse_fit._forward_step(t0, lo, hi)):
             miss[3] = 0.0  # t0's step held under the filter's τ: against a finer difference (the test below)
         checked.append(float(miss.max()))
         return res
