@@ -52,12 +52,15 @@ class LowpassGrid:
         if not br.size:
             self.query_t = self.nodes = node_t
         else:  # each break twice: its left limit before any node at its time, its right limit after
-            left_at, right_at = np.searchsorted(node_t, br, side="left"), np.searchsorted(node_t, br, side="right")
-            k = node_t.size
+            k, n_br = node_t.size, br.size
             self.query_t = np.concatenate([node_t, np.nextafter(br, -np.inf), br])  # one call: the input's cost
-            shift = np.arange(br.size)  # np.insert's indices are the original array's
-            self.nodes = np.insert(np.insert(node_t, right_at, br), left_at + shift, br)
-            self.order = np.insert(np.insert(np.arange(k), right_at, k + br.size + shift), left_at + shift, k + shift)
+            # a stable sort of (left limits, nodes, right limits) by time keeps that order
+            # at equal times (np.insert's four calls were half a grid's cost, and a fit's
+            # flight builds one: 2.6% of the validation logs' profile)
+            at = np.concatenate([br, node_t, br])
+            by_time = np.argsort(at, kind="stable")
+            self.nodes = at[by_time]
+            self.order = np.concatenate([k + np.arange(n_br), np.arange(k), k + n_br + np.arange(n_br)])[by_time]
         self.pick = np.searchsorted(self.nodes, times, side="right") - 1
         self._weights: dict[float, tuple[np.ndarray, np.ndarray, list[Block]]] = {}
 
@@ -88,12 +91,17 @@ class LowpassGrid:
         x = force_at(self.query_t)
         if self.order is not None:
             x = x[self.order]
+        return x, self.filter_inputs(x, y_prev, tau)
+
+    def filter_inputs(self, x: np.ndarray, y_prev: float | np.ndarray, tau: float) -> np.ndarray:
+        """The filter's output at every node for the input's values there (`filter_nodes`'
+        `x`): another time constant on an input already evaluated."""
         one_minus_e, g, blocks = self.weights(tau)
         xa, xb = x[:-1], x[1:]
         if x.ndim > 1:
             one_minus_e, g = one_minus_e[:, None], g[:, None]
         contribution = one_minus_e * xa + (xb - xa) * g  # at the segment's end b
-        return x, _run_blocks(self.nodes.size, blocks, contribution, y_prev)
+        return _run_blocks(self.nodes.size, blocks, contribution, y_prev)
 
 
 _BLOCK = 400.0  # time constants a block of the running sum spans (e^400 is far from overflow)

@@ -40,6 +40,33 @@ def test_a_grid_kept_for_many_inputs_and_time_constants_gives_each_its_own_outpu
     assert np.all(slow[3:] < fast[3:])  # the slower filter trails the rising force
 
 
+def test_an_input_evaluated_once_filters_through_another_time_constant() -> None:
+    """A fit's filter column refilters the force it evaluated on the grid (filter_inputs):
+    the same output as asking the input again."""
+
+    def force(t: np.ndarray) -> np.ndarray:
+        return np.where(t >= 0.73e-3, 5.0 + 1e3 * t, 0.0)
+
+    grid = LowpassGrid(TIMES, 0.0, substeps=2, breaks=[0.73e-3])
+    x, _ = grid.filter_nodes(force, 0.5, TAU)
+    np.testing.assert_array_equal(grid.filter_inputs(x, 0.5, 2 * TAU)[grid.pick], grid.filter(force, 0.5, 2 * TAU))
+
+
+def test_a_break_on_a_node_is_its_left_limit_then_the_node_then_its_right_limit() -> None:
+    """A break at a node's time (a sample's, or another break's) enters the grid twice
+    around it: the input is asked at b⁻, at the node, at b, in that order; and the jump
+    there is filtered exactly."""
+    t_step = TIMES[2]
+    grid = LowpassGrid(TIMES, 0.0, substeps=2, breaks=[t_step, t_step])
+    at = np.flatnonzero(grid.nodes == t_step)
+    before = np.nextafter(t_step, -np.inf)
+    np.testing.assert_array_equal(grid.query_t[grid.order][at], [before, before, t_step, t_step, t_step])
+    assert np.all(np.diff(grid.nodes) >= 0.0)
+    y = grid.filter(lambda t: np.where(t >= t_step, 12.0, 0.0), 0.0, TAU)
+    np.testing.assert_allclose(y, np.where(TIMES >= t_step, -12.0 * np.expm1(-(TIMES - t_step) / TAU), 0.0),
+                               rtol=1e-12, atol=1e-12)
+
+
 def test_the_filter_starts_from_its_state_and_decays() -> None:
     y = lowpass_samples(TIMES, 0.0, 5.0, lambda t: np.zeros_like(t), TAU)
     np.testing.assert_allclose(y, 5.0 * np.exp(-TIMES / TAU), rtol=1e-12)
