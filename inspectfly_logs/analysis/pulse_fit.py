@@ -817,9 +817,9 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         samples' derivatives by x's linear parameters are kept for `jacobian`."""
         linear = theta_map(x.size)[1] if tangents else ()
         traj, _, _ = fly(theta(x), t_end, linear)
-        sensed = _sensed(traj, tt, x[3], x[4] * h, before, t_before, substeps, tangents=True)
+        sensed, refilter = _sensed_tangents(traj, tt, x[3], x[4] * h, before, t_before, substeps)
         out = np.concatenate([(sensed[:, 0] - ff) / s, priors(x, traj.law), push_rows(x)])
-        flown.update(x=x.copy(), traj=traj, r=out, linear=linear,
+        flown.update(x=x.copy(), traj=traj, r=out, linear=linear, refilter=refilter,
                      dsensed=sensed[:, 1:] / s if linear and traj.tangents_ok else None)
         return out
 
@@ -881,7 +881,7 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
         more flights an evaluation."""
         if "x" not in flown or not np.array_equal(flown["x"], x) or not flown["linear"]:
             resid(x)
-        r0, traj, dsensed, linear = flown["r"], flown["traj"], flown["dsensed"], flown["linear"]
+        r0, traj, dsensed, linear, refilter = (flown[k] for k in ("r", "traj", "dsensed", "linear", "refilter"))
         jac = np.empty((r0.size, x.size))
         dtheta, _, analytic = theta_map(x.size)
         for i in range(x.size):
@@ -902,13 +902,15 @@ def fit_pulse(t: np.ndarray, f: np.ndarray, sigma: float, pulse: Pulse, lo: int,
             step = _forward_step(float(x[i]), float(lb[i]), float(ub[i]))
             if i == FILTER_X:
                 jac[:, i] = 0.0  # no prior holds the filter's constant
-                sensed = _sensed(traj, tt, x[3], (x[FILTER_X] + step) * h, before, t_before, substeps)
+                tau = (x[FILTER_X] + step) * h
+                sensed = (refilter(tau) if refilter is not None and tau > 0.0
+                          else _sensed(traj, tt, x[3], tau, before, t_before, substeps))
                 jac[: tt.size, i] = ((sensed - ff) / s - r0[: tt.size]) / step
                 continue
             xp = x.copy()
             xp[i] += step
             jac[:, i] = (resid(xp, tangents=False) - r0) / step
-        flown.update(x=x.copy(), traj=traj, r=r0, linear=linear, dsensed=dsensed)
+        flown.update(x=x.copy(), traj=traj, r=r0, linear=linear, dsensed=dsensed, refilter=refilter)
         return jac
 
     def theta_map(size: int) -> tuple[np.ndarray, tuple[int, ...], frozenset[int]]:
@@ -1405,13 +1407,12 @@ def impact_switch(t: np.ndarray, f: np.ndarray, pulse: Pulse, vm: VehicleModel) 
 
 
 def _sensed(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: float,
-            t_before: float, substeps: int, tangents: bool = False) -> np.ndarray:
+            t_before: float, substeps: int) -> np.ndarray:
     """The model force as the sensor reports it: zero before the touch, then through
     the sensor's first-order low-pass (time constant `tau`, 0: none), in continuous
     time (core/sensor.py). The filter starts from the measured force `before`, at the
     sample `t_before` just before the window (a previous pulse's filtered tail may
-    still be decaying there). `tangents`: (n, 1 + k), with the derivatives the
-    trajectory carries (`_fly`'s) after the force.
+    still be decaying there).
 
     The filter's grid breaks at the touch (the force's step) and at each later change
     of mode: a touch's step again, and a separation's corner, where the force meets
@@ -1419,22 +1420,31 @@ def _sensed(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: 
     the residuals each time a parameter moved the separation past a node (drawn-window
     sweep flight 215: the fit's slope along ln K_t changed by 27% within 1e-8 of its
     optimum, and the fit stopped there)."""
-
-    changes, modes = traj.mode_changes()
-    later = changes > t0
-    changes, separations = changes[later], changes[later & (modes == Mode.FREE)]
+    changes, _ = _changes_after(traj, t0)
 
     def force(s: np.ndarray) -> np.ndarray:
-        if not tangents:
-            return np.where(s >= t0, traj.force_at(np.maximum(s, t0)), 0.0)
+        return np.where(s >= t0, traj.force_at(np.maximum(s, t0)), 0.0)
+
+    if not tau > 0.0 or times.size == 0:
+        return force(times)
+    return _lowpass_grid(times, t_before, substeps, (t0, *changes)).filter(force, before, tau)
+
+
+def _sensed_tangents(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: float,
+                     t_before: float, substeps: int) -> tuple[np.ndarray, Callable[[float], np.ndarray] | None]:
+    """`_sensed`, (n, 1 + k) with the derivatives the trajectory carries (`_fly`'s)
+    after the force; and the same force through another time constant (None without a
+    filter): a Jacobian's filter column, from the force already evaluated on the grid
+    (half of a filtered flight's cost, measured)."""
+    changes, separations = _changes_after(traj, t0)
+
+    def force(s: np.ndarray) -> np.ndarray:
         left = np.isin(s, np.nextafter(separations, -np.inf))  # just before it left: its slopes
         return np.where((s >= t0)[:, None], traj.force_at(np.maximum(s, t0), tangents=True, clamp=~left), 0.0)
 
     if not tau > 0.0 or times.size == 0:
-        return force(times)
+        return force(times), None
     grid = _lowpass_grid(times, t_before, substeps, (t0, *changes))
-    if not tangents:
-        return grid.filter(force, before, tau)
     start = np.zeros(1 + traj.n_tangents)  # the derivatives start from 0: the measured force does not move
     start[0] = before
     x, y = grid.filter_nodes(force, start, tau)
@@ -1442,7 +1452,19 @@ def _sensed(traj: Trajectory, times: np.ndarray, t0: float, tau: float, before: 
     for t_sep in separations if out.shape[1] > 1 else ():
         rate = traj.force_rate(float(np.nextafter(t_sep, -np.inf)))
         _separation_moves(out, times, grid.nodes, x, y, t_sep, tau, rate)
-    return out
+    inputs = np.ascontiguousarray(x[:, 0])
+
+    def through(other: float) -> np.ndarray:
+        return grid.filter_inputs(inputs, before, other)[grid.pick]
+
+    return out, through
+
+
+def _changes_after(traj: Trajectory, t0: float) -> tuple[np.ndarray, np.ndarray]:
+    """The trajectory's changes of mode after the touch, and its separations among them."""
+    changes, modes = traj.mode_changes()
+    later = changes > t0
+    return changes[later], changes[later & (modes == Mode.FREE)]
 
 
 def _separation_moves(out: np.ndarray, times: np.ndarray, nodes: np.ndarray, x: np.ndarray, y: np.ndarray,
