@@ -143,15 +143,16 @@ def test_analyze_and_replay_import_no_scipy(tmp_path):
 
 def test_analyzing_a_ros2_mcap_imports_neither_ros1_decoders_nor_pydantic():
     # Each a fixed cost of every run, measured: mcap_ros1's decoders 60 ms (a ROS 2 log
-    # needs only mcap_ros2's), typer 0.29's pydantic coercion of the options 0.2 s
-    # (pyproject holds typer below it).
+    # needs only mcap_ros2's, and this one not even those: the fast path decodes its
+    # topics and reads the velocity's frame off a payload), typer 0.29's pydantic
+    # coercion of the options 0.2 s (pyproject holds typer below it).
     argv = ["analyze", str(FIXTURES / "wood_bounce.mcap"), "--format", "json"]
     code = (f"import sys; sys.argv=['inspectfly', *{argv!r}]\n"
             "from inspectfly_logs import cli\n"
             "try:\n    cli.main()\nexcept SystemExit as e:\n    print('EXIT', e.code)\n"
             "print('LOADED', sorted({m.split('.')[0] for m in sys.modules} & {'mcap_ros1', 'mcap_ros2', 'pydantic'}))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert "LOADED ['mcap_ros2']" in result.stdout, result.stdout[-500:] + result.stderr[-2000:]
+    assert "LOADED []" in result.stdout, result.stdout[-500:] + result.stderr[-2000:]
 
 
 def test_the_command_runs_one_blas_thread_unless_told_otherwise():

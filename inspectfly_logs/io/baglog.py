@@ -161,8 +161,8 @@ class BagLog:
         return int(self._start)
 
     def _fast_frame(self, topic: str) -> str | None:
-        """The frame of a topic read fast, from its first payload (no library pass for it)."""
-        from .layouts import frame_id
+        """The frame of a velocity topic read fast, from its first payload (no library pass for it)."""
+        from .layouts import velocity_frame
 
         try:
             if self._ros1_index is not None:
@@ -171,11 +171,13 @@ class BagLog:
                 cids = [cid for cid, c in self._ros1_index.connections.items() if c.topic == topic]
                 with self.path.open("rb") as fh:
                     payload = first_payload(fh, self._ros1_index, cids[0]) if cids else None
-                return frame_id(payload) if payload else None
+                kind = self._ros1_index.connections[cids[0]].type if cids else ""
+                return velocity_frame(payload, kind, "ros1") if payload else None
             if (storage := self._mcap_storage) is not None:
                 return storage._first_frame(topic)
             import sqlite3
 
+            kind = next((ty for t, ty, _ in self._connections if t == topic), "")
             for db in self._sqlite_files():
                 con = sqlite3.connect(f"file:{db}?mode=ro&immutable=1", uri=True)
                 try:
@@ -184,7 +186,7 @@ class BagLog:
                 finally:
                     con.close()
                 if row is not None:
-                    return frame_id(row[0])
+                    return velocity_frame(row[0], kind, "cdr")
         except rosbags_errors():  # no frame to be had this way
             return None
         return None

@@ -173,16 +173,27 @@ def decode_payloads(type_name: str, payloads: list[bytes], names: list[str],
     return decode_in_buffer(type_name, buffer, starts, lengths, names, encoding)
 
 
-def frame_id(payload: bytes) -> str | None:
-    """The header's `frame_id` of a stamped message's payload (None if it has none that fits)."""
-    at = 12  # the string's length: after seq, secs, nsecs (ROS 1) or encapsulation, sec, nanosec (CDR)
+def velocity_frame(payload: bytes, type_name: str, encoding: str) -> str | None:
+    """The frame a velocity's payload is expressed in, by `rosbase.frame_of`'s rule:
+    Odometry's `child_frame_id` (its twist's frame: the body's, where the header names
+    the world's), else the header's `frame_id`."""
+    frame, end = _string_at(payload, 12)  # after seq, secs, nsecs (ROS 1) or encapsulation, sec, nanosec (CDR)
+    if short_type(type_name) != "Odometry" or end is None:
+        return frame
+    at = 4 + (end - 4 + 3) // 4 * 4 if encoding == "cdr" else end  # CDR: its length aligned to 4 in the body
+    child, _ = _string_at(payload, at)
+    return child if child is not None else frame
+
+
+def _string_at(payload: bytes, at: int) -> tuple[str | None, int | None]:
+    """The string whose u32 length is at `at`, and the offset after it (None, None if it does not fit)."""
     if len(payload) < at + 4:
-        return None
+        return None, None
     (n,) = struct.unpack_from("<I", payload, at)
     text = payload[at + 4 : at + 4 + n]
     if len(text) < n:
-        return None
-    return text.rstrip(b"\0").decode("utf-8", errors="replace")
+        return None, None
+    return text.rstrip(b"\0").decode("utf-8", errors="replace"), at + 4 + n
 
 
 def join_blocks(parts: dict[int, list[tuple[np.ndarray, dict[str, np.ndarray]]]]

@@ -66,6 +66,27 @@ def _message_index(fh: BinaryIO, offset: int) -> tuple[np.ndarray, np.ndarray]:
     return pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
 
 
+def first_payload(fh: BinaryIO, summary: Any, channels: list[int]) -> tuple[bytes, int] | None:
+    """The payload of the earliest message of `channels` in the chunk where they begin,
+    and its channel: one chunk decompressed, one message index read."""
+    held = [(index.message_start_time, k, cid) for k, index in enumerate(summary.chunk_indexes)
+            for cid in channels if cid in index.message_index_offsets]
+    for _, k, cid in sorted(held):
+        index = summary.chunk_indexes[k]
+        times, offsets = _message_index(fh, index.message_index_offsets[cid])
+        if offsets.size == 0:
+            continue
+        records = _chunk_records(fh, index)
+        at = int(offsets[int(np.argmin(times))])
+        if at + 9 + 22 > records.size or records[at] != 0x05:
+            raise LayoutError("message not where its index says")
+        (length,) = struct.unpack("<Q", records[at + 1 : at + 9].tobytes())
+        if length < 22 or at + 9 + length > records.size:
+            raise LayoutError("a message runs past its chunk")
+        return records[at + 9 + 22 : at + 9 + length].tobytes(), cid
+    return None
+
+
 def read_channels(fh: BinaryIO, summary: Any, channels: dict[int, tuple[str, str]],
                   fields: dict[int, list[str]] | None = None, bad: list[str] | None = None
                   ) -> dict[int, tuple[np.ndarray, dict[str, np.ndarray]]]:

@@ -12,6 +12,7 @@ import contextlib
 import io
 import itertools
 import json
+import struct
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -270,7 +271,22 @@ class McapLog:
             self.warnings.append(f"{counted['undecodable']} messages could not be decoded and were skipped")
 
     def _first_frame(self, topic: str) -> str | None:
-        """The frame of a topic's first message (one message decoded by the library)."""
+        """The frame of a velocity topic's first message: read off its payload where it
+        is ROS (the chunk and message indexes lead to it), else decoded by the library
+        (whose reader parses the whole chunk it is in, in Python: 0.1 s a log, measured)."""
+        from . import mcapfast
+        from .layouts import ENCODINGS, LayoutError, velocity_frame
+
+        cids = sorted(cid for cid, (name, _, _) in self.channels.items() if name == topic)
+        if self._summary is not None and cids and all(self.channels[c][2] in ENCODINGS for c in cids):
+            try:
+                with self.path.open("rb") as fh:
+                    found = mcapfast.first_payload(fh, self._summary, cids)
+            except (LayoutError, mcapfast.BadChunk, OSError, struct.error):
+                found = None  # damage: the library's reader says what it can
+            if found is not None:
+                payload, cid = found
+                return velocity_frame(payload, self.channels[cid][1], self.channels[cid][2])
         from mcap.reader import make_reader
 
         try:

@@ -392,11 +392,11 @@ class ScannedBag:
         warnings = list(self.warnings)
         frame = None
         if (topic := collector.topic_of("velocity")) is not None:
-            from .layouts import frame_id
+            from .layouts import velocity_frame
 
-            first = next((self._scan.messages[cid][1][0] for cid, c in sorted(self._scan.connections.items())
+            first = next(((self._scan.messages[cid][1][0], c.type) for cid, c in sorted(self._scan.connections.items())
                           if c.topic == topic and self._scan.messages.get(cid, ([], []))[1]), None)
-            frame = (frame_id(first) if first else None, topic)
+            frame = (velocity_frame(first[0], first[1], "ros1") if first else None, topic)
         signals = collector.signals(warnings, frame)
         source = SourceInfo(str(self.path), self.format, self.origin, (self._end - self.origin) * 1e-9,
                             self.topics(), self.recovered, warnings, collector.clock_offsets,

@@ -5,6 +5,8 @@ against its library path."""
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
 
@@ -114,7 +116,7 @@ def test_a_string_is_decoded_in_bulk_only_as_the_state():
 
 
 # -- each container's fast path against its library path ---------------------------
-def _write_bag(path, ros1: bool, n: int) -> None:
+def _write_bag(path, ros1: bool, n: int, storage: str = "sqlite3") -> None:
     ts = _typestore(ros1)
     msgs = _messages(ts, n)
     if ros1:
@@ -122,9 +124,10 @@ def _write_bag(path, ros1: bool, n: int) -> None:
 
         writer, ser = Writer(path), ts.serialize_ros1
     else:
-        from rosbags.rosbag2 import Writer
+        from rosbags.rosbag2 import StoragePlugin, Writer
 
-        writer, ser = Writer(path, version=9), ts.serialize_cdr
+        plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+        writer, ser = Writer(path, version=9, storage_plugin=plugin), ts.serialize_cdr
     with writer as w:
         conns = {k: w.add_connection(TOPICS[k], TYPES[k], typestore=ts) for k in TYPES}
         for i in range(n):
@@ -188,3 +191,23 @@ def test_a_state_string_too_short_for_its_length_is_no_layout(encoding, payload)
     assert good["data"][0] == STATE_NAMES.index("approach")
     with pytest.raises(layouts.LayoutError, match="too short"):
         layouts.decode_payloads("std_msgs/msg/String", [payload], ["data"], encoding)
+
+
+@pytest.mark.parametrize("container", ["mcap", "sqlite3", "mcap-storage", "ros1"])
+def test_an_odometrys_velocity_is_in_its_child_frame_in_every_container(tmp_path, monkeypatch, container):
+    """Odometry's twist is in its child frame (the body's), its header names the world's
+    ('odom'): read off the first payload by each container's fast path, as the library's
+    `frame_of` says. Before, the header's frame was read, and the velocity rotated by
+    the pose's orientation as if it were the world's."""
+    monkeypatch.setattr(sys.modules[__name__], "FRAMES", ["odom", "base_link"])  # header 'odom', child 'base_link'
+    path = tmp_path / {"mcap": "log.mcap", "sqlite3": "bag", "mcap-storage": "bag", "ros1": "log.bag"}[container]
+    if container == "mcap":
+        _write_mcap(path, 120)
+    else:
+        _write_bag(path, container == "ros1", 120, storage="mcap" if container == "mcap-storage" else "sqlite3")
+    messages = _messages(_typestore(container == "ros1"), 120)["odom"]
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {"velocity": "/odometry.twist.twist.linear.y"}))
+    assert TOPICS["odom"] in reader.decoded_fast
+    assert not any("frame" in w for w in flight.source.warnings), flight.source.warnings
+    np.testing.assert_array_equal(flight.signals["velocity"].values, [m.twist.twist.linear.y for m in messages])

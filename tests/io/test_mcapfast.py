@@ -52,6 +52,21 @@ def _library(path, topic, fields):
 
 
 @pytest.mark.parametrize("chunk_size", [4096, 1 << 20])
+def test_a_channels_first_payload_is_the_librarys_first_message(tmp_path, chunk_size):
+    """first_payload (a velocity's frame, read off one payload) finds a channel's first
+    message through the indexes, in whichever chunk it begins; None for no channel."""
+    path = tmp_path / "f.mcap"
+    _write(path, chunk_size=chunk_size)
+    with path.open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+        for cid, channel in summary.channels.items():
+            fh.seek(0)
+            first = next(m for _, _, m in make_reader(fh).iter_messages(topics=[channel.topic]))
+            assert mcapfast.first_payload(fh, summary, [cid]) == (first.data, cid)
+        assert mcapfast.first_payload(fh, summary, [999]) is None
+
+
+@pytest.mark.parametrize("chunk_size", [4096, 1 << 20])
 def test_fast_decoder_equals_the_library(tmp_path, chunk_size):
     path = tmp_path / "f.mcap"
     _write(path, chunk_size=chunk_size)
