@@ -141,18 +141,22 @@ def test_analyze_and_replay_import_no_scipy(tmp_path):
         assert "EXIT" not in result.stdout or "EXIT 0" in result.stdout, result.stdout[-500:] + result.stderr[-2000:]
 
 
-def test_analyzing_a_ros2_mcap_imports_neither_ros1_decoders_nor_pydantic():
+@pytest.mark.parametrize("log", ["wood_bounce.mcap", "wood_bounce.bag", "wood_bounce_ros2"])
+def test_analyzing_a_log_imports_neither_other_formats_decoders_nor_pydantic(log):
     # Each a fixed cost of every run, measured: mcap_ros1's decoders 60 ms (a ROS 2 log
-    # needs only mcap_ros2's, and this one not even those: the fast path decodes its
-    # topics and reads the velocity's frame off a payload), typer 0.29's pydantic
-    # coercion of the options 0.2 s (pyproject holds typer below it).
-    argv = ["analyze", str(FIXTURES / "wood_bounce.mcap"), "--format", "json"]
+    # needs only mcap_ros2's, and these not even those: the fast paths decode their
+    # topics and read the velocity's frame off a payload), rosbags 0.1–0.2 s (a bag the
+    # fast paths read whole needs none of it), typer 0.29's pydantic coercion of the
+    # options 0.2 s (pyproject holds typer below it).
+    argv = ["analyze", str(FIXTURES / log), "--format", "json"]
     code = (f"import sys; sys.argv=['inspectfly', *{argv!r}]\n"
             "from inspectfly_logs import cli\n"
             "try:\n    cli.main()\nexcept SystemExit as e:\n    print('EXIT', e.code)\n"
-            "print('LOADED', sorted({m.split('.')[0] for m in sys.modules} & {'mcap_ros1', 'mcap_ros2', 'pydantic'}))")
+            "print('LOADED', sorted({m.split('.')[0] for m in sys.modules}\n"
+            "                       & {'mcap_ros1', 'mcap_ros2', 'rosbags', 'pydantic'}))")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert "LOADED []" in result.stdout, result.stdout[-500:] + result.stderr[-2000:]
+    assert "EXIT" not in result.stdout or "EXIT 0" in result.stdout, result.stdout[-500:] + result.stderr[-2000:]
 
 
 def test_the_command_runs_one_blas_thread_unless_told_otherwise():

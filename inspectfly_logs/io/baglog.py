@@ -45,8 +45,6 @@ class BagLog:
     """A ROS 1 bag, a ROS 2 bag directory or a lone `.db3` behind the reader interface."""
 
     def __init__(self, path: Path, time: str = "log") -> None:
-        from rosbags.highlevel import AnyReader
-
         self.path = path
         self.time = time
         self.warnings: list[str] = []
@@ -54,7 +52,9 @@ class BagLog:
         self.decoded_fast: set[str] = set()  # the topics the fast path decoded
         self._ros1_index: Any = None
         self._damaged = False  # rosbags could not open it: the fast path only
-        if not ((path.is_file() and self._open_ros1_index()) or (path.is_dir() and self._open_sqlite_metadata())):
+        if not ((path.is_file() and self._open_ros1_index()) or (path.is_dir() and self._open_metadata())):
+            from rosbags.highlevel import AnyReader  # (0.1–0.2 s to import: only where the bag needs it)
+
             try:
                 with AnyReader([path], default_typestore=typestore()) as reader:
                     self.format = LogFormat.ROS1_BAG if reader.is2 is False else LogFormat.ROS2_BAG
@@ -73,17 +73,25 @@ class BagLog:
             self.warnings.append(f"the bag gives no message type for {', '.join(untyped)}: left out")
             self._connections = [c for c in self._connections if isinstance(c[1], str) and c[1]]
 
-    def _open_sqlite_metadata(self) -> bool:
-        """A ROS 2 SQLite3 bag directory's topics, counts and span from its metadata.yaml
-        (rosbags counts every message with a join to open one, a second at 30 minutes);
-        False: anything else (compressed, another storage, unreadable), for rosbags."""
+    def _open_metadata(self) -> bool:
+        """A ROS 2 bag directory's topics, counts and span from its metadata.yaml, as
+        rosbags takes them, without rosbags: SQLite3 storage (rosbags counts every
+        message with a join to open one, a second at 30 minutes), or one MCAP file that
+        opens by its summary (rosbags' type store and reader cost 0.2–0.3 s a log, and
+        the fast path reads the file itself). False: anything else (compressed, split
+        MCAP, damaged, unreadable), for rosbags."""
         import yaml
 
         try:
             info = yaml.safe_load((self.path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
             files = [self.path / f for f in info["relative_file_paths"]]
-            if (info.get("storage_identifier") != "sqlite3" or info.get("compression_format")
-                    or not files or not all(f.suffix == ".db3" and f.is_file() for f in files)):
+            storage = info.get("storage_identifier")
+            if info.get("compression_format") or not files or not all(f.is_file() for f in files):
+                return False
+            if storage == "sqlite3":
+                if not all(f.suffix == ".db3" for f in files):
+                    return False
+            elif storage != "mcap" or len(files) != 1 or files[0].suffix != ".mcap" or self._mcap_storage is None:
                 return False
             start = int(info["starting_time"]["nanoseconds_since_epoch"])
             end = start + int(info["duration"]["nanoseconds"]) + 1  # exclusive, as rosbags reads it

@@ -11,8 +11,8 @@ from inspectfly_logs.io import baglog, choose_signals, layouts, open_log, read_f
 FRAMES = ["", "a", "abc", "abcd", "tool", "base_link", "a_rather_long_frame_name"]
 
 
-def _write_bag(path, n=700):
-    from rosbags.rosbag2 import Writer
+def _write_bag(path, n=700, storage="sqlite3"):
+    from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
@@ -21,7 +21,8 @@ def _write_bag(path, n=700):
     WrenchStamped, Twist = ts.types["geometry_msgs/msg/WrenchStamped"], ts.types["geometry_msgs/msg/Twist"]
     TwistStamped, Float64 = ts.types["geometry_msgs/msg/TwistStamped"], ts.types["std_msgs/msg/Float64"]
     rng = np.random.default_rng(3)
-    with Writer(path, version=9) as w:
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(path, version=9, storage_plugin=plugin) as w:
         cw = w.add_connection("/ft_sensor/wrench", WrenchStamped.__msgtype__, typestore=ts)
         cv = w.add_connection("/state_estimator/twist", TwistStamped.__msgtype__, typestore=ts)
         cc = w.add_connection("/controller/force_cmd", Float64.__msgtype__, typestore=ts)
@@ -108,15 +109,27 @@ def test_a_damaged_page_is_read_row_by_row_up_to_it(tmp_path, monkeypatch, cli):
     assert result.returncode == 0 and "Traceback" not in result.stderr
 
 
-def test_opened_from_metadata_like_rosbags(tmp_path, monkeypatch):
+@pytest.mark.parametrize("storage", ["sqlite3", "mcap"])
+def test_opened_from_metadata_like_rosbags(tmp_path, monkeypatch, storage):
+    """SQLite3 and single-file MCAP storage open from metadata.yaml without rosbags (its
+    import alone 0.1–0.2 s), with what rosbags reads; and read the same flight."""
+    import rosbags.highlevel
+
     bag = tmp_path / "bag"
-    _write_bag(bag, n=300)
-    ours = open_log(bag)
-    monkeypatch.setattr(baglog.BagLog, "_open_sqlite_metadata", lambda self: False)
+    _write_bag(bag, n=300, storage=storage)
+    with monkeypatch.context() as without:
+        without.setattr(rosbags.highlevel, "AnyReader", None)  # not called: neither to open nor to read
+        ours = open_log(bag)
+        flight = read_flight(ours, choose_signals(ours, {}))
+    monkeypatch.setattr(baglog.BagLog, "_open_metadata", lambda self: False)
     theirs = open_log(bag)
     assert ours.format == theirs.format == "ROS 2 bag directory"
     assert ours.topics() == theirs.topics()
     assert (ours.origin, ours._end) == (theirs.origin, theirs._end)
+    again = read_flight(theirs, choose_signals(theirs, {}))
+    assert set(flight.signals) == set(again.signals) >= {"force", "velocity"}
+    for role in flight.signals:
+        np.testing.assert_array_equal(flight.signals[role].values, again.signals[role].values, err_msg=role)
 
 
 def test_damage_rosbags_meets_part_way_is_damage(tmp_path, monkeypatch):
