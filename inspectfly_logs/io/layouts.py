@@ -176,7 +176,10 @@ def decode_payloads(type_name: str, payloads: list[bytes], names: list[str],
 def velocity_frame(payload: bytes, type_name: str, encoding: str) -> str | None:
     """The frame a velocity's payload is expressed in, by `rosbase.frame_of`'s rule:
     Odometry's `child_frame_id` (its twist's frame: the body's, where the header names
-    the world's), else the header's `frame_id`."""
+    the world's), else the header's `frame_id`. LayoutError for big-endian CDR (the
+    library's decoder reads it)."""
+    if encoding == "cdr" and (len(payload) < 4 or payload[1] != 1):  # 0x0001: CDR_LE
+        raise LayoutError("not little-endian CDR")
     frame, end = _string_at(payload, 12)  # after seq, secs, nsecs (ROS 1) or encapsulation, sec, nanosec (CDR)
     if short_type(type_name) != "Odometry" or end is None:
         return frame

@@ -97,6 +97,27 @@ def test_numbers_equal_rosbags_message_by_message(ros1, kind):
 
 
 @pytest.mark.parametrize("ros1", [False, True])
+def test_a_velocitys_frame_is_read_off_its_payload_as_the_library_reads_it(ros1):
+    """velocity_frame: Odometry's child_frame_id after a header frame of every length
+    (CDR aligns the child's length to 4), a TwistStamped's header frame; big-endian
+    CDR is left to the library."""
+    from inspectfly_logs.io.rosbase import frame_of
+
+    msgs, payloads, de = _serialised(ros1, "odom", 14)
+    encoding = "ros1" if ros1 else "cdr"
+    assert [layouts.velocity_frame(raw, TYPES["odom"], encoding) for raw in payloads] == [
+        frame_of(de(raw, TYPES["odom"])) for raw in payloads] == [m.child_frame_id for m in msgs]
+    ts = _typestore(ros1)
+    twist = ts.types["geometry_msgs/msg/TwistStamped"](header=msgs[3].header, twist=msgs[3].twist.twist)
+    ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
+    raw = bytes(ser(twist, "geometry_msgs/msg/TwistStamped"))
+    assert layouts.velocity_frame(raw, "geometry_msgs/msg/TwistStamped", encoding) == msgs[3].header.frame_id
+    if not ros1:
+        with pytest.raises(layouts.LayoutError):
+            layouts.velocity_frame(raw[:1] + b"\x00" + raw[2:], "geometry_msgs/msg/TwistStamped", "cdr")
+
+
+@pytest.mark.parametrize("ros1", [False, True])
 @pytest.mark.parametrize("kind", ["state", "mode"])
 def test_states_equal_rosbags_message_by_message(ros1, kind):
     from inspectfly_logs.io.rosbase import state_codes
