@@ -12,7 +12,6 @@ import contextlib
 import io
 import itertools
 import json
-import struct
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -275,18 +274,18 @@ class McapLog:
         is ROS (the chunk and message indexes lead to it), else decoded by the library
         (whose reader parses the whole chunk it is in, in Python: 0.1 s a log, measured)."""
         from . import mcapfast
-        from .layouts import ENCODINGS, LayoutError, velocity_frame
+        from .layouts import ENCODINGS, velocity_frame
 
         cids = sorted(cid for cid, (name, _, _) in self.channels.items() if name == topic)
         if self._summary is not None and cids and all(self.channels[c][2] in ENCODINGS for c in cids):
             try:
                 with self.path.open("rb") as fh:
                     found = mcapfast.first_payload(fh, self._summary, cids)
-            except (LayoutError, mcapfast.BadChunk, OSError, struct.error):
-                found = None  # damage: the library's reader says what it can
-            if found is not None:
-                payload, cid = found
-                return velocity_frame(payload, self.channels[cid][1], self.channels[cid][2])
+                if found is not None:
+                    payload, cid = found
+                    return velocity_frame(payload, self.channels[cid][1], self.channels[cid][2])
+            except mcap_errors():  # damage, or big-endian CDR: the library's reader says what it can
+                pass
         from mcap.reader import make_reader
 
         try:
