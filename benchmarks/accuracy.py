@@ -185,17 +185,17 @@ def run_one(args: tuple[int, int, bool]) -> dict:
 
 def draw_kind(i: int, seed: int) -> dict:
     """How the flight reaches the analysis, as real logs do (issue 10): most without the
-    controller's command; a third through an MCAP whose receive times trail the stamps
-    per topic, with jitter, and with the force, velocity and command as other message
-    types (a Float64 force has no stamp: only its receive time); half with the actuator
-    lag unknown (the defaults' 10 ms, not the flight's). Its own random stream: the
-    flights themselves stay as drawn."""
+    controller's command; a third through a log file (an MCAP or a bag) whose receive
+    times trail the stamps per topic, with jitter, and with the force, velocity and
+    command as other message types (a Float64 force has no stamp: only its receive
+    time); half with the actuator lag unknown (the defaults' 10 ms, not the flight's).
+    Its own random stream: the flights themselves stay as drawn."""
     rng = np.random.default_rng([seed, i, 7])
     kind = {"command": bool(rng.random() < 0.4), "receive_lag": bool(rng.random() < 1 / 3),
             "lag_known": bool(rng.random() < 0.5),
             "lags": {role: (float(rng.uniform(0.002, 0.008)), float(rng.uniform(0.0001, 0.0008)))
                      for role in ("force", "velocity", "position", "state", "command")}}
-    # Through the MCAP, the messages real rigs log: a force without a stamp or torque, an
+    # Through the file, the messages real rigs log: a force without a stamp or torque, an
     # Odometry velocity, the command as a wrench beside the sensor's.
     kind["types"] = {"force": str(rng.choice(["WrenchStamped", "WrenchStamped", "Vector3Stamped", "Float64"])),
                      "velocity": "Odometry" if rng.random() < 0.3 else "TwistStamped",
@@ -203,7 +203,14 @@ def draw_kind(i: int, seed: int) -> dict:
     # ... and in a third of them the estimator's velocity a second time, in the world
     # frame, on a topic of its own (as mavros logs velocity_local beside velocity_body)
     kind["velocity_world"] = bool(np.random.default_rng([seed, i, 23]).random() < 1 / 3)
+    # ... written as an MCAP, a ROS 1 bag or a ROS 2 bag (SQLite3), each through its own
+    # reader and fast path (before 2026-12-25 all MCAP, which hid a bag reader's frame bug)
+    kind["container"] = str(np.random.default_rng([seed, i, 29]).choice(list(CONTAINERS), p=[0.5, 0.25, 0.25]))
     return kind
+
+
+#: the containers a flight with receive times is written in, and its file name there
+CONTAINERS = {"mcap": "flight.mcap", "ros1": "flight.bag", "sqlite3": "flight"}
 
 
 def delivered(res, kind: dict, i: int, seed: int = SEED):
@@ -218,11 +225,15 @@ def delivered(res, kind: dict, i: int, seed: int = SEED):
         flight = dataclasses.replace(flight, signals={k: v for k, v in flight.signals.items() if k != "command"})
     if kind["receive_lag"]:
         from inspectfly_logs.io import choose_signals, open_log, read_flight
+        from inspectfly_logs.io.bagwrite import write_bag
         from inspectfly_logs.io.mcaplog import write_mcap
 
         with tempfile.TemporaryDirectory() as folder:
-            path = Path(folder) / f"flight{i}.mcap"
-            write_mcap(flight, path, receive_lag_s=kind["lags"], seed=i, types=kind["types"])
+            path = Path(folder) / CONTAINERS[kind["container"]]
+            if kind["container"] == "mcap":
+                write_mcap(flight, path, receive_lag_s=kind["lags"], seed=i, types=kind["types"])
+            else:
+                write_bag(flight, path, receive_lag_s=kind["lags"], seed=i, types=kind["types"])
             reader = open_log(path)
             read = read_flight(reader, choose_signals(reader, {}))
         # Back onto the simulator's clock (the truth's), by the force's own shift: the log's
@@ -297,6 +308,7 @@ def _run_one(args: tuple[int, int, bool]) -> dict:
                "reversed": spec["sensors"]["force_sign"] < 0,
                "float64_force": kind["receive_lag"] and kind["types"]["force"] == "Float64",
                "velocity_world": kind["receive_lag"] and kind["velocity_world"],
+               "bag": kind["receive_lag"] and kind["container"] != "mcap",
                "outlasts_window": dur > res.scenario.vehicle.controller.impact_window_s,
                "first_of_impact": tp["t_onset"] in first_onsets,
                "estimable": (tp["t_onset"] in clean and not tp["held"] and tp["t_separation"] is not None
@@ -383,7 +395,8 @@ def _coverage(rows: list[dict], est: str, ci: str, true: str) -> str:
 #: the sweep's kinds of flight, each a row of the by-kind table
 KINDS = (("all", lambda r: True),
          ("command logged", lambda r: r.get("command", True)), ("no command", lambda r: not r.get("command", True)),
-         ("receive lag + jitter (MCAP)", lambda r: r.get("receive_lag", False)),
+         ("receive lag + jitter (a log file)", lambda r: r.get("receive_lag", False)),
+         ("... written as a ROS 1 or ROS 2 bag", lambda r: r.get("bag", False)),
          ("vehicle file (τ_a, controller)", lambda r: r.get("lag_known", True)),
          ("no vehicle file (defaults)", lambda r: not r.get("lag_known", True)),
          ("no command, vehicle file (replayed)", lambda r: not r.get("command", True) and r.get("lag_known", True)),
@@ -394,8 +407,8 @@ KINDS = (("all", lambda r: True),
          ("force low-pass", lambda r: r["lowpass"]), ("velocity < 100 Hz", lambda r: r.get("velocity_hz", 200) < 100),
          ("force quantised or samples dropped", lambda r: r.get("degraded", False)),
          ("sensor mounted reversed", lambda r: r.get("reversed", False)),
-         ("force as Float64 (MCAP, no stamp)", lambda r: r.get("float64_force", False)),
-         ("a second velocity, world frame (MCAP)", lambda r: r.get("velocity_world", False)),
+         ("force as Float64 (no stamp)", lambda r: r.get("float64_force", False)),
+         ("a second velocity, world frame", lambda r: r.get("velocity_world", False)),
          ("pulse outlasts the impact window", lambda r: r.get("outlasts_window", False)),
          ("... and no command", lambda r: r.get("outlasts_window", False) and not r.get("command", True)),
          ("pulse ends in contact (held)", lambda r: r.get("held", False)),

@@ -117,6 +117,31 @@ def test_a_sweep_flights_vehicle_file_states_the_lag_as_a_specification_would(ac
     assert 0.11 < float(np.std(off)) < 0.19 and abs(float(np.mean(off))) < 0.05
 
 
+def test_a_sweep_flight_reaches_the_analysis_alike_through_a_bag_and_an_mcap(accuracy):
+    """A quarter of the sweep's flights with receive times go through a ROS 1 bag and a
+    quarter through a ROS 2 bag: each reader, its fast path and the clock alignment
+    deliver the flight its MCAP does (an Odometry velocity, the command a wrench here)."""
+    from inspectfly_logs.sim import scenario_from_dict, simulate
+
+    spec = accuracy.draw_scenario(7, 2026)
+    spec["flight"]["max_duration_s"] = 4.0
+    res = simulate(scenario_from_dict(spec))
+    kind = {**accuracy.draw_kind(7, 2026), "command": True, "lag_known": True}
+    kind["types"] = {"force": "WrenchStamped", "velocity": "Odometry", "command": "WrenchStamped"}
+    assert kind["receive_lag"] and set(accuracy.CONTAINERS) == {"mcap", "ros1", "sqlite3"}
+    flights = {c: accuracy.delivered(res, {**kind, "container": c}, 7)[0] for c in accuracy.CONTAINERS}
+    mcap = flights.pop("mcap")
+    assert len(mcap.signals["force"]) > 1000 and mcap.source.stamp_aligned
+    for container, flight in flights.items():
+        assert set(flight.signals) == set(mcap.signals), container
+        for role, signal in mcap.signals.items():
+            np.testing.assert_array_equal(flight.signals[role].t_ns, signal.t_ns, err_msg=f"{container} {role}")
+            np.testing.assert_array_equal(flight.signals[role].values, signal.values, err_msg=f"{container} {role}")
+        assert flight.source.stamp_aligned == mcap.source.stamp_aligned
+        assert flight.source.warnings == mcap.source.warnings
+    assert not any("frame" in w for w in mcap.source.warnings)  # Odometry's twist: its child's (the body's)
+
+
 @pytest.mark.parametrize("name", ["wood_bounce.mcap", "wood_bounce.bag", "wood_bounce_ros2"])
 def test_the_fuzzers_message_damage_writes_a_whole_container(tmp_path, name):
     """benchmarks/fuzz.py's damage to a log's messages: the container reads back whole,

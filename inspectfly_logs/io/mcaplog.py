@@ -416,21 +416,18 @@ def _odometry_positions(s: dict, t_ns: np.ndarray) -> list[tuple[float, float, f
     return [tuple(row) for row in held.tolist()]
 
 
-def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
-               receive_lag_s: dict[str, tuple[float, float]] | None = None, seed: int = 0,
-               types: dict[str, str] | None = None) -> None:
-    """A ROS 2 MCAP with standard types on realistic topics, atomically (normal along y).
+def log_messages(flight: Flight, origin_ns: int = SIM_EPOCH_NS,
+                 receive_lag_s: dict[str, tuple[float, float]] | None = None, seed: int = 0,
+                 types: dict[str, str] | None = None) -> tuple[dict[str, tuple[str, str]], list[tuple[int, str, dict]]]:
+    """What a rig's recorder logs of a flight: the topics (role → (topic, type)) and the
+    messages as (log time, role, message as a dict), in log-time order (normal along y).
 
     The samples' times are their header stamps. `receive_lag_s` (role → lag, jitter σ)
     makes a recorder's receive times: each topic's messages logged that much after
     their stamps, plus |N(0, σ)|, never out of order within the topic. `types` (role →
     a type of WRITE_TYPES) logs the force, velocity or command as another message: a
     `Float64` has no stamp, so only its receive time; a `WrenchStamped` command sits
-    beside the sensor's, on its own topic."""
-    from mcap_ros2.writer import Writer
-
-    from .atomic import atomic_write
-
+    beside the sensor's, on its own topic. Log times are from `origin_ns`."""
     s = flight.signals
     rng = np.random.default_rng(seed)
     received: dict[str, np.ndarray] = {}
@@ -444,11 +441,12 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
     kinds = {"force": "WrenchStamped", "velocity": "TwistStamped", "command": "Float64", **(types or {})}
     for role, kind in kinds.items():
         if kind not in WRITE_TYPES.get(role, ()):
-            raise ValueError(f"write_mcap cannot log the {role} as {kind}")
+            raise ValueError(f"cannot log the {role} as {kind}")
     topics = dict(TOPICS)
     for role in ("force", "velocity", "command"):
         topics[role] = (_COMMAND_WRENCH_TOPIC if role == "command" and kinds[role] == "WrenchStamped"
                         else TOPICS[role][0], _FULL[kinds[role]])
+    topics = {role: topic for role, topic in topics.items() if role in s}
     rows: list[tuple[int, str, dict]] = []
     for role, frame, kind in (("force", "tool", kinds["force"]), ("velocity", "base_link", kinds["velocity"]),
                               ("velocity_world", "map", "TwistStamped")):
@@ -480,14 +478,25 @@ def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
             late_rows.append((int(received[role][k]) if role in received else t, role, msg))
         rows = late_rows
     rows.sort(key=lambda r: r[0])
+    return topics, [(origin_ns + t, role, msg) for t, role, msg in rows]
+
+
+def write_mcap(flight: Flight, path: Path, origin_ns: int = SIM_EPOCH_NS,
+               receive_lag_s: dict[str, tuple[float, float]] | None = None, seed: int = 0,
+               types: dict[str, str] | None = None) -> None:
+    """A ROS 2 MCAP with standard types on realistic topics, atomically: `log_messages`."""
+    from mcap_ros2.writer import Writer
+
+    from .atomic import atomic_write
+
+    topics, rows = log_messages(flight, origin_ns, receive_lag_s, seed, types)
 
     def write(fh: Any) -> None:
         writer = Writer(fh, chunk_size=128 * 1024)  # small chunks: a cut file loses only its tail
         schemas = {role: writer.register_msgdef(type_name, DEFINITIONS[type_name])
-                   for role, (_, type_name) in topics.items() if role in s}
+                   for role, (_, type_name) in topics.items()}
         for t, role, msg in rows:
-            writer.write_message(topics[role][0], schemas[role], msg, log_time=origin_ns + t,
-                                 publish_time=origin_ns + t)
+            writer.write_message(topics[role][0], schemas[role], msg, log_time=t, publish_time=t)
         writer.finish()
 
     atomic_write(path, write, binary=True)

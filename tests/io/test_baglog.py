@@ -67,6 +67,36 @@ def test_same_impacts_in_every_format(simulated, written):
     assert all(r == first for r in results.values()), results
 
 
+@pytest.mark.parametrize("name", ["ros1.bag", "sqlite3", "mcap"])
+def test_a_rigs_log_reads_back_alike_from_a_bag_and_an_mcap(simulated, tmp_path, name):
+    """As the sweep writes them: receive times trailing the stamps, a force without
+    torque, an Odometry velocity (header 'map', child 'base_link'), the command as a
+    wrench. A bag is read as the MCAP of the same messages is: every signal on the same
+    clock, the same topics aligned on their stamps, the velocity in the body frame."""
+    from inspectfly_logs.io.bagwrite import write_bag
+    from inspectfly_logs.io.mcaplog import write_mcap
+
+    lags = {role: (0.002 + 0.001 * k, 0.0004) for k, role in enumerate(("force", "velocity", "position",
+                                                                          "state", "command"))}
+    types = {"force": "Vector3Stamped", "velocity": "Odometry", "command": "WrenchStamped"}
+    write_mcap(simulated.flight, tmp_path / "f.mcap", receive_lag_s=lags, seed=4, types=types)
+    write_bag(simulated.flight, tmp_path / name, storage="mcap" if name == "mcap" else "sqlite3",
+              receive_lag_s=lags, seed=4, types=types)
+    read = {}
+    for path in (tmp_path / "f.mcap", tmp_path / name):
+        reader = open_log(path)
+        read[path.name] = read_flight(reader, choose_signals(reader, {}))
+    mcap, bag = read["f.mcap"], read[name]
+    assert set(bag.signals) == set(mcap.signals) >= {"force", "velocity", "command", "state"}
+    for role, signal in mcap.signals.items():
+        np.testing.assert_array_equal(bag.signals[role].t_ns, signal.t_ns, err_msg=role)
+        np.testing.assert_array_equal(bag.signals[role].values, signal.values, err_msg=role)
+    assert bag.source.stamp_aligned == mcap.source.stamp_aligned == [
+        "/controller/wrench_cmd", "/ft_sensor/wrench", "/state_estimator/twist"]  # the pose: the Odometry's
+    assert bag.source.own_clock == mcap.source.own_clock == ["state"]
+    assert not any("frame" in w for w in bag.source.warnings), bag.source.warnings
+
+
 def test_directory_without_metadata_is_read_from_its_storage(written, tmp_path):
     bare = tmp_path / "bare"
     shutil.copytree(written["ros2_sqlite3"], bare)
