@@ -51,6 +51,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = ROOT / "fixtures"
 LOGS = ["wood_bounce.mcap", "wood_bounce.bag", "wood_bounce_ros2", "wood_bounce.csv", "cardboard_contact.csv",
         "wood_multi.csv", "cardboard_bounce.csv"]
+RUN_TIMEOUT_S = 180  # one command on one damaged log; killed past it, and counted as failed
 BYTE_DAMAGE = ("flip", "overwrite", "zero", "cut", "duplicate")
 CSV_DAMAGE = ("nan", "inf", "absurd", "backwards", "far", "duplicate_rows", "shuffle", "drop_column", "constant",
               "few_rows", "text")
@@ -295,7 +296,10 @@ def _one(args: tuple[int, int, Path, list[Path]]) -> dict:
         elif as_json:
             argv += ["--format", "json"]
     before = _digest(log)
-    p = subprocess.run(argv, capture_output=True, text=True, timeout=600, cwd=work)
+    try:
+        p = subprocess.run(argv, capture_output=True, text=True, timeout=RUN_TIMEOUT_S, cwd=work)
+    except subprocess.TimeoutExpired:  # a hang is a finding too (a fixture's run takes seconds)
+        p = subprocess.CompletedProcess(argv, -9, "", f"no answer in {RUN_TIMEOUT_S} s")
     problems = []
     # replay on a log whose velocity is gone: exit 2, the user must name one (README: exit codes);
     # a batch finishes (0), or finishes with a log failed (5), its summary written either way

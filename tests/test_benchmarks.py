@@ -191,3 +191,10 @@ def test_the_fuzzer_finds_a_crash_and_passes_the_fixtures(tmp_path, monkeypatch)
     result = fuzz._one((0, 7, tmp_path, sources))
     assert "exit 1" in result["problems"] and "traceback / internal error" in result["problems"]
     assert any((tmp_path / d.name / "FAILED.txt").is_file() for d in tmp_path.iterdir())
+
+    def hanging(argv, **kwargs):  # a run that never answers (a damaged time once asked for minutes of search)
+        raise subprocess.TimeoutExpired(argv, kwargs["timeout"])
+
+    monkeypatch.setattr(fuzz.subprocess, "run", hanging)
+    result = fuzz._one((1, 7, tmp_path, sources))  # a failure kept, not the fuzzer's own crash
+    assert "exit -9" in result["problems"] and result["said"] == f"no answer in {fuzz.RUN_TIMEOUT_S} s"

@@ -25,6 +25,7 @@ COARSE_SAMPLES = 800  # its first, wide search
 PERIOD_RANGE = 0.06  # its search about the median gap, relative
 COHERENCE_SIGMAS = 6.0  # the phase coherence a period needs, in units of chance's (1/√n)
 MAX_MOVED_SHARE = 0.05  # the share of samples the counts' ordering may move before the jitter is too much
+MAX_TICKS_PER_SAMPLE = 2.0  # a stretch spanning more ticks than this per sample lost most of them: no clock to count
 
 
 def regular_ticks(t_ns: np.ndarray) -> np.ndarray | None:
@@ -78,6 +79,10 @@ def _clock_period(t: np.ndarray) -> float | None:
     would take each lost sample's gap into the period. Searched on a short stretch over
     the lost share's range, then on the whole of `t` about that stretch's peak."""
     guess = float(np.median(np.diff(t)))
+    if not guess > 0.0 or t[-1] - t[0] > MAX_TICKS_PER_SAMPLE * t.size * guess:
+        # (a sample far off, a damaged log's: the search's steps shrink with the span, and
+        # one time 40 h late in 443 samples at 500 Hz asked for 35 million trial periods)
+        return None
     short = t[:COARSE_SAMPLES]
     cycles = (short[-1] - short[0]) / guess
     best = _coherence_peak(short, guess * (1.0 + np.arange(-PERIOD_RANGE, PERIOD_RANGE, 0.25 / cycles)))

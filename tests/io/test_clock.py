@@ -70,6 +70,27 @@ def test_a_lost_sample_or_no_clock_leaves_the_times_alone():
     assert regular_ticks(events) is None
 
 
+def test_a_sample_far_off_leaves_the_times_alone_without_a_search_the_span_sizes(monkeypatch):
+    """A damaged log's receive time 40 h late (the fuzzer's `times_far`) behind 442
+    samples at 500 Hz: the phase search's steps shrink with the span, and it asked for
+    35 million trial periods (minutes of CPU and gigabytes). A stretch that spans more
+    ticks than twice its samples has lost most of them: no clock to count."""
+    import inspectfly_logs.io.clock as clock
+
+    asked = []
+    search = clock._coherence_peak
+    monkeypatch.setattr(clock, "_coherence_peak", lambda t, trials: asked.append(trials.size) or (
+        search(t, trials) if trials.size < 10_000 else None))  # (a search that size not run: it would take minutes)
+    ticks, received = _received(2.0, 0.05, n=443, seed=5)
+    received[-1] += 145_135 * 10**9
+    assert regular_ticks(received) is None
+    assert max(asked, default=0) < 10_000
+    ticks, received = _received(2.0, 0.05, n=4000, lost=0.01, seed=5)  # a clock that lost 1%: still counted
+    found = regular_ticks(received)
+    assert found is not None and 0 < max(asked) < 10_000
+    assert np.std((found - ticks) - np.median(found - ticks)) < 0.25 * np.std(received - ticks)
+
+
 def test_a_float64_force_is_read_on_its_own_clock(tmp_path):
     """No stamps: in receive time a 2 kHz pulse is distorted by jitter of half a sample."""
     from analysis_helpers import simulated as simulate_spec
