@@ -163,12 +163,26 @@ def read_flight(reader: LogReader, reports: dict[str, RoleReport]) -> Flight:
     return flight
 
 
+#: a signal with no sample within this of the force's span is on another clock than the force's
+NEAR_FORCE_S = 60.0
+
+
+def _duration_text(seconds: float) -> str:
+    for unit, size in (("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if seconds >= size:
+            return f"{seconds / size:.3g} {unit}"
+    return f"{seconds:.3g} s"
+
+
 def _drop_far_times(flight: Flight) -> None:
     """Samples stamped more than a day from their signal's median are damage (a damaged
     bag's stamps): dropped, said, and the origin moved to the first sample left where
     it was one of them. So is a whole signal more than a day from the force's span (most
     of a fuzzed bag's velocity stamped 11.6 days late: the replay's controller ticks
-    from the first to the last of them asked for 3.7 GiB)."""
+    from the first to the last of them asked for 3.7 GiB), or none of whose samples lies
+    within a minute of it: a topic stamped on another clock (a node on local time, 5 h
+    off UTC, made `replay` tick over those hours: 270 s and 2.3 GB for an 18 s log), of
+    which nothing lines up with the force's pulses."""
     import numpy as np
 
     dropped = False
@@ -181,17 +195,24 @@ def _drop_far_times(flight: Flight) -> None:
             dropped = True
     force = flight.signals["force"]
     if len(force):
-        lo, hi = int(force.t_ns[0]) - FAR_S * 10**9, int(force.t_ns[-1]) + FAR_S * 10**9
+        f0, f1 = int(force.t_ns[0]), int(force.t_ns[-1])
+        lo, hi = f0 - FAR_S * 10**9, f1 + FAR_S * 10**9
+        near = int(NEAR_FORCE_S * 10**9)
         for role, sig in list(flight.signals.items()):
             if role == "force" or not len(sig):
                 continue
             mid = int(np.median(sig.t_ns))
-            if lo <= mid <= hi:
+            if not lo <= mid <= hi:
+                away = f"{_duration_text(min(abs(mid - f0), abs(mid - f1)) * 1e-9)} from the force's"
+            elif int(sig.t_ns[0]) > f1 + near:
+                away = f"{_duration_text((int(sig.t_ns[0]) - f1) * 1e-9)} after the force's last sample"
+            elif int(sig.t_ns[-1]) < f0 - near:
+                away = f"{_duration_text((f0 - int(sig.t_ns[-1])) * 1e-9)} before the force's first sample"
+            else:
                 continue
             del flight.signals[role]
-            days = min(abs(mid - int(force.t_ns[0])), abs(mid - int(force.t_ns[-1]))) / 86400e9
-            flight.source.warnings.append(f"the {role} signal {sig.selector} lies {days:.3g} days from the "
-                                          "force's: not on this flight's clock, left out")
+            flight.source.warnings.append(f"the {role} signal {sig.selector} lies {away}: not on this flight's "
+                                          "clock, left out")
             dropped = True
     kept = [s.t_ns for s in flight.signals.values() if len(s)]
     if not dropped or not kept:

@@ -326,3 +326,32 @@ def test_other_message_types_are_read_back(simulated, tmp_path, types):
     for role, kind in types.items():
         assert {"Vector3Stamped": ".vector.", "Odometry": ".twist.twist.", "Float64": ".data",
                 "WrenchStamped": "wrench_cmd.wrench"}[kind] in str(reports[role].choice.selector)
+
+
+def test_a_signal_on_another_clock_hours_off_is_left_out(tmp_path, cli):
+    """A node stamping on local time, 5 h off the others' UTC: nothing of its signal
+    lines up with the force's pulses, and `replay` ticked its controller over the five
+    hours between (9 M ticks: 270 s and 2.3 GB for an 18 s log). A signal none of whose
+    samples lies within a minute of the force's span is left out, and said."""
+    import dataclasses
+
+    from inspectfly_logs.io.mcaplog import write_mcap
+
+    reader = open_log(FIXTURES / "wood_bounce.mcap")
+    whole = read_flight(reader, choose_signals(reader, {}))
+    state = whole.signals["state"]
+    late = dataclasses.replace(state, t_ns=state.t_ns + 5 * 3600 * 10**9)
+    path = tmp_path / "local_time.mcap"
+    write_mcap(dataclasses.replace(whole, signals={**whole.signals, "state": late}), path,
+               origin_ns=whole.source.start_time_ns)
+    reader = open_log(path)
+    flight = read_flight(reader, choose_signals(reader, {}))
+    assert "state" not in flight.signals
+    assert any("state signal /controller/state.data lies 5 h after the force's last sample" in w
+               for w in flight.source.warnings), flight.source.warnings
+    for role in ("force", "velocity", "command"):
+        np.testing.assert_array_equal(flight.signals[role].values, whole.signals[role].values)
+    done = cli("replay", str(path), "--vehicle", str(FIXTURES / "wood_bounce.vehicle.toml"), "--format", "json")
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["ticks"]["count"] < 10_000, report["ticks"]
