@@ -65,9 +65,14 @@ def _held(times: np.ndarray, ticks: np.ndarray) -> np.ndarray:
     return np.searchsorted(times, ticks, side="right") - 1
 
 
+#: how far past the force's span the controller is replayed: its measured input ends there
+TICKS_PAST_FORCE_NS = 60 * NS
+
+
 def _ticks(flight: Flight, rate_hz: float) -> tuple[np.ndarray, str]:
     """The controller's own clock (ns): `rate_hz` from the first logged tick (the first
-    command or state sample), to the log's end."""
+    command or state sample), to the log's end; within a minute of the force's span (a
+    signal whose clock jumps hours part-way would have it tick through them)."""
     dt_ns = int(round(NS / rate_hz))
     firsts = [(int(sig.t_ns[0]), name) for name in ("command", "state")
               if (sig := flight.get(name)) is not None and len(sig)]
@@ -77,6 +82,12 @@ def _ticks(flight: Flight, rate_hz: float) -> tuple[np.ndarray, str]:
         how = f"the controller's own {rate_hz:g} Hz clock from the first logged {name} sample"
     else:
         t0, how = 0, f"the controller's own {rate_hz:g} Hz clock from the log's origin"
+    force = flight.get("force")
+    if force is not None and len(force):
+        lo, hi = int(force.t_ns[0]) - TICKS_PAST_FORCE_NS, int(force.t_ns[-1]) + TICKS_PAST_FORCE_NS
+        if t0 < lo or end_ns > hi:
+            t0, end_ns = max(t0, lo), min(end_ns, hi)
+            how += ", within a minute of the force's span"
     return np.arange(t0, max(end_ns, t0) + 1, dt_ns, dtype=np.int64), how
 
 

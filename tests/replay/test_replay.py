@@ -340,3 +340,25 @@ def test_the_thrust_replay_runs_the_laws_of_the_states_the_log_shows():
     assert reactive.agreement["state_agreement"] < 0.99
     assert followed.agreement["state_agreement"] > 0.999
     assert rms_in_contact(followed) < min(0.1, 0.25 * rms_in_contact(reactive))  # 0.05 N against 0.44
+
+
+def test_the_controller_ticks_within_a_minute_of_the_force_whatever_a_signals_clock_does():
+    """A pose whose clock jumps 5 h part-way (its later half stamped on local time): the
+    replay's ticks ran from the first command to the last sample of any signal, 9 M of
+    them (minutes, gigabytes). The controller's measured input is the force: its ticks
+    stay within a minute of the force's span; a log whose signals end together keeps
+    its ticks as they were."""
+    from inspectfly_logs.io import choose_signals, open_log, read_flight
+    from inspectfly_logs.replay.replay import _ticks
+
+    reader = open_log(FIXTURES / "wood_bounce.mcap")
+    flight = read_flight(reader, choose_signals(reader, {}))
+    whole, how = _ticks(flight, 500.0)
+    assert "within a minute" not in how
+    t = flight.signals["position"].t_ns.copy()
+    t[t.size // 2 :] += 5 * 3600 * 10**9
+    jumped = replace(flight, signals={**flight.signals, "position": replace(flight.signals["position"], t_ns=t)})
+    ticks, how = _ticks(jumped, 500.0)
+    force = flight.signals["force"].t_ns
+    assert ticks[0] == whole[0] and ticks[-1] <= force[-1] + 60 * 10**9 and ticks.size < 40_000
+    assert "within a minute of the force's span" in how
