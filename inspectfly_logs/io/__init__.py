@@ -223,7 +223,7 @@ def _drop_far_times(flight: Flight) -> None:
         if flight.source.start_time_ns is not None:
             flight.source.start_time_ns += first
         last -= first
-    if flight.source.duration_s > FAR_S:  # ... or its end was
+    if flight.source.duration_s > max(last, 0) * 1e-9 + NEAR_FORCE_S:  # ... or its end was, or a signal left out
         flight.source.duration_s = max(last, 0) * 1e-9
 
 

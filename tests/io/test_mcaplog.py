@@ -351,6 +351,7 @@ def test_a_signal_on_another_clock_hours_off_is_left_out(tmp_path, cli):
                for w in flight.source.warnings), flight.source.warnings
     for role in ("force", "velocity", "command"):
         np.testing.assert_array_equal(flight.signals[role].values, whole.signals[role].values)
+    assert flight.source.duration_s == pytest.approx(whole.source.duration_s, abs=0.1)  # the flight's, not 5 h
     done = cli("replay", str(path), "--vehicle", str(FIXTURES / "wood_bounce.vehicle.toml"), "--format", "json")
     assert done.returncode == 0, done.stderr
     report = json.loads(done.stdout)
