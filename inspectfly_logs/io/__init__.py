@@ -181,7 +181,7 @@ def _drop_far_times(flight: Flight) -> None:
     of a fuzzed bag's velocity stamped 11.6 days late: the replay's controller ticks
     from the first to the last of them asked for 3.7 GiB), or none of whose samples lies
     within a minute of it: a topic stamped on another clock (a node on local time, 5 h
-    off UTC, made `replay` tick over those hours: 270 s and 2.3 GB for an 18 s log), of
+    off UTC, made `replay` tick over those hours: 270 s and 2.3 GB for a 4 s log), of
     which nothing lines up with the force's pulses."""
     import numpy as np
 

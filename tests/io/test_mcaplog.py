@@ -331,7 +331,7 @@ def test_other_message_types_are_read_back(simulated, tmp_path, types):
 def test_a_signal_on_another_clock_hours_off_is_left_out(tmp_path, cli):
     """A node stamping on local time, 5 h off the others' UTC: nothing of its signal
     lines up with the force's pulses, and `replay` ticked its controller over the five
-    hours between (9 M ticks: 270 s and 2.3 GB for an 18 s log). A signal none of whose
+    hours between (9 M ticks: 270 s and 2.3 GB for a 4 s log). A signal none of whose
     samples lies within a minute of the force's span is left out, and said."""
     import dataclasses
 
